@@ -1,0 +1,170 @@
+"""The ``diffcell`` command line (typer). The only layer that reads configs, writes run
+directories, shows progress and turns expected errors into messages with exit code 2."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from diffcell import __version__
+from diffcell.config import ConfigError, DrillConfig, dump_config, load_config
+from diffcell.runs import RunDir, RunDirError
+
+app = typer.Typer(
+    name="diffcell",
+    help="Differentiable, batched models, optimisers and environments for a robotic "
+    "aircraft-assembly cell.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+err = Console(stderr=True)
+out = Console()
+
+
+def _version(value: bool):
+    if value:
+        typer.echo(f"diffcell {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                 help="Print the version and exit."),
+):
+    """diffcell: robotised drilling, Stewart-platform design, thermographic monitoring."""
+
+
+def _setup_jax(float64: bool) -> None:
+    import jax
+
+    jax.config.update("jax_enable_x64", bool(float64))
+    # Compiles dominate short runs: keep them across invocations.
+    cache = os.environ.get("DIFFCELL_CACHE_DIR", str(Path.home() / ".cache" / "diffcell" / "jax"))
+    try:
+        Path(cache).mkdir(parents=True, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", cache)
+    except OSError:
+        pass  # read-only home: run without the persistent cache
+
+
+def _fail(message: str) -> None:
+    err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    raise typer.Exit(2)
+
+
+class _Stages:
+    """rich progress bars keyed by stage name (silent when quiet)."""
+
+    def __init__(self, quiet: bool):
+        self.quiet = quiet
+        self.progress = Progress(TextColumn("{task.description:<16}"), BarColumn(),
+                                 MofNCompleteColumn(), TimeElapsedColumn(), console=err,
+                                 disable=quiet, transient=False)
+        self.tasks: dict[str, int] = {}
+
+    def __enter__(self):
+        self.progress.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        return self.progress.__exit__(*exc)
+
+    def __call__(self, stage: str, done: int, total: int):
+        if stage not in self.tasks:
+            self.tasks[stage] = self.progress.add_task(stage, total=total)
+        self.progress.update(self.tasks[stage], completed=done, total=total)
+
+
+SetOption = typer.Option(None, "--set", metavar="KEY=VALUE",
+                         help="Override a config key, e.g. --set clik.starts=20 (repeatable).")
+OutOption = typer.Option(None, "--out", help="Run directory (default runs/<command>-<time>-<id>).")
+QuietOption = typer.Option(False, "--quiet", "-q", help="No progress bars.")
+
+
+@app.command("drill-config")
+def drill_config(
+    config: Path = typer.Argument(..., help="YAML config, e.g. configs/cell/drill_pointing.yaml"),
+    set_: Optional[List[str]] = SetOption,
+    out_dir: Optional[Path] = OutOption,
+    quiet: bool = QuietOption,
+):
+    """Optimise the drilling robot's configuration for force capability along the drill axis.
+
+    CLIK with null-space motion (SPEC §1.3), per hole and as a map over the panel.
+    """
+    try:
+        cfg = load_config(config, DrillConfig, set_ or [])
+        run = RunDir.create("drill-config", out_dir)
+    except (ConfigError, RunDirError) as exc:
+        _fail(str(exc))
+    _setup_jax(cfg.float64)
+    from diffcell import plots
+    from diffcell.config import panel_axes
+    from diffcell.drill_config import run_drill_config
+
+    import numpy as np
+
+    run.write_text("config.yaml", dump_config(cfg))
+    with _Stages(quiet) as stages:
+        result = run_drill_config(cfg, progress=stages)
+        arrays = result.pop("_arrays")
+        stages("figures", 0, 1)
+        n = np.asarray(cfg.panel.normal, float) / np.linalg.norm(cfg.panel.normal)
+        u, v = panel_axes(n)
+        panel = {"center": cfg.panel.center, "u": u, "v": v, "width": cfg.panel.width,
+                 "height": cfg.panel.height}
+        figures = []
+        for i, pt in enumerate(result["points"][:8]):
+            lengths, axes = arrays["ellipsoids"][i]
+            fig = plots.force_ellipsoid_figure(
+                arrays["frames"][i], arrays["tcp"][i], lengths, axes, n, panel,
+                title=f"point {i}: beta(a) = {pt['force_transmission_ratio']:.3f} 1/m, "
+                f"track {pt['track_position_m']:.3f} m")
+            figures.append(run.save_figure(f"force_ellipsoid_point{i}.png", fig))
+        figures.append(run.save_figure("clik_history.png", plots.clik_history_figure(result["points"])))
+        if result["capability_map"] is not None:
+            uv = [((np.asarray(p) - cfg.panel.center) @ u, (np.asarray(p) - cfg.panel.center) @ v)
+                  for p in cfg.points]
+            figures.append(run.save_figure("capability_map.png",
+                                           plots.capability_map_figure(result["capability_map"], uv)))
+        stages("figures", 1, 1)
+
+    run.write_json("report.json", result)
+    rows = [{k: v for k, v in p.items() if not isinstance(v, list) or k in ("point_m",)}
+            for p in result["points"]]
+    for row, p in zip(rows, result["points"]):
+        row["point_m"] = " ".join(f"{x:.4f}" for x in p["point_m"])
+        row.update({f"q{j + 1}_dh": val for j, val in enumerate(p["q_dh_rad"])})
+    run.write_csv("points.csv", rows)
+    if result["capability_map"] is not None:
+        cap = result["capability_map"]
+        cap_rows = []
+        for r_i, v_m in enumerate(cap["v_m"]):
+            for c_i, u_m in enumerate(cap["u_m"]):
+                cap_rows.append({"u_m": u_m, "v_m": v_m,
+                                 "force_transmission_ratio": cap["force_transmission_ratio"][r_i][c_i],
+                                 "feasible": cap["feasible"][r_i][c_i],
+                                 "track_position_m": cap["track_position_m"][r_i][c_i]})
+        run.write_csv("capability_map.csv", cap_rows)
+    run.write_manifest(seed=cfg.seed)
+
+    if not quiet:
+        for i, p in enumerate(result["points"]):
+            flag = "[green]feasible[/]" if p["feasible"] else "[red]NOT feasible[/]"
+            out.print(f"point {i} {p['point_m']}: {flag}, beta(a) = {p['force_transmission_ratio']:.4f} 1/m, "
+                      f"track = {p['track_position_m']:.3f} m, "
+                      f"CLIK error {p['clik_task_error_history'][-1]:.2e}", highlight=False)
+    out.print(f"results: {run.path}/report.json, points.csv"
+              + (", capability_map.csv" if result["capability_map"] is not None else ""), highlight=False)
+    out.print(f"figures: {', '.join(str(f) for f in figures)}", highlight=False)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

@@ -1,0 +1,260 @@
+"""Configuration files: YAML read with ``yaml.safe_load`` into strict pydantic models.
+
+Every problem is reported as a :class:`ConfigError` whose message names the file, the key and
+the problem (the CLI prints it and exits with code 2). Models forbid unknown keys and
+non-finite numbers. ``--set key.sub=value`` overrides are applied to the raw mapping before
+validation, the value parsed as YAML (so ``--set clik.starts=20`` gives an int).
+
+Units: SI throughout (m, rad, N); keys that take degrees end in ``_deg``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal, Sequence, TypeVar
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+__all__ = [
+    "ConfigError",
+    "StrictModel",
+    "load_config",
+    "apply_overrides",
+    "dump_config",
+    "DrillConfig",
+]
+
+M = TypeVar("M", bound=BaseModel)
+
+
+class ConfigError(Exception):
+    """A configuration problem, with a message fit for the user (file, key, problem)."""
+
+
+class StrictModel(BaseModel):
+    """Base of every config section: unknown keys and inf/NaN are errors, instances frozen."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+def _parse_override(item: str) -> tuple[list[str], Any]:
+    if "=" not in item:
+        raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. --set clik.starts=20")
+    key, raw = item.split("=", 1)
+    parts = key.strip().split(".")
+    if not key.strip() or any(not p for p in parts):
+        raise ConfigError(f"--set {item!r}: empty key")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"--set {item!r}: value is not valid YAML ({exc})") from None
+    return parts, value
+
+
+def apply_overrides(data: dict, overrides: Sequence[str]) -> dict:
+    """Return a copy of ``data`` with each ``"a.b.c=value"`` override applied."""
+    import copy
+
+    data = copy.deepcopy(data)
+    for item in overrides:
+        parts, value = _parse_override(item)
+        node = data
+        for i, part in enumerate(parts[:-1]):
+            child = node.get(part)
+            if child is None:
+                child = node[part] = {}
+            elif not isinstance(child, dict):
+                where = ".".join(parts[: i + 1])
+                raise ConfigError(f"--set {item!r}: key '{where}' is not a section")
+            node = child
+        node[parts[-1]] = value
+    return data
+
+
+def _format_location(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out or "(top level)"
+
+
+def format_validation_error(source: str, exc: ValidationError) -> str:
+    lines = []
+    for err in exc.errors():
+        loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-")))
+        msg = err["msg"]
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key"
+        elif msg.startswith("Value error, "):
+            msg = msg[len("Value error, "):]
+        lines.append(f"{source}: key '{_format_location(loc)}': {msg}")
+    return "\n".join(lines)
+
+
+def load_config(path: str | Path, model: type[M], overrides: Sequence[str] = ()) -> M:
+    """Read ``path`` (YAML), apply ``overrides`` and validate into ``model``.
+
+    Raises:
+      ConfigError: missing/unreadable file, invalid YAML, a top level that is not a mapping,
+        a malformed override, or any validation failure (unknown key, wrong type, inverted
+        bounds, non-finite number, ...). The message names the file and the key.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: config file not found")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read config file ({exc})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: invalid YAML ({exc})") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: the top level must be a mapping of keys, got {type(data).__name__}")
+    data = apply_overrides(data, overrides)
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(str(path), exc)) from None
+
+
+def dump_config(config: BaseModel) -> str:
+    """The resolved config as YAML (round-trips through :func:`load_config`)."""
+    return yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
+
+
+# --------------------------------------------------------------------------- value types
+
+Vec3 = tuple[float, float, float]
+PositiveFloat = Annotated[float, Field(gt=0)]
+NonNegativeFloat = Annotated[float, Field(ge=0)]
+PositiveInt = Annotated[int, Field(gt=0)]
+
+
+def _check_range(value: tuple[float, float], name: str) -> tuple[float, float]:
+    lo, hi = value
+    if not lo < hi:
+        raise ValueError(f"inverted or empty {name} range [{lo}, {hi}]: the lower bound must be below the upper")
+    return value
+
+
+# --------------------------------------------------------------------------- drill-config
+
+
+class DrillRobotSection(StrictModel):
+    """The drilling robot: COMAU SmartSix on its track."""
+
+    tool: Literal["pointing", "hanging"] = "pointing"
+    track_range: tuple[float, float] = Field((0.0, 3.0), description="track limits (m)")
+
+    @field_validator("track_range")
+    @classmethod
+    def _track(cls, v):
+        return _check_range(v, "track")
+
+
+class PanelSection(StrictModel):
+    """A flat rectangular panel: centre (m, robot base frame), drilling normal, size (m)."""
+
+    center: Vec3
+    normal: Vec3 = (0.0, 1.0, 0.0)
+    width: PositiveFloat = 1.0
+    height: PositiveFloat = 1.0
+    thickness: PositiveFloat = 0.010
+
+    @field_validator("normal")
+    @classmethod
+    def _normal(cls, v):
+        if math.sqrt(sum(c * c for c in v)) < 1e-9:
+            raise ValueError("the panel normal must be a non-zero vector")
+        return v
+
+
+class ClikSection(StrictModel):
+    """CLIK and multi-start settings (SPEC §1.2-1.3)."""
+
+    starts: PositiveInt = 10
+    iterations: PositiveInt = 100
+    k1: Annotated[float, Field(gt=0, le=1)] = 0.5
+    k2: NonNegativeFloat = 0.3
+    tolerance: PositiveFloat = 1e-3
+    task_tolerance: PositiveFloat = 1e-4
+    max_step: PositiveFloat = 0.2
+    damping: NonNegativeFloat = 1e-2
+    spread: Annotated[float, Field(gt=0, le=1)] = 0.5
+
+
+class WeightsSection(StrictModel):
+    """Weights of W = -k3 W1 + k4 W2 + k5 W3 (assumed: the source gives none)."""
+
+    k3: NonNegativeFloat = 1.0
+    k4: NonNegativeFloat = 1.0
+    k5: NonNegativeFloat = 1.0
+
+
+class CapabilityMapSection(StrictModel):
+    """A grid of holes over the panel for the force-capability map."""
+
+    enabled: bool = True
+    columns: Annotated[int, Field(ge=1, le=200)] = 9
+    rows: Annotated[int, Field(ge=1, le=200)] = 7
+    edge_margin: NonNegativeFloat = Field(0.04, description="hole distance from the panel edge (m)")
+    batch: Annotated[int, Field(ge=1)] = 16
+
+
+class DrillConfig(StrictModel):
+    """``diffcell drill-config``: drilling-configuration optimisation (SPEC §1.3)."""
+
+    robot: DrillRobotSection = DrillRobotSection()
+    panel: PanelSection
+    points: list[Vec3] = Field(min_length=1, description="holes to drill (m, robot base frame)")
+    clik: ClikSection = ClikSection()
+    weights: WeightsSection = WeightsSection()
+    capability_map: CapabilityMapSection = CapabilityMapSection()
+    seed: int = 0
+    float64: bool = True
+
+    @model_validator(mode="after")
+    def _points_on_panel(self):
+        import numpy as np
+
+        p = self.panel
+        n = np.asarray(p.normal) / np.linalg.norm(p.normal)
+        u, v = panel_axes(n)
+        for i, point in enumerate(self.points):
+            d = np.asarray(point) - np.asarray(p.center)
+            off = abs(d @ n)
+            if off > p.thickness / 2 + 1e-9:
+                raise ValueError(
+                    f"points[{i}] {list(point)} is {off * 1000:.1f} mm off the panel plane "
+                    f"(half thickness {p.thickness * 500:.1f} mm)")
+            if abs(d @ u) > p.width / 2 or abs(d @ v) > p.height / 2:
+                raise ValueError(f"points[{i}] {list(point)} lies outside the panel")
+        if self.capability_map.enabled:
+            m = self.capability_map.edge_margin
+            if 2 * m >= min(p.width, p.height):
+                raise ValueError(f"capability_map.edge_margin {m} m leaves no panel area to map")
+        return self
+
+
+def panel_axes(normal):
+    """In-plane unit axes (u horizontal, v 'up') of a panel with unit ``normal`` (numpy)."""
+    import numpy as np
+
+    n = np.asarray(normal, dtype=float)
+    n = n / np.linalg.norm(n)
+    up = np.array([0.0, 0.0, 1.0])
+    u = np.cross(n, up)
+    if np.linalg.norm(u) < 1e-6:  # horizontal panel: pick x as the width axis
+        u = np.cross(n, np.array([0.0, 1.0, 0.0]))
+    u = u / np.linalg.norm(u)
+    v = np.cross(u, n)
+    return u, v

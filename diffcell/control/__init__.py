@@ -1,0 +1,1 @@
+"""Controllers and kinematic solvers: CLIK with null-space optimisation (``clik``)."""

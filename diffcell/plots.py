@@ -1,0 +1,111 @@
+"""Matplotlib figures shared by the CLI and reports (Agg backend, no display needed)."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+__all__ = ["force_ellipsoid_figure", "clik_history_figure", "capability_map_figure"]
+
+
+def _panel_corners(center, u, v, width, height):
+    c = np.asarray(center)
+    return np.array([c + su * width / 2 * u + sv * height / 2 * v
+                     for su, sv in ((-1, -1), (1, -1), (1, 1), (-1, 1), (-1, -1))])
+
+
+def force_ellipsoid_figure(frames, tcp, lengths, axes, normal, panel, title=""):
+    """3-D view of the arm (DH frame origins), the panel and the force ellipsoid at the TCP.
+
+    Args:
+      frames: (n+1, 4, 4) joint frames; tcp: (4, 4) TCP transform (m).
+      lengths, axes: force-ellipsoid semi-axes (3,) and axes (3, 3) as columns.
+      normal: (3,) drill direction; panel: dict with center, u, v, width, height.
+    """
+    fig = plt.figure(figsize=(7.5, 6.5))
+    ax = fig.add_subplot(projection="3d")
+    origins = np.vstack([frames[:, :3, 3], tcp[:3, 3]])
+    ax.plot(*origins.T, "-o", color="tab:gray", lw=3, ms=4, label="arm (DH frame origins)")
+    corners = _panel_corners(panel["center"], panel["u"], panel["v"], panel["width"], panel["height"])
+    ax.plot(*corners.T, color="tab:brown", label="panel")
+    # Ellipsoid drawn to scale relative to its longest axis (0.35 m on screen).
+    scale = 0.35 / float(np.max(lengths))
+    t, p = np.meshgrid(np.linspace(0, 2 * np.pi, 40), np.linspace(0, np.pi, 20))
+    sphere = np.stack([np.cos(t) * np.sin(p), np.sin(t) * np.sin(p), np.cos(p)], axis=-1)
+    surface = tcp[:3, 3] + (sphere * (scale * np.asarray(lengths))) @ np.asarray(axes).T
+    ax.plot_surface(surface[..., 0], surface[..., 1], surface[..., 2], color="tab:blue", alpha=0.25,
+                    linewidth=0)
+    major = np.asarray(axes)[:, 0] * scale * lengths[0]
+    ax.plot(*np.stack([tcp[:3, 3] - major, tcp[:3, 3] + major]).T, color="tab:blue",
+            label="force ellipsoid major axis")
+    a = np.asarray(normal) / np.linalg.norm(normal) * 0.3
+    ax.quiver(*tcp[:3, 3], *a, color="tab:red", label="drill axis")
+    allpts = np.vstack([origins, corners, surface.reshape(-1, 3)])
+    mid, span = allpts.mean(0), (allpts.max(0) - allpts.min(0)).max() / 2
+    ax.set_xlim(mid[0] - span, mid[0] + span)
+    ax.set_ylim(mid[1] - span, mid[1] + span)
+    ax.set_zlim(mid[2] - span, mid[2] + span)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title(title)
+    ax.legend(loc="upper left", fontsize=8)
+    return fig
+
+
+def clik_history_figure(points):
+    """Task-error norm (log) and objective W per CLIK iteration, one line per drill point."""
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    for i, pt in enumerate(points):
+        err = np.maximum(np.asarray(pt["clik_task_error_history"]), 1e-16)
+        a1.semilogy(err, label=f"point {i}")
+        a2.plot(pt["clik_objective_history"], label=f"point {i}")
+    a1.set_xlabel("iteration")
+    a1.set_ylabel("task error norm [m, rad]")
+    a1.set_title("CLIK task error")
+    a2.set_xlabel("iteration")
+    a2.set_ylabel("W")
+    a2.set_title("null-space objective W")
+    for a in (a1, a2):
+        a.grid(True, alpha=0.3)
+        if len(points) <= 10:
+            a.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def capability_map_figure(cap, drill_points_uv=None):
+    """Heat map of the force transmission ratio along the drill axis over the panel grid."""
+    us, vs = np.asarray(cap["u_m"]), np.asarray(cap["v_m"])
+    beta = np.asarray(cap["force_transmission_ratio"], float)
+    feasible = np.asarray(cap["feasible"], bool)
+    shown = np.where(feasible, beta, np.nan)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
+
+    def extent(x):
+        d = (x[1] - x[0]) / 2 if len(x) > 1 else 0.05
+        return x[0] - d, x[-1] + d
+
+    ext = (*extent(us), *extent(vs))
+    im = a1.imshow(shown, origin="lower", extent=ext, aspect="equal", cmap="viridis")
+    fig.colorbar(im, ax=a1, label="force transmission ratio beta(a) [1/m]")
+    bad = np.argwhere(~feasible)
+    if len(bad):
+        a1.plot(us[bad[:, 1]], vs[bad[:, 0]], "rx", label="no feasible configuration")
+        a1.legend(fontsize=8, loc="lower right")
+    a1.set_title("force capability along the drill axis")
+    track = np.where(feasible, np.asarray(cap["track_position_m"], float), np.nan)
+    im2 = a2.imshow(track, origin="lower", extent=ext, aspect="equal", cmap="magma")
+    fig.colorbar(im2, ax=a2, label="optimal track position [m]")
+    a2.set_title("optimal track position")
+    for a in (a1, a2):
+        a.set_xlabel("panel u [m] (horizontal)")
+        a.set_ylabel("panel v [m] (vertical)")
+        if drill_points_uv is not None and len(drill_points_uv):
+            uv = np.asarray(drill_points_uv)
+            a.plot(uv[:, 0], uv[:, 1], "w*", ms=12, mec="k")
+    fig.tight_layout()
+    return fig

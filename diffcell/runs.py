@@ -1,0 +1,194 @@
+"""The run store: one directory per command run, written atomically.
+
+Layout of a run directory (``runs/<command>-<UTC time>-<id>/`` or ``--out DIR``)::
+
+    config.yaml      the resolved configuration
+    manifest.json    versions, devices, git commit, seed, start and end time, command line
+    *.json, *.csv    results
+    *.png            figures
+
+Every file is written to a temporary file in the same directory, flushed, then renamed over the
+target (``os.replace``), so a crash never leaves a half-written result.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import platform
+import secrets
+import subprocess
+import sys
+import tempfile
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+__all__ = ["RunDir", "RunDirError", "atomic_write_bytes", "collect_manifest", "utc_now"]
+
+
+class RunDirError(Exception):
+    """The run directory cannot be created or would overwrite an earlier run."""
+
+
+def utc_now() -> datetime:
+    return datetime.now(timezone.utc)
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and an atomic rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def _json_default(obj):
+    try:
+        import numpy as np
+
+        if isinstance(obj, np.ndarray):
+            return obj.tolist()
+        if isinstance(obj, np.generic):
+            return obj.item()
+    except ImportError:  # pragma: no cover
+        pass
+    if hasattr(obj, "__array__"):
+        import numpy as np
+
+        return np.asarray(obj).tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"cannot serialise {type(obj).__name__} to JSON")
+
+
+def _git_commit(cwd: Path) -> dict[str, Any] | None:
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True,
+                                text=True, timeout=5)
+        if commit.returncode != 0:
+            return None
+        status = subprocess.run(["git", "status", "--porcelain"], cwd=cwd, capture_output=True,
+                                text=True, timeout=5)
+        return {"commit": commit.stdout.strip(), "dirty": bool(status.stdout.strip())}
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def collect_manifest(seed: int | None = None) -> dict[str, Any]:
+    """Versions (diffcell, jax, jaxlib, mujoco, numpy), devices, git commit, platform."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    versions = {}
+    for name in ("diffcell", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"):
+        try:
+            versions[name] = version(name)
+        except PackageNotFoundError:
+            versions[name] = None
+    try:
+        import jax
+
+        devices = [f"{d.platform}:{d.device_kind}" for d in jax.devices()]
+        x64 = bool(jax.config.read("jax_enable_x64"))
+    except Exception as exc:  # a broken accelerator plugin must not lose the run
+        devices, x64 = [f"unavailable: {exc}"], None
+    source_dir = Path(__file__).resolve().parent.parent
+    return {
+        "versions": versions,
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "devices": devices,
+        "jax_enable_x64": x64,
+        "git": _git_commit(source_dir),
+        "command_line": sys.argv,
+        "seed": seed,
+    }
+
+
+class RunDir:
+    """A run directory; create with :meth:`create`."""
+
+    def __init__(self, path: Path, command: str):
+        self.path = Path(path)
+        self.command = command
+        self.started = utc_now()
+
+    @classmethod
+    def create(cls, command: str, out: str | Path | None = None, root: str | Path = "runs") -> "RunDir":
+        """New run directory ``root/<command>-<UTC time>-<id>`` or ``out``.
+
+        Raises:
+          RunDirError: ``out`` exists and already holds a run (a ``manifest.json``), or cannot
+            be created.
+        """
+        if out is None:
+            stamp = utc_now().strftime("%Y%m%dT%H%M%SZ")
+            path = Path(root) / f"{command}-{stamp}-{secrets.token_hex(3)}"
+        else:
+            path = Path(out)
+            if (path / "manifest.json").exists():
+                raise RunDirError(f"{path}: already holds a run (manifest.json); choose another --out")
+            if path.exists() and not path.is_dir():
+                raise RunDirError(f"{path}: exists and is not a directory")
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RunDirError(f"{path}: cannot create run directory ({exc})") from None
+        return cls(path, command)
+
+    def file(self, name: str) -> Path:
+        return self.path / name
+
+    def write_bytes(self, name: str, data: bytes) -> Path:
+        atomic_write_bytes(self.file(name), data)
+        return self.file(name)
+
+    def write_text(self, name: str, text: str) -> Path:
+        return self.write_bytes(name, text.encode("utf-8"))
+
+    def write_json(self, name: str, obj: Any) -> Path:
+        return self.write_text(name, json.dumps(obj, indent=2, default=_json_default) + "\n")
+
+    def write_csv(self, name: str, rows: Iterable[Mapping[str, Any]]) -> Path:
+        rows = list(rows)
+        buf = io.StringIO()
+        if rows:
+            writer = csv.DictWriter(buf, fieldnames=list(rows[0].keys()), lineterminator="\n")
+            writer.writeheader()
+            writer.writerows(rows)
+        return self.write_text(name, buf.getvalue())
+
+    def save_figure(self, name: str, figure, dpi: int = 120) -> Path:
+        """Save a matplotlib figure as PNG (atomically) and close it."""
+        import matplotlib.pyplot as plt
+
+        buf = io.BytesIO()
+        figure.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+        plt.close(figure)
+        return self.write_bytes(name, buf.getvalue())
+
+    def write_manifest(self, seed: int | None = None, status: str = "completed",
+                       extra: Mapping[str, Any] | None = None) -> Path:
+        manifest = collect_manifest(seed)
+        manifest.update({
+            "command": self.command,
+            "status": status,
+            "start_time": self.started.isoformat(),
+            "end_time": utc_now().isoformat(),
+        })
+        if extra:
+            manifest.update(extra)
+        return self.write_json("manifest.json", manifest)

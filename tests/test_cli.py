@@ -1,0 +1,85 @@
+"""The command line end to end: run directories, figures, clear errors, exit codes."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+POINTING = REPO / "configs" / "cell" / "drill_pointing.yaml"
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "diffcell.cli", *map(str, args)], capture_output=True,
+                          text=True, cwd=cwd, timeout=600)
+
+
+def test_help_and_version():
+    r = _cli("--help")
+    assert r.returncode == 0 and "drill-config" in r.stdout
+    r = _cli("--version")
+    assert r.returncode == 0 and r.stdout.startswith("diffcell ")
+
+
+def test_drill_config_writes_a_complete_run_directory(tmp_path):
+    out = tmp_path / "run"
+    r = _cli("drill-config", POINTING, "--out", out, "--quiet", "--set", "clik.starts=4",
+             "--set", "capability_map.columns=3", "--set", "capability_map.rows=2",
+             "--set", "capability_map.batch=4")
+    assert r.returncode == 0, r.stderr
+    for name in ("config.yaml", "manifest.json", "report.json", "points.csv", "capability_map.csv",
+                 "force_ellipsoid_point0.png", "clik_history.png", "capability_map.png"):
+        assert (out / name).is_file(), name
+        assert (out / name).stat().st_size > 0
+    assert not list(out.glob(".*.tmp"))  # atomic writes leave no temporaries
+    report = json.loads((out / "report.json").read_text())
+    p = report["points"][0]
+    assert p["feasible"] and p["tcp_position_error_m"] < 1e-3 and p["drill_axis_error_deg"] < 0.05
+    assert len(p["clik_task_error_history"]) == 100 and len(p["q_dh_rad"]) == 7
+    beta_grid = np.asarray(report["capability_map"]["force_transmission_ratio"])
+    assert beta_grid.shape == (2, 3)
+    manifest = json.loads((out / "manifest.json").read_text())
+    for key in ("versions", "devices", "seed", "start_time", "end_time", "git"):
+        assert key in manifest
+    assert manifest["versions"]["jax"] and manifest["versions"]["mujoco"]
+    assert "results:" in r.stdout and str(out) in r.stdout
+    # The resolved config re-runs.
+    again = _cli("drill-config", out / "config.yaml", "--out", tmp_path / "again", "--quiet",
+                 "--set", "capability_map.enabled=false")
+    assert again.returncode == 0, again.stderr
+    # The same seed gives the same optimum.
+    rep2 = json.loads((tmp_path / "again" / "report.json").read_text())
+    np.testing.assert_allclose(rep2["points"][0]["q_dh_rad"], p["q_dh_rad"], atol=1e-12)
+    # A second run into the same directory is refused rather than overwriting results.
+    r3 = _cli("drill-config", POINTING, "--out", out, "--quiet")
+    assert r3.returncode == 2 and "already holds a run" in r3.stderr
+
+
+def test_default_run_directory_name(tmp_path):
+    r = _cli("drill-config", POINTING, "--quiet", "--set", "clik.starts=2", "--set",
+             "capability_map.enabled=false", "--set", "clik.iterations=20", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    runs = list((tmp_path / "runs").iterdir())
+    assert len(runs) == 1 and runs[0].name.startswith("drill-config-")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["missing.yaml"], "config file not found"),
+    ([POINTING, "--set", "clik.starts=-1"], "clik.starts"),
+    ([POINTING, "--set", "robot.track_range=[3, 1]"], "inverted"),
+    ([POINTING, "--set", "clik.k2=.inf"], "finite"),
+    ([POINTING, "--set", "bogus=1"], "unknown key"),
+])
+def test_bad_input_gives_a_message_and_exit_code_2(tmp_path, args, message):
+    r = _cli("drill-config", *args, cwd=tmp_path)
+    assert r.returncode == 2
+    assert message in r.stderr
+    assert "Traceback" not in r.stderr + r.stdout
+
+
+def test_bad_cli_argument_is_a_usage_error():
+    r = _cli("drill-config", POINTING, "--no-such-flag")
+    assert r.returncode == 2 and "Traceback" not in r.stderr

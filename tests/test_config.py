@@ -1,0 +1,95 @@
+"""Config loading: clear errors naming the file, the key and the problem."""
+
+import math
+from pathlib import Path
+
+import pytest
+import yaml
+
+from diffcell.config import ConfigError, DrillConfig, dump_config, load_config
+
+REPO = Path(__file__).resolve().parent.parent
+POINTING = REPO / "configs" / "cell" / "drill_pointing.yaml"
+
+
+def _write(tmp_path, data, name="c.yaml"):
+    p = tmp_path / name
+    p.write_text(yaml.safe_dump(data) if not isinstance(data, str) else data)
+    return p
+
+
+def _base():
+    return yaml.safe_load(POINTING.read_text())
+
+
+@pytest.mark.parametrize("name", ["drill_pointing.yaml", "drill_hanging.yaml"])
+def test_shipped_configs_load_and_round_trip(tmp_path, name):
+    cfg = load_config(REPO / "configs" / "cell" / name, DrillConfig)
+    again = load_config(_write(tmp_path, dump_config(cfg)), DrillConfig)
+    assert again == cfg
+
+
+def test_unknown_key(tmp_path):
+    d = _base()
+    d["clik"]["stars"] = 3
+    with pytest.raises(ConfigError) as e:
+        load_config(_write(tmp_path, d), DrillConfig)
+    assert "c.yaml" in str(e.value) and "clik.stars" in str(e.value) and "unknown key" in str(e.value)
+
+
+def test_wrong_type(tmp_path):
+    d = _base()
+    d["clik"]["starts"] = "many"
+    with pytest.raises(ConfigError, match=r"key 'clik.starts'.*integer"):
+        load_config(_write(tmp_path, d), DrillConfig)
+
+
+def test_inverted_bounds(tmp_path):
+    d = _base()
+    d["robot"]["track_range"] = [2.0, 1.0]
+    with pytest.raises(ConfigError, match=r"key 'robot.track_range'.*inverted"):
+        load_config(_write(tmp_path, d), DrillConfig)
+
+
+@pytest.mark.parametrize("value", [".nan", ".inf", "-.inf"])
+def test_non_finite_numbers(tmp_path, value):
+    text = POINTING.read_text().replace("k1: 0.5", f"k1: {value}")
+    with pytest.raises(ConfigError, match=r"key 'clik.k1'.*finite"):
+        load_config(_write(tmp_path, text), DrillConfig)
+    text = POINTING.read_text().replace("[0.400, 1.600, 1.100]", f"[0.400, {value}, 1.100]")
+    with pytest.raises(ConfigError, match=r"key 'points\[0\]\[1\]'.*finite"):
+        load_config(_write(tmp_path, text), DrillConfig)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "nope.yaml", DrillConfig)
+
+
+def test_invalid_yaml_and_non_mapping(tmp_path):
+    with pytest.raises(ConfigError, match="invalid YAML"):
+        load_config(_write(tmp_path, "a: [1, 2"), DrillConfig)
+    with pytest.raises(ConfigError, match="mapping"):
+        load_config(_write(tmp_path, "- 1\n- 2\n"), DrillConfig)
+
+
+def test_point_off_the_panel(tmp_path):
+    d = _base()
+    d["points"] = [[0.4, 1.3, 1.1]]
+    with pytest.raises(ConfigError, match=r"points\[0\].*off the panel plane"):
+        load_config(_write(tmp_path, d), DrillConfig)
+
+
+def test_overrides(tmp_path):
+    cfg = load_config(POINTING, DrillConfig, ["clik.starts=3", "robot.tool=hanging",
+                                              "capability_map.enabled=false"])
+    assert cfg.clik.starts == 3 and cfg.robot.tool == "hanging" and not cfg.capability_map.enabled
+    with pytest.raises(ConfigError, match="clik.nope.*unknown key"):
+        load_config(POINTING, DrillConfig, ["clik.nope=1"])
+    with pytest.raises(ConfigError, match="KEY=VALUE"):
+        load_config(POINTING, DrillConfig, ["clik.starts"])
+    with pytest.raises(ConfigError, match="not a section"):
+        load_config(POINTING, DrillConfig, ["seed.x=1"])
+    with pytest.raises(ConfigError, match="clik.k1.*finite"):
+        load_config(POINTING, DrillConfig, ["clik.k1=.nan"])
+    assert not math.isnan(load_config(POINTING, DrillConfig).clik.k1)
