@@ -10,7 +10,8 @@ import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 PACKAGES = {"diffcell": "diffcell", "diffcell.envs": "envs", "diffcell.optim": "optim",
-            "diffcell.training": "training", "diffcell.control": "diffcell/control"}
+            "diffcell.training": "training", "diffcell.control": "diffcell/control",
+            "diffcell.hexapod": "diffcell/hexapod", "diffcell.mjcf": "diffcell/mjcf"}
 
 
 def _modules():
