@@ -12,7 +12,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from diffcell import __version__
-from diffcell.config import ConfigError, DrillConfig, dump_config, load_config
+from diffcell.config import ConfigError, DrillConfig, HexapodEvaluateConfig, dump_config, load_config
 from diffcell.runs import RunDir, RunDirError
 
 app = typer.Typer(
@@ -82,6 +82,18 @@ class _Stages:
         self.progress.update(self.tasks[stage], completed=done, total=total)
 
 
+def _start(config: Path, model, command: str, overrides, out_dir):
+    """Load and validate the config, create the run directory, write config.yaml, set up JAX."""
+    try:
+        cfg = load_config(config, model, overrides or [])
+        run = RunDir.create(command, out_dir)
+    except (ConfigError, RunDirError) as exc:
+        _fail(str(exc))
+    _setup_jax(getattr(cfg, "float64", False))
+    run.write_text("config.yaml", dump_config(cfg))
+    return cfg, run
+
+
 SetOption = typer.Option(None, "--set", metavar="KEY=VALUE",
                          help="Override a config key, e.g. --set clik.starts=20 (repeatable).")
 OutOption = typer.Option(None, "--out", help="Run directory (default runs/<command>-<time>-<id>).")
@@ -99,19 +111,13 @@ def drill_config(
 
     CLIK with null-space motion (SPEC §1.3), per hole and as a map over the panel.
     """
-    try:
-        cfg = load_config(config, DrillConfig, set_ or [])
-        run = RunDir.create("drill-config", out_dir)
-    except (ConfigError, RunDirError) as exc:
-        _fail(str(exc))
-    _setup_jax(cfg.float64)
+    cfg, run = _start(config, DrillConfig, "drill-config", set_, out_dir)
     from diffcell import plots
     from diffcell.config import panel_axes
-    from diffcell.drill_config import run_drill_config
+    from diffcell.jobs.drill_config import run_drill_config
 
     import numpy as np
 
-    run.write_text("config.yaml", dump_config(cfg))
     with _Stages(quiet) as stages:
         result = run_drill_config(cfg, progress=stages)
         arrays = result.pop("_arrays")
@@ -163,6 +169,58 @@ def drill_config(
                       f"CLIK error {p['clik_task_error_history'][-1]:.2e}", highlight=False)
     out.print(f"results: {run.path}/report.json, points.csv"
               + (", capability_map.csv" if result["capability_map"] is not None else ""), highlight=False)
+    out.print(f"figures: {', '.join(str(f) for f in figures)}", highlight=False)
+
+
+hexapod_app = typer.Typer(help="Stewart-platform models: evaluate designs (SPEC §2).",
+                          no_args_is_help=True)
+app.add_typer(hexapod_app, name="hexapod")
+
+
+@hexapod_app.command("evaluate")
+def hexapod_evaluate(
+    config: Path = typer.Argument(..., help="YAML config, e.g. configs/hexapod/evaluate_sg4_initial.yaml"),
+    set_: Optional[List[str]] = SetOption,
+    out_dir: Optional[Path] = OutOption,
+    quiet: bool = QuietOption,
+):
+    """Evaluate one hexapod design: cost, leg forces, workspace, feasibility, figures."""
+    cfg, run = _start(config, HexapodEvaluateConfig, "hexapod-evaluate", set_, out_dir)
+    from diffcell import plots
+    from diffcell.jobs.hexapod_evaluate import FIGURE_CASES, run_hexapod_evaluate
+
+    titles = {"I": "trajectory 1", "traj2": "trajectory 2", "II": "trajectory 1 + 500 N along +x",
+              "robust": "trajectory 1 + 500 N along -y"}
+    with _Stages(quiet) as stages:
+        result = run_hexapod_evaluate(cfg, progress=stages)
+        arr = result.pop("_arrays")
+        stages("figures", 0, 1)
+        figures = [
+            run.save_figure("attachment_points.png", plots.attachment_points_figure(
+                arr["A0"], arr["B0"], arr["A"], arr["B"], title=f"{cfg.geometry}: initial vs this design")),
+            run.save_figure("workspace.png", plots.workspace_figure(
+                arr["zs"], arr["areas"], arr["sections"], result["V_W"], result["V_W_grid"])),
+            run.save_figure("leg_forces.png", plots.leg_forces_figure(
+                [arr["t"][c] for c in FIGURE_CASES], [arr["forces"][c] for c in FIGURE_CASES],
+                [titles[c] for c in FIGURE_CASES])),
+            run.save_figure("leg_lengths.png", plots.leg_lengths_figure(
+                [arr["t"][c] for c in ("I", "traj2")], [arr["lengths"][c] for c in ("I", "traj2")],
+                [titles[c] for c in ("I", "traj2")], arr["leg_range"])),
+        ]
+        stages("figures", 1, 1)
+    run.write_json("result.json", result)
+    rows = []
+    for c in FIGURE_CASES:
+        for t, f in zip(arr["t"][c], arr["forces"][c]):
+            rows.append({"case": c, "t_s": float(t), **{f"leg{i + 1}_N": float(x) for i, x in enumerate(f)}})
+    run.write_csv("leg_forces.csv", rows)
+    run.write_manifest(seed=None)
+    if not quiet:
+        flag = "[green]feasible[/]" if result["feasible"] else "[red]NOT feasible[/]"
+        out.print(f"{cfg.geometry} case {cfg.case}: {flag}, F = {result['F']:.4f}, W1 = {result['W1']:.2f} N, "
+                  f"V_W = {result['V_W'] * 1e3:.3f} L, max force positioning {result['max_force_positioning']:.1f} N, "
+                  f"manufacturing {result['max_force_manufacturing']:.1f} N", highlight=False)
+    out.print(f"results: {run.path}/result.json, leg_forces.csv", highlight=False)
     out.print(f"figures: {', '.join(str(f) for f in figures)}", highlight=False)
 
 

@@ -24,6 +24,7 @@ __all__ = [
     "apply_overrides",
     "dump_config",
     "DrillConfig",
+    "HexapodEvaluateConfig",
 ]
 
 M = TypeVar("M", bound=BaseModel)
@@ -258,3 +259,76 @@ def panel_axes(normal):
     u = u / np.linalg.norm(u)
     v = np.cross(u, n)
     return u, v
+
+
+# --------------------------------------------------------------------------- hexapod
+
+
+class PayloadSection(StrictModel):
+    """The work-object welded to the top plate (box; SPEC §2.2, size assumed)."""
+
+    mass: NonNegativeFloat = 50.0
+    size: tuple[NonNegativeFloat, NonNegativeFloat, NonNegativeFloat] = (0.25, 0.25, 0.185)
+    com: Vec3 = (0.0, 0.0, 0.10)
+
+
+class WorkspaceSection(StrictModel):
+    """Workspace integration: slices of the exact method, grid of the cross-check figure."""
+
+    n_slices: Annotated[int, Field(ge=4, le=1024)] = 48
+    grid_resolution: Annotated[int, Field(ge=8, le=256)] = 48
+
+
+class HexapodEvaluateConfig(StrictModel):
+    """``diffcell hexapod evaluate``: one design of one family along a case study."""
+
+    geometry: Literal["sg4", "sg8", "oa12", "gd26", "gd26u", "msp6"] = "sg4"
+    params: dict[str, float] | list[float] | None = Field(
+        None, description="design variables (SI, rad): a name->value mapping, a list, or null for x0")
+    case: Literal["I", "II", "traj2", "robust"] = "II"
+    k1: NonNegativeFloat = 0.1
+    k2: NonNegativeFloat = 100.0
+    dt: Annotated[float, Field(gt=0, le=0.1)] = 0.01
+    leg_length_range: tuple[PositiveFloat, PositiveFloat] = (0.45, 0.70)
+    payload: PayloadSection = PayloadSection()
+    workspace: WorkspaceSection = WorkspaceSection()
+    float64: bool = True
+
+    @field_validator("leg_length_range")
+    @classmethod
+    def _legs(cls, v):
+        return _check_range(v, "leg length")
+
+    @model_validator(mode="after")
+    def _params_fit_geometry(self):
+        from diffcell.hexapod.geometry import geometry
+
+        g = geometry(self.geometry)
+        p = self.params
+        if p is None:
+            return self
+        if isinstance(p, dict):
+            unknown = sorted(set(p) - set(g.names))
+            missing = [n for n in g.names if n not in p]
+            if unknown:
+                raise ValueError(f"unknown {self.geometry} variable(s) {unknown}; expected {list(g.names)}")
+            if missing:
+                raise ValueError(f"missing {self.geometry} variable(s) {missing}")
+            values = [p[n] for n in g.names]
+        else:
+            values = list(p)
+        g.check(values)  # ValueError names the variables outside their bounds
+        return self
+
+    def design_vector(self):
+        """The design (k,) in the family's variable order (x0 when ``params`` is null)."""
+        import numpy as np
+
+        from diffcell.hexapod.geometry import geometry
+
+        g = geometry(self.geometry)
+        if self.params is None:
+            return np.asarray(g.x0, float)
+        if isinstance(self.params, dict):
+            return np.array([self.params[n] for n in g.names], float)
+        return np.asarray(self.params, float)

@@ -8,7 +8,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["force_ellipsoid_figure", "clik_history_figure", "capability_map_figure"]
+__all__ = [
+    "force_ellipsoid_figure",
+    "clik_history_figure",
+    "capability_map_figure",
+    "attachment_points_figure",
+    "workspace_figure",
+    "leg_forces_figure",
+    "leg_lengths_figure",
+]
 
 
 def _panel_corners(center, u, v, width, height):
@@ -107,5 +115,90 @@ def capability_map_figure(cap, drill_points_uv=None):
         if drill_points_uv is not None and len(drill_points_uv):
             uv = np.asarray(drill_points_uv)
             a.plot(uv[:, 0], uv[:, 1], "w*", ms=12, mec="k")
+    fig.tight_layout()
+    return fig
+
+
+_LEG_COLORS = plt.cm.tab10(np.arange(6))
+
+
+def attachment_points_figure(A0, B0, A, B, title=""):
+    """Base and top joint layouts: the SPEC's initial design (hollow) vs this design (filled)."""
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.8))
+    for ax, P0, P, label in ((axes[0], A0, A, "base joints a_i (base frame)"),
+                             (axes[1], B0, B, "top joints b~_i (platform frame)")):
+        ax.plot(*np.vstack([P0[:, :2], P0[:1, :2]]).T, "--", color="0.6", lw=1)
+        ax.plot(*np.vstack([P[:, :2], P[:1, :2]]).T, "-", color="0.3", lw=1)
+        ax.scatter(P0[:, 0], P0[:, 1], facecolors="none", edgecolors="0.5", s=80, label="initial design")
+        ax.scatter(P[:, 0], P[:, 1], c=_LEG_COLORS, s=60, label="this design", zorder=3)
+        for i, p in enumerate(P):
+            ax.annotate(str(i + 1), p[:2], textcoords="offset points", xytext=(5, 5), fontsize=9)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_title(label)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8, loc="lower right")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def workspace_figure(zs, areas, sections, volume, volume_grid):
+    """Slice area against height, and cross-sections of the positional workspace."""
+    fig = plt.figure(figsize=(12, 4.5))
+    ax = fig.add_subplot(1, 3, 1)
+    ax.plot(np.asarray(areas) * 1e4, zs)
+    ax.set_xlabel("slice area [cm^2]")
+    ax.set_ylabel("platform height z [m]")
+    ax.set_title(f"V_W = {volume * 1e3:.3f} L (grid {volume_grid * 1e3:.3f} L)")
+    ax.grid(True, alpha=0.3)
+    ax2 = fig.add_subplot(1, 3, (2, 3))
+    x, y = np.asarray(sections["x"]), np.asarray(sections["y"])
+    colors = plt.cm.viridis(np.linspace(0, 0.9, len(sections["z"])))
+    for z, mask, c in zip(sections["z"], sections["masks"], colors):
+        if np.any(mask):
+            ax2.contour(x, y, np.asarray(mask, float), levels=[0.5], colors=[c])
+        ax2.plot([], [], color=c, label=f"z = {z:.3f} m")
+    ax2.set_aspect("equal")
+    ax2.set_xlabel("x [m]")
+    ax2.set_ylabel("y [m]")
+    ax2.set_title("workspace cross-sections (zero orientation)")
+    ax2.legend(fontsize=8)
+    ax2.grid(True, alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def leg_forces_figure(ts, forces, titles):
+    """Leg forces over time, one panel per case."""
+    fig, axes = plt.subplots(1, len(forces), figsize=(4.2 * len(forces), 3.8), sharey=False)
+    axes = np.atleast_1d(axes)
+    for ax, t, f, title in zip(axes, ts, forces, titles):
+        for i in range(6):
+            ax.plot(t, f[:, i], color=_LEG_COLORS[i], label=f"leg {i + 1}")
+        ax.set_xlabel("t [s]")
+        ax.set_title(title)
+        ax.grid(True, alpha=0.3)
+    axes[0].set_ylabel("leg force [N] (> 0 pushes the platform)")
+    axes[0].legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    return fig
+
+
+def leg_lengths_figure(ts, lengths, titles, leg_range):
+    """Leg lengths over time against the actuator range."""
+    fig, axes = plt.subplots(1, len(lengths), figsize=(4.2 * len(lengths), 3.5), sharey=True)
+    axes = np.atleast_1d(axes)
+    for ax, t, L, title in zip(axes, ts, lengths, titles):
+        for i in range(6):
+            ax.plot(t, L[:, i], color=_LEG_COLORS[i], label=f"leg {i + 1}")
+        for lim in leg_range:
+            ax.axhline(lim, color="r", ls="--", lw=1)
+        ax.set_xlabel("t [s]")
+        ax.set_title(title)
+        ax.grid(True, alpha=0.3)
+    axes[0].set_ylabel("leg length [m]")
+    axes[0].legend(fontsize=7, ncol=2)
     fig.tight_layout()
     return fig

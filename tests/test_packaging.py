@@ -11,7 +11,8 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 PACKAGES = {"diffcell": "diffcell", "diffcell.envs": "envs", "diffcell.optim": "optim",
             "diffcell.training": "training", "diffcell.control": "diffcell/control",
-            "diffcell.hexapod": "diffcell/hexapod", "diffcell.mjcf": "diffcell/mjcf"}
+            "diffcell.hexapod": "diffcell/hexapod", "diffcell.mjcf": "diffcell/mjcf",
+            "diffcell.jobs": "diffcell/jobs"}
 
 
 def _modules():

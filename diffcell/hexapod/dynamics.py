@@ -86,14 +86,54 @@ def generalized_forces(B, pose, force, force_point):
     return vjp(force)[0]
 
 
-def inverse_dynamics_at(A, B, bodies: HexapodBodies, R0, pose, velocity, acceleration,
-                        force=None, force_point=None, gravity: float = GRAVITY):
-    """Leg forces (6,) N at one sample of a pose trajectory (see :func:`inverse_dynamics`)."""
+def _kane_generalized_forces(A, B, bodies, R0, pose, velocity, acceleration, gravity):
+    """``M(x) x'' + C(x, x') x' + G(x)`` by Kane's method: body accelerations by nested forward
+    derivatives of the body kinematics, projected with one reverse pass (virtual work)."""
+    f = lambda y: body_states(A, B, bodies, R0, y)
+    (state, rate), (_, second) = jax.jvp(lambda y: jax.jvp(f, (y,), (velocity,)), (pose,), (velocity,))
+    _, direct = jax.jvp(f, (pose,), (acceleration,))
+    _, project = jax.vjp(f, pose)
+    (com, rot), (_, rot_dot) = state, rate
+    acc, rot_ddot = second[0] + direct[0], second[1] + direct[1]
+    rot_t = jnp.swapaxes(rot, -1, -2)
+    W = rot_dot @ rot_t
+    omega = jnp.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], axis=-1)
+    Wd = rot_ddot @ rot_t  # skew part is the angular acceleration
+    alpha = 0.5 * jnp.stack([Wd[:, 2, 1] - Wd[:, 1, 2], Wd[:, 0, 2] - Wd[:, 2, 0],
+                             Wd[:, 1, 0] - Wd[:, 0, 1]], axis=-1)
+    m, I = _masses_and_inertias(bodies)
+    I_world = rot @ I @ rot_t
+    F = m[:, None] * (acc + jnp.array([0.0, 0.0, gravity], acc.dtype))
+    M = jnp.einsum("kij,kj->ki", I_world, alpha) + jnp.cross(omega, jnp.einsum("kij,kj->ki", I_world, omega))
+    # A torque M does virtual work M . dtheta with dR = S(dtheta) R; <0.5 S(M) R, dR> = M . dtheta.
+    Mx = jnp.stack([jnp.zeros_like(M[:, 0]), -M[:, 2], M[:, 1], M[:, 2], jnp.zeros_like(M[:, 0]), -M[:, 0],
+                    -M[:, 1], M[:, 0], jnp.zeros_like(M[:, 0])], axis=-1).reshape(-1, 3, 3)
+    return project((F, 0.5 * Mx @ rot))[0]
+
+
+def _lagrange_generalized_forces(A, B, bodies, R0, pose, velocity, acceleration, gravity):
+    """``d/dt dL/dx' - dL/dx`` by automatic differentiation of the Lagrangian."""
     lagrangian = lambda x, xd: (lambda T, V: T - V)(*energies(A, B, bodies, R0, x, xd, gravity))
     momentum = jax.grad(lagrangian, argnums=1)
     _, dp_dt = jax.jvp(momentum, (pose, velocity), (velocity, acceleration))
-    dL_dx = jax.grad(lagrangian, argnums=0)(pose, velocity)
-    Q = dp_dt - dL_dx
+    return dp_dt - jax.grad(lagrangian, argnums=0)(pose, velocity)
+
+
+def inverse_dynamics_at(A, B, bodies: HexapodBodies, R0, pose, velocity, acceleration,
+                        force=None, force_point=None, gravity: float = GRAVITY,
+                        method: str = "lagrange"):
+    """Leg forces (6,) N at one sample of a pose trajectory (see :func:`inverse_dynamics`).
+
+    ``method="lagrange"`` (reference) differentiates the Lagrangian; ``"kane"`` computes the
+    same generalised forces by Kane's method (body accelerations and virtual work), a second,
+    independently derived route to the same equations (they agree to round-off; tests check it).
+    """
+    if method == "lagrange":
+        Q = _lagrange_generalized_forces(A, B, bodies, R0, pose, velocity, acceleration, gravity)
+    elif method == "kane":
+        Q = _kane_generalized_forces(A, B, bodies, R0, pose, velocity, acceleration, gravity)
+    else:
+        raise ValueError(f"unknown inverse-dynamics method {method!r}: expected 'lagrange' or 'kane'")
     if force is not None:
         Q = Q - generalized_forces(B, pose, force, force_point)
     JA = analytic_jacobian(A, B, pose)
@@ -101,7 +141,7 @@ def inverse_dynamics_at(A, B, bodies: HexapodBodies, R0, pose, velocity, acceler
 
 
 def inverse_dynamics(A, B, bodies: HexapodBodies, case: Case, home_pose=None,
-                     gravity: float = GRAVITY):
+                     gravity: float = GRAVITY, method: str = "lagrange"):
     """Leg forces (T, 6) N needed to follow ``case`` (pose, rate, second rate, external force).
 
     Args:
@@ -109,6 +149,7 @@ def inverse_dynamics(A, B, bodies: HexapodBodies, case: Case, home_pose=None,
       case: :class:`diffcell.hexapod.cases.Case`.
       home_pose: (6,) pose that defines the legs' universal-joint home frames (default the
         SPEC's initial pose; it only affects the leg spin, i.e. results at the 1e-4 level).
+      method: ``"lagrange"`` or ``"kane"`` (see :func:`inverse_dynamics_at`).
 
     Returns:
       (T, 6) leg forces, positive pushing the platform away from the base.
@@ -116,7 +157,7 @@ def inverse_dynamics(A, B, bodies: HexapodBodies, case: Case, home_pose=None,
     home = jnp.asarray(INITIAL_POSE if home_pose is None else home_pose, A.dtype)
     R0 = leg_home_frames(A, B, home)
     step = lambda x, xd, xdd, f: inverse_dynamics_at(A, B, bodies, R0, x, xd, xdd, f,
-                                                     case.force_point, gravity)
+                                                     case.force_point, gravity, method)
     return jax.vmap(step)(case.pose, case.velocity, case.acceleration, case.force)
 
 

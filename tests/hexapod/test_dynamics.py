@@ -155,3 +155,15 @@ def test_case_data():
     assert np.all(f[~np.asarray(c2.manufacturing)] == 0)
     with pytest.raises(ValueError, match="unknown case"):
         case_study("III")
+
+
+@pytest.mark.parametrize("name", ["oa12", "gd26u"])
+def test_kane_and_lagrange_agree(name):
+    A, B = _design(name)
+    bodies = hexapod_bodies(A, B, WORKOBJECT)
+    case = case_study("robust", dt=0.1)
+    np.testing.assert_allclose(dyn.inverse_dynamics(A, B, bodies, case, method="kane"),
+                               dyn.inverse_dynamics(A, B, bodies, case, method="lagrange"),
+                               rtol=1e-10, atol=1e-8)
+    with pytest.raises(ValueError, match="unknown inverse-dynamics method"):
+        dyn.inverse_dynamics(A, B, bodies, case, method="euler")
