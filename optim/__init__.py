@@ -3,3 +3,34 @@
 Installed from the repository's ``optim/`` folder as ``diffcell.optim``. Optimisers know only
 a batched cost and its bounds; they never import environments or training code.
 """
+
+from .baselines import global_search, multistart_sqp, sqp
+from .evosax_strategies import evosax_minimize
+from .ga import GAOutput, GASettings, ga, ga_run, two_stage_ga, two_stage_ga_run
+from .gradient import GradientSettings, multistart
+from .minimize import METHODS, minimize
+from .nsga2 import NSGA2Settings, nsga2, nsga2_run
+from .problem import Problem
+from .result import Result
+
+__all__ = [
+    "Problem",
+    "Result",
+    "minimize",
+    "METHODS",
+    "ga",
+    "ga_run",
+    "GASettings",
+    "GAOutput",
+    "two_stage_ga",
+    "two_stage_ga_run",
+    "nsga2",
+    "nsga2_run",
+    "NSGA2Settings",
+    "multistart",
+    "GradientSettings",
+    "sqp",
+    "multistart_sqp",
+    "global_search",
+    "evosax_minimize",
+]

@@ -1,0 +1,434 @@
+"""The source's comparison baselines (SPEC §2.3): SQP, MultiStart and GlobalSearch.
+
+MATLAB's ``fmincon`` (SQP), ``MultiStart`` and ``GlobalSearch`` are re-done with SciPy's SLSQP
+as the local solver and JAX for values and exact gradients (one jitted value-and-gradient of a
+single design; constraint Jacobians by ``jax.jacrev``). These run on the host, one local solve
+after another: they are the reference, not the fast path.
+
+* :func:`sqp`: one SLSQP solve from ``x0`` with the box as bounds and the constraints
+  ``g(x) <= 0`` passed to SciPy as ``-g(x) >= 0``; ``tolerance`` (source: 1e-6) is SLSQP's
+  ``ftol``; at most ``max_evaluations`` (source: 3000) objective evaluations -- SLSQP has no such
+  option, so the objective raises once the cap is reached and the best design evaluated so far
+  (Deb's rules) is returned with ``termination="max_evaluations"``.
+* :func:`multistart_sqp`: MATLAB ``MultiStart`` with ``run(ms, problem, k)``: ``k`` local solves,
+  from ``x0`` and ``k - 1`` points uniform in the box (source: 30 points).
+* :func:`global_search`: a simplified MATLAB ``GlobalSearch`` (see its docstring).
+
+Evaluation counting: each call of the objective by SLSQP is one evaluation (it returns the value
+and the exact gradient together, so SLSQP never finite-differences; the counted number equals
+SciPy's ``nfev``); constraint evaluations are reported separately in ``extra``. GlobalSearch adds
+its batched trial-point evaluations (one row = one evaluation).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.optimize import Bounds, minimize as scipy_minimize
+
+from .ga import as_key
+from .problem import Problem
+from .result import Result
+
+__all__ = ["sqp", "multistart_sqp", "global_search", "LocalFunctions", "local_functions"]
+
+
+class _BudgetExhausted(Exception):
+    """Raised inside the objective to stop SLSQP at the evaluation cap."""
+
+
+@dataclasses.dataclass(frozen=True)
+class LocalFunctions:
+    """Jitted single-design functions of a problem (host NumPy in and out).
+
+    Attributes:
+      value_and_grad: ``x (k,) -> (f (), grad (k,))``.
+      constraints: ``x (k,) -> g (m,)`` or None.
+      constraints_jac: ``x (k,) -> (m, k)`` or None.
+      batch: ``X (B, k) -> (f (B,), violation (B,), max_g (B,))`` batched evaluation.
+    """
+
+    value_and_grad: Callable
+    constraints: Callable | None
+    constraints_jac: Callable | None
+    batch: Callable
+
+
+@functools.lru_cache(maxsize=32)
+def local_functions(problem: Problem) -> LocalFunctions:
+    """Compile (once per problem) the functions the SciPy solvers call."""
+    if problem.cost is None:
+        raise ValueError(f"SQP baselines need a scalar cost; problem {problem.name!r} has none")
+
+    def f1(x):
+        return problem.cost(x[None])[0]
+
+    vg = jax.jit(jax.value_and_grad(f1))
+    g = gj = None
+    if problem.constraints is not None:
+        def g1(x):
+            return problem.constraints(x[None])[0]
+
+        g = jax.jit(g1)
+        gj = jax.jit(jax.jacrev(g1))
+
+    @jax.jit
+    def batch(X):
+        return problem.evaluate(X), problem.violation(X), problem.max_constraint(X)
+
+    return LocalFunctions(vg, g, gj, batch)
+
+
+def _batch_eval(fns: LocalFunctions, X: np.ndarray):
+    """``fns.batch`` on (B, k) host designs, padded to a power of two (bounded recompiles)."""
+    n = X.shape[0]
+    size = 1 << max(n - 1, 0).bit_length()
+    pad = np.concatenate([X, np.repeat(X[:1], size - n, axis=0)], axis=0)
+    return tuple(np.asarray(a, dtype=np.float64)[:n] for a in fns.batch(jnp.asarray(pad)))
+
+
+def _deb_best(f, v, tol):
+    """Index of the best design by Deb's rules (host arrays)."""
+    f = np.where(np.isnan(f), np.inf, f)
+    v = np.where(np.isnan(v), np.inf, v)
+    key = np.where(v <= tol, 0.0, v)
+    return int(np.lexsort((f, key))[0])
+
+
+def _sqp_solve(problem: Problem, fns: LocalFunctions, x0, max_evaluations: int,
+               tolerance: float, max_iterations: int, constraint_tolerance: float) -> dict:
+    """One SLSQP solve; returns a plain dict (x, f, violation, evaluations, ...)."""
+    lower, upper = problem.lower, problem.upper
+    x0 = np.clip(np.asarray(x0, dtype=np.float64), lower, upper)
+    visited_x, visited_f = [], []
+    n_cons = [0]
+    trace = {"f": [], "evaluations": []}
+
+    def fun(x):
+        if len(visited_f) >= max_evaluations:
+            raise _BudgetExhausted
+        f, grad = fns.value_and_grad(jnp.asarray(x))
+        f = float(f)
+        visited_x.append(np.array(x, dtype=np.float64))
+        visited_f.append(f)
+        return f, np.asarray(grad, dtype=np.float64)
+
+    constraints = []
+    if fns.constraints is not None:
+        def cfun(x):
+            n_cons[0] += 1
+            return -np.asarray(fns.constraints(jnp.asarray(x)), dtype=np.float64)
+
+        def cjac(x):
+            return -np.asarray(fns.constraints_jac(jnp.asarray(x)), dtype=np.float64)
+
+        constraints = [{"type": "ineq", "fun": cfun, "jac": cjac}]
+
+    def callback(xk):
+        # the accepted iterate was the last point evaluated (or one of the last few)
+        for xv, fv in zip(reversed(visited_x[-8:]), reversed(visited_f[-8:])):
+            if np.array_equal(xv, xk):
+                trace["f"].append(fv)
+                break
+        else:
+            trace["f"].append(np.nan)
+        trace["evaluations"].append(len(visited_f))
+
+    message, status = "", None
+    try:
+        res = scipy_minimize(fun, x0, jac=True, method="SLSQP", bounds=Bounds(lower, upper),
+                             constraints=constraints, callback=callback,
+                             options={"maxiter": int(max_iterations), "ftol": float(tolerance)})
+        x_end = np.clip(np.asarray(res.x, dtype=np.float64), lower, upper)
+        message, status = str(res.message), int(res.status)
+        if res.success:
+            termination = "converged"
+        elif status == 9:
+            termination = "max_iterations"
+        else:
+            termination = "failed"
+    except _BudgetExhausted:
+        x_end, termination, message = None, "max_evaluations", "evaluation cap reached"
+
+    # A converged run reports SLSQP's solution; an aborted or failed one its best evaluated
+    # design by Deb's rules (never a worse final iterate). The re-evaluation of these points
+    # for their violations is bookkeeping of already-evaluated designs and is not counted.
+    if x_end is not None and termination == "converged":
+        cand = x_end[None]
+    else:
+        cand = np.array(visited_x + ([x_end] if x_end is not None else []))
+        if cand.size == 0:
+            cand = x0[None]
+    f_c, v_c, g_c = _batch_eval(fns, cand)
+    best = _deb_best(f_c, v_c, constraint_tolerance)
+    return {
+        "x": cand[best], "f": float(f_c[best]), "violation": float(v_c[best]),
+        "max_constraint": float(g_c[best]), "evaluations": len(visited_f),
+        "constraint_evaluations": n_cons[0], "termination": termination, "message": message,
+        "status": status, "start": x0,
+        "feasible": bool(v_c[best] <= constraint_tolerance),
+        "trace_f": np.asarray(trace["f"], dtype=float),
+        "trace_evaluations": np.asarray(trace["evaluations"], dtype=int),
+    }
+
+
+def sqp(
+    problem: Problem,
+    x0=None,
+    max_evaluations: int = 3000,
+    tolerance: float = 1e-6,
+    max_iterations: int = 1000,
+    constraint_tolerance: float = 1e-6,
+) -> Result:
+    """Local SQP (SciPy SLSQP) from ``x0`` (default ``problem.x0``, else the box centre).
+
+    Returns:
+      :class:`Result`; ``history`` per SLSQP iteration (``best`` running minimum of the
+      iterates' costs, ``mean`` the iterate's cost, ``evaluations`` cumulative).
+    """
+    t0 = time.perf_counter()
+    fns = local_functions(problem)
+    if x0 is None:
+        x0 = problem.x0 if problem.x0 is not None else 0.5 * (problem.lower + problem.upper)
+    out = _sqp_solve(problem, fns, x0, int(max_evaluations), tolerance, max_iterations,
+                     constraint_tolerance)
+    tf = out["trace_f"]
+    with np.errstate(invalid="ignore"):
+        best = np.fmin.accumulate(tf) if tf.size else tf
+    return Result(
+        x=out["x"], f=out["f"],
+        history={"best": best, "mean": tf, "evaluations": out["trace_evaluations"]},
+        evaluations=out["evaluations"], wall_time_s=time.perf_counter() - t0,
+        termination=out["termination"], method="sqp", feasible=out["feasible"],
+        extra={k: out[k] for k in ("violation", "max_constraint", "constraint_evaluations",
+                                   "message", "status", "start")},
+    )
+
+
+def _random_starts(problem: Problem, key, n: int) -> np.ndarray:
+    u = np.asarray(jax.random.uniform(as_key(key), (n, problem.dim), dtype=jnp.float32),
+                   dtype=np.float64)
+    return problem.lower + (problem.upper - problem.lower) * u
+
+
+def _summarise_locals(locals_: list, tol: float):
+    f = np.array([r["f"] for r in locals_])
+    v = np.array([r["violation"] for r in locals_])
+    best = _deb_best(f, v, tol)
+    return best, f, v
+
+
+def multistart_sqp(
+    problem: Problem,
+    key=None,
+    n_points: int = 30,
+    x0=None,
+    max_evaluations: int | None = None,
+    local_max_evaluations: int = 3000,
+    tolerance: float = 1e-6,
+    max_iterations: int = 1000,
+    constraint_tolerance: float = 1e-6,
+) -> Result:
+    """MATLAB ``MultiStart``: ``n_points`` SLSQP solves, from ``x0`` (if any) and uniform points.
+
+    Args:
+      problem: the problem.
+      key: PRNG key / seed for the random start points.
+      n_points: number of start points including ``x0`` (source: 30).
+      x0: overrides ``problem.x0``.
+      max_evaluations: optional budget over all solves (later solves get what is left).
+      local_max_evaluations: cap per local solve.
+      tolerance, max_iterations, constraint_tolerance: as :func:`sqp`.
+
+    Returns:
+      :class:`Result`; ``history`` per local solve (``best`` so far, ``mean`` = that solve's
+      cost, ``evaluations`` cumulative); ``extra["local_solutions"]`` lists every solve.
+    """
+    t0 = time.perf_counter()
+    if int(n_points) < 1:
+        raise ValueError(f"multistart_sqp: n_points must be >= 1, got {n_points}")
+    fns = local_functions(problem)
+    x0 = problem.x0 if x0 is None else np.asarray(x0, dtype=np.float64)
+    n_random = int(n_points) - (0 if x0 is None else 1)
+    starts = _random_starts(problem, key, max(n_random, 0))
+    if x0 is not None:
+        starts = np.concatenate([np.asarray(x0, dtype=np.float64)[None], starts], axis=0)
+    locals_, used, termination = [], 0, None
+    for start in starts:
+        cap = local_max_evaluations
+        if max_evaluations is not None:
+            cap = min(cap, int(max_evaluations) - used)
+            if cap <= 0:
+                termination = "max_evaluations"
+                break
+        out = _sqp_solve(problem, fns, start, cap, tolerance, max_iterations,
+                         constraint_tolerance)
+        used += out["evaluations"]
+        locals_.append(out)
+    best, f, v = _summarise_locals(locals_, constraint_tolerance)
+    if termination is None:
+        termination = ("converged" if any(r["termination"] == "converged" for r in locals_)
+                       else locals_[-1]["termination"])
+    evals = np.cumsum([r["evaluations"] for r in locals_])
+    running = np.minimum.accumulate(np.where(v <= constraint_tolerance, f, np.inf))
+    return Result(
+        x=locals_[best]["x"], f=locals_[best]["f"],
+        history={"best": np.where(np.isfinite(running), running, np.nan), "mean": f,
+                 "evaluations": evals},
+        evaluations=int(used), wall_time_s=time.perf_counter() - t0,
+        termination=termination, method="multistart", feasible=locals_[best]["feasible"],
+        extra={"local_solutions": [_public(r) for r in locals_], "n_local_solves": len(locals_),
+               "best_violation": float(v[best])},
+    )
+
+
+def _public(r: dict) -> dict:
+    keys = ("x", "f", "violation", "feasible", "evaluations", "termination", "start")
+    return {k: r[k] for k in keys}
+
+
+def global_search(
+    problem: Problem,
+    key=None,
+    trial_points: int = 10000,
+    stage_one_points: int = 20,
+    x0=None,
+    penalty_factor: float = 1000.0,
+    distance_threshold_factor: float = 0.75,
+    basin_radius_factor: float = 0.2,
+    max_wait_cycle: int = 20,
+    penalty_threshold_factor: float = 0.2,
+    max_local_solves: int | None = None,
+    local_max_evaluations: int = 3000,
+    tolerance: float = 1e-6,
+    x_tolerance: float = 1e-6,
+    max_iterations: int = 1000,
+    constraint_tolerance: float = 1e-6,
+) -> Result:
+    """A simplified MATLAB ``GlobalSearch`` with SLSQP as the local solver.
+
+    Algorithm (MATLAB's, with the simplifications marked *):
+
+    1. Local solve from ``x0`` (default ``problem.x0``, else the box centre).
+    2. Trial points: ``trial_points`` designs, *uniform in the box (MATLAB: scatter search),
+       scored in ONE batched call: ``score = f + penalty_factor * total violation``.
+    3. Stage one: a local solve from the best-scoring of the first ``stage_one_points``.
+    4. Basins: a sphere around each distinct local solution, radius = distance from its start
+       point to it; solutions closer than ``x_tolerance * max(1, |x|)`` with costs within
+       ``tolerance * max(1, |f|)`` are the same solution and merge (the radius grows to the
+       larger one). The local-solver threshold starts at the lower score of the two start
+       points.
+    5. Stage two, the remaining trial points in order: a local solve starts from a point whose
+       score is below the threshold and that lies outside every basin (distance >
+       ``distance_threshold_factor * radius``); the threshold then becomes that point's score.
+       Otherwise: a basin containing ``max_wait_cycle`` consecutive points shrinks by
+       ``(1 - basin_radius_factor)``; ``max_wait_cycle`` consecutive points scored at or above
+       the threshold raise it by ``penalty_threshold_factor * (1 + |threshold|)``; a local
+       solve resets all counters.
+    6. *``max_local_solves`` (default unlimited) caps the number of local solves.
+
+    Returns:
+      :class:`Result`: ``evaluations`` = trial points + every local solve's evaluations;
+      ``history`` per local solve; ``extra["local_solutions"]`` lists every solve,
+      ``extra["trial_evaluations"]`` the batched ones.
+    """
+    t0 = time.perf_counter()
+    if int(trial_points) < 1 or int(stage_one_points) < 1:
+        raise ValueError("global_search: trial_points and stage_one_points must be >= 1")
+    stage_one_points = min(int(stage_one_points), int(trial_points))
+    fns = local_functions(problem)
+    lower, upper = problem.lower, problem.upper
+    x0 = problem.x0 if x0 is None else np.asarray(x0, dtype=np.float64)
+    if x0 is None:
+        x0 = 0.5 * (lower + upper)
+
+    trials = _random_starts(problem, key, int(trial_points))
+    f_t, v_t, _ = (np.asarray(a, dtype=np.float64) for a in fns.batch(jnp.asarray(trials)))
+    score = np.where(np.isnan(f_t), np.inf, f_t) + penalty_factor * np.nan_to_num(v_t,
+                                                                                nan=np.inf)
+    f_0, v_0, _ = _batch_eval(fns, np.asarray(x0, dtype=np.float64)[None])
+    score_x0 = float(f_0[0] + penalty_factor * v_0[0])  # x0's score: bookkeeping, not counted
+
+    locals_: list = []
+    centers: list = []
+    radii: list = []
+    basin_f: list = []
+    basin_wait: list = []
+
+    def solve(start):
+        out = _sqp_solve(problem, fns, start, local_max_evaluations, tolerance, max_iterations,
+                         constraint_tolerance)
+        locals_.append(out)
+        r = float(np.linalg.norm(out["x"] - start))
+        for j, c in enumerate(centers):
+            if (np.linalg.norm(out["x"] - c) <= x_tolerance * max(1.0, float(np.linalg.norm(c)))
+                    and abs(out["f"] - basin_f[j]) <= tolerance * max(1.0, abs(basin_f[j]))):
+                radii[j] = max(radii[j], r)
+                return
+        centers.append(out["x"])
+        radii.append(r)
+        basin_f.append(out["f"])
+        basin_wait.append(0)
+
+    solve(x0)
+    first = int(np.argmin(score[:stage_one_points]))
+    solve(trials[first])
+    threshold = min(score_x0, float(score[first]))
+    wait_threshold = 0
+    budget_hit = False
+    for i in range(stage_one_points, len(trials)):
+        if max_local_solves is not None and len(locals_) >= int(max_local_solves):
+            budget_hit = True
+            break
+        p = trials[i]
+        dist = np.linalg.norm(np.asarray(centers) - p, axis=1)
+        inside = dist <= distance_threshold_factor * np.asarray(radii)
+        if score[i] < threshold and not inside.any():
+            solve(p)
+            threshold = float(score[i])
+            wait_threshold = 0
+            for j in range(len(basin_wait)):
+                basin_wait[j] = 0
+            continue
+        # counters count *consecutive* points: a basin not containing p, or a point scored
+        # below the threshold, resets its counter (MATLAB's rules)
+        for j in range(len(basin_wait)):
+            basin_wait[j] = basin_wait[j] + 1 if inside[j] else 0
+            if basin_wait[j] >= max_wait_cycle:
+                radii[j] *= 1.0 - basin_radius_factor
+                basin_wait[j] = 0
+        if score[i] >= threshold:
+            wait_threshold += 1
+            if wait_threshold >= max_wait_cycle:
+                threshold += penalty_threshold_factor * (1.0 + abs(threshold))
+                wait_threshold = 0
+        else:
+            wait_threshold = 0
+
+    best, f, v = _summarise_locals(locals_, constraint_tolerance)
+    local_evals = int(sum(r["evaluations"] for r in locals_))
+    evals = int(trial_points) + np.cumsum([r["evaluations"] for r in locals_])
+    running = np.minimum.accumulate(np.where(v <= constraint_tolerance, f, np.inf))
+    if budget_hit:
+        termination = "max_iterations"
+    elif any(r["termination"] == "converged" for r in locals_):
+        termination = "converged"
+    else:
+        termination = locals_[best]["termination"]
+    return Result(
+        x=locals_[best]["x"], f=locals_[best]["f"],
+        history={"best": np.where(np.isfinite(running), running, np.nan), "mean": f,
+                 "evaluations": evals},
+        evaluations=int(trial_points) + local_evals, wall_time_s=time.perf_counter() - t0,
+        termination=termination, method="global_search", feasible=locals_[best]["feasible"],
+        extra={"local_solutions": [_public(r) for r in locals_],
+               "n_local_solves": len(locals_), "trial_evaluations": int(trial_points),
+               "local_evaluations": local_evals, "n_basins": len(centers),
+               "best_violation": float(v[best])},
+    )

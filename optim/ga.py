@@ -1,0 +1,892 @@
+"""A genetic algorithm in the spirit of MATLAB's ``ga``, as ONE compiled JAX program.
+
+The source (SPEC §2.3) optimised the hexapod designs with MATLAB's ``ga``: population 15 x the
+number of variables, 50 generations, stop when the best fitness changes less than 1e-6 over two
+generations, elitism, bound-respecting crossover and mutation. This module reproduces that
+algorithm's structure:
+
+* **Initial population**: the rows of ``x0`` (if given) followed by points drawn uniformly in the
+  box (MATLAB's ``gacreationuniform``).
+* **Ranking** (feasibility first, Deb's rules): a feasible design (total violation
+  ``<= constraint_tolerance``) beats an infeasible one; feasible designs are ranked by cost,
+  infeasible ones by total violation ``sum max(g, 0)`` (ties by cost). NaN costs rank last.
+  This replaces MATLAB's augmented-Lagrangian treatment of nonlinear constraints (the brief's
+  choice: parameter-free and a single batched evaluation per generation).
+* **Selection**: rank fitness scaling (expectation ``~ 1/sqrt(rank)``, ``fitscalingrank``) with
+  stochastic-uniform sampling (``selectionstochunif``), parents shuffled before pairing; or
+  tournament selection on rank (``selection="tournament"``).
+* **Elitism**: the best ``ceil(elite_fraction * population)`` designs survive unchanged and are
+  *not* re-evaluated (their cost is carried over).
+* **Crossover** (``crossover_fraction`` of the non-elite children): ``"intermediate"`` (default;
+  ``child = p1 + u * ratio * (p2 - p1)``, u ~ U(0, 1) per gene: with ``ratio <= 1`` the child lies
+  in the parents' bounding box, hence in the bounds), ``"scattered"`` (random gene mask; always in
+  bounds), ``"heuristic"`` (``child = worse + R (better - worse)``, R = ``crossover_ratio``,
+  default 1.2, reflected into the box) or ``"blend"`` (BLX-alpha, reflected).
+* **Mutation** (the remaining children): ``"adaptfeasible"`` (default; like MATLAB's
+  ``mutationadaptfeasible``: a Gaussian direction whose components pointing out of the box are
+  flipped, scaled down so that the mutant stays in the box; the step, relative to the box width,
+  is multiplied by ``adapt_expand`` after a generation that improved the best and by
+  ``adapt_contract`` otherwise -- 1.5 and 0.8 by default, gentler than halving/doubling, which
+  left more Rastrigin runs in local minima in our trials) or ``"gaussian"``
+  (``mutationgaussian``: sigma shrinking linearly over the generations, the mutant reflected
+  into the box).
+* **Bounds** are therefore respected by construction; a final clip guards rounding.
+* **Stopping**: ``generations`` reached (``"max_generations"``); stall -- the best changed by at
+  most ``tolerance * max(1, |best|)`` over the last ``stall_generations`` generations
+  (``"stall"``; compared on violation while the best is infeasible); or the next generation would
+  exceed ``max_evaluations`` (``"max_evaluations"``: the budget is never exceeded, the last
+  generation that fits is the last one run).
+
+Each generation is ONE batched call of the cost on the ``population - elites`` new children, and
+the whole run is one ``lax.while_loop`` with the history in fixed-size arrays (``generations + 1``
+rows, index 0 the initial population; rows after termination are NaN). The cost has a single
+call site in the compiled program: the loop's first ``ceil(population / children)`` iterations
+evaluate the initial population in children-sized chunks, so the cost (or, for the two-stage GA,
+the whole inner GA) is compiled once, not twice. :func:`ga_run` is pure and traceable, so
+``jax.vmap`` over keys, ``x0`` or a parameter closed over by the cost works, and
+:func:`two_stage_ga_run` vmaps an inner GA over the outer population.
+
+Evaluation counting: one row of a batched cost call is one evaluation; the initial population
+costs ``population`` evaluations, each generation ``population - elites`` (elites keep their
+cost). The last chunk of the initial population is padded with copies of its first design up
+to the children's batch size; those padding rows are computed and discarded -- they are not
+counted and cannot influence the run (``ceil(population / children) * children - population``
+rows, once per run: ``children - elites`` with the default fractions).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .problem import Problem, as_box, sanitize_cost, total_violation
+from .result import Result
+
+__all__ = [
+    "GASettings",
+    "GAOutput",
+    "TERMINATION_CODES",
+    "ga_run",
+    "ga",
+    "two_stage_ga_run",
+    "two_stage_ga",
+    "reflect_into_box",
+    "rank_order",
+    "default_inner_settings",
+    "as_key",
+]
+
+# Termination codes of the compiled loop (0 = still running).
+TERMINATION_CODES = {1: "max_generations", 2: "stall", 3: "max_evaluations"}
+_RUNNING, _MAX_GEN, _STALL, _MAX_EVAL = 0, 1, 2, 3
+
+_CROSSOVERS = ("intermediate", "scattered", "heuristic", "blend")
+_MUTATIONS = ("adaptfeasible", "gaussian")
+_SELECTIONS = ("stochastic_uniform", "tournament")
+
+
+@dataclasses.dataclass(frozen=True)
+class GASettings:
+    """Static GA settings (hashable: one compiled program per settings and problem shape).
+
+    Attributes:
+      population: population size; ``None`` -> 15 x number of variables (source, MATLAB ga).
+      generations: maximum number of generations after the initial population (source: 50).
+      elite_fraction: elites per generation ``ceil(elite_fraction * population)`` (MATLAB: 0.05).
+      crossover_fraction: fraction of the non-elite children made by crossover (MATLAB: 0.8).
+      tolerance: stall tolerance on the best cost (source: 1e-6), relative for |best| > 1.
+      stall_generations: stall window in generations (source: 2).
+      max_evaluations: evaluation budget (``None``: unlimited); never exceeded.
+      crossover: ``"intermediate"`` | ``"scattered"`` | ``"heuristic"`` | ``"blend"``.
+      crossover_ratio: ``None`` -> 1.0 for intermediate, 1.2 for heuristic (MATLAB defaults),
+        alpha = 0.5 for blend (BLX-alpha).
+      mutation: ``"adaptfeasible"`` | ``"gaussian"``.
+      mutation_scale: initial mutation step (adaptfeasible) or sigma (gaussian), as a fraction
+        of each variable's range.
+      mutation_shrink: gaussian only: sigma shrinks as ``1 - shrink * gen / generations``.
+      adapt_expand, adapt_contract: adaptfeasible step multipliers after a generation that
+        improved / did not improve the best.
+      min_step: smallest adaptfeasible step (fraction of the range).
+      selection: ``"stochastic_uniform"`` (rank scaling, MATLAB default) | ``"tournament"``.
+      tournament_size: tournament size when ``selection="tournament"``.
+      constraint_tolerance: a design is feasible when its total violation is at most this.
+      keep_population: also record every generation's population in the history
+        (``(generations + 1, population, k)``; memory grows with it).
+    """
+
+    population: int | None = None
+    generations: int = 50
+    elite_fraction: float = 0.05
+    crossover_fraction: float = 0.8
+    tolerance: float = 1e-6
+    stall_generations: int = 2
+    max_evaluations: int | None = None
+    crossover: str = "intermediate"
+    crossover_ratio: float | None = None
+    mutation: str = "adaptfeasible"
+    mutation_scale: float = 0.25
+    mutation_shrink: float = 1.0
+    adapt_expand: float = 1.5
+    adapt_contract: float = 0.8
+    min_step: float = 1e-9
+    selection: str = "stochastic_uniform"
+    tournament_size: int = 2
+    constraint_tolerance: float = 1e-6
+    keep_population: bool = False
+
+    def __post_init__(self):
+        def need(cond, msg):
+            if not cond:
+                raise ValueError(f"GASettings: {msg}")
+
+        need(self.population is None or int(self.population) >= 2,
+             f"population must be >= 2, got {self.population}")
+        need(int(self.generations) >= 0, f"generations must be >= 0, got {self.generations}")
+        need(0.0 <= self.elite_fraction < 1.0,
+             f"elite_fraction must be in [0, 1), got {self.elite_fraction}")
+        need(0.0 <= self.crossover_fraction <= 1.0,
+             f"crossover_fraction must be in [0, 1], got {self.crossover_fraction}")
+        need(self.tolerance >= 0.0, f"tolerance must be >= 0, got {self.tolerance}")
+        need(int(self.stall_generations) >= 1,
+             f"stall_generations must be >= 1, got {self.stall_generations}")
+        need(self.max_evaluations is None or int(self.max_evaluations) >= 1,
+             f"max_evaluations must be a positive int or None, got {self.max_evaluations}")
+        need(self.crossover in _CROSSOVERS,
+             f"crossover must be one of {_CROSSOVERS}, got {self.crossover!r}")
+        need(self.mutation in _MUTATIONS,
+             f"mutation must be one of {_MUTATIONS}, got {self.mutation!r}")
+        need(self.selection in _SELECTIONS,
+             f"selection must be one of {_SELECTIONS}, got {self.selection!r}")
+        need(self.mutation_scale > 0.0, f"mutation_scale must be > 0, got {self.mutation_scale}")
+        need(self.adapt_expand >= 1.0 and 0.0 < self.adapt_contract <= 1.0,
+             "need adapt_expand >= 1 and 0 < adapt_contract <= 1")
+        need(int(self.tournament_size) >= 1,
+             f"tournament_size must be >= 1, got {self.tournament_size}")
+        need(self.constraint_tolerance >= 0.0, "constraint_tolerance must be >= 0")
+
+    def resolve(self, k: int) -> "GASettings":
+        """Fill the population default (15 k) for ``k`` variables."""
+        if self.population is not None:
+            return self
+        return dataclasses.replace(self, population=max(15 * int(k), 4))
+
+    def counts(self, k: int) -> tuple[int, int, int, int]:
+        """``(population, elites, crossover children, mutation children)`` for ``k`` variables."""
+        p = int(self.resolve(k).population)
+        n_elite = min(int(math.ceil(self.elite_fraction * p - 1e-12)), p - 1)
+        n_children = p - n_elite
+        n_xover = int(round(self.crossover_fraction * n_children))
+        return p, n_elite, n_xover, n_children - n_xover
+
+    def max_run_evaluations(self, k: int) -> int:
+        """Largest number of evaluations one run can spend."""
+        p, n_elite, _, _ = self.counts(k)
+        most = p + int(self.generations) * (p - n_elite)
+        return most if self.max_evaluations is None else min(most, int(self.max_evaluations))
+
+
+class GAOutput(NamedTuple):
+    """Output of :func:`ga_run` (a pytree; every leaf gains a leading axis under ``vmap``).
+
+    Attributes:
+      best_x: (k,) best design (Deb's rules over every evaluated design).
+      best_f: () its cost.
+      history: dict of fixed-size arrays, ``generations + 1`` rows (row 0 the initial
+        population, NaN after termination): ``best``, ``mean`` (mean finite cost of the
+        population), ``violation`` (of the best), ``step`` (mutation step, fraction of the
+        range), ``evaluations`` (cumulative, int; 0 after termination) and, with
+        ``keep_population``, ``population`` (G + 1, P, k).
+      evaluations: () int, cost evaluations spent.
+      termination: () int, see :data:`TERMINATION_CODES`.
+      best_violation: () total constraint violation of ``best_x``.
+      generations: () int, generations run after the initial population.
+      population: (P, k) final population, ranked best first.
+      population_f: (P,) its costs.
+      population_violation: (P,) its total violations.
+    """
+
+    best_x: jax.Array
+    best_f: jax.Array
+    history: dict
+    evaluations: jax.Array
+    termination: jax.Array
+    best_violation: jax.Array
+    generations: jax.Array
+    population: jax.Array
+    population_f: jax.Array
+    population_violation: jax.Array
+
+
+# ---------------------------------------------------------------------------------------------
+# Operators (pure, batched)
+# ---------------------------------------------------------------------------------------------
+
+
+def reflect_into_box(x, lower, upper):
+    """Reflect ``x`` (..., k) at the faces of the box until inside (a triangle wave).
+
+    Reflection, unlike clipping, does not pile mutants up on the bounds. Zero-width variables
+    (``lower == upper``, possible for dependent inner bounds) are set to the bound.
+    """
+    width = upper - lower
+    safe = jnp.where(width > 0, width, 1.0)
+    y = jnp.mod(x - lower, 2.0 * safe)
+    y = jnp.where(y > safe, 2.0 * safe - y, y)
+    return jnp.where(width > 0, jnp.clip(lower + y, lower, upper), lower)
+
+
+def rank_order(f, v, constraint_tolerance: float = 0.0):
+    """Indices sorting designs best first by Deb's rules; f, v (P,) -> (P,) int.
+
+    Feasible (``v <= constraint_tolerance``) before infeasible, feasible by cost, infeasible by
+    violation (ties broken by cost). NaN costs/violations count as +inf.
+    """
+    f = sanitize_cost(f)
+    v = jnp.where(jnp.isnan(v), jnp.inf, v)
+    v_key = jnp.where(v <= constraint_tolerance, 0.0, v)
+    return jnp.lexsort((f, v_key))
+
+
+def _better(f_a, v_a, f_b, v_b, tol):
+    """Design a beats design b by Deb's rules (elementwise)."""
+    va = jnp.where(v_a <= tol, 0.0, v_a)
+    vb = jnp.where(v_b <= tol, 0.0, v_b)
+    return (va < vb) | ((va == vb) & (f_a < f_b))
+
+
+def _draws(key, sizes: dict, dtype) -> dict:
+    """All of a generation's uniform numbers from ONE ``jax.random.uniform`` call.
+
+    Each ``jax.random`` call adds a threefry kernel (~0.3 s of XLA compile on CPU); drawing
+    everything at once keeps the compiled GA small -- it matters most for the two-stage GA,
+    which nests one GA inside another.
+    """
+    total = sum(int(np.prod(shape)) for shape in sizes.values())
+    u = jax.random.uniform(key, (max(total, 1),), dtype=dtype)
+    out, i = {}, 0
+    for name, shape in sizes.items():
+        n = int(np.prod(shape))
+        out[name] = u[i:i + n].reshape(shape)
+        i += n
+    return out
+
+
+def _normal_from_uniform(u):
+    """Standard normals from uniforms in [0, 1) by the inverse CDF (as ``jax.random.normal``)."""
+    eps = jnp.finfo(u.dtype).eps
+    return jnp.sqrt(2.0).astype(u.dtype) * jax.lax.erf_inv(jnp.clip(2.0 * u - 1.0, -1.0 + eps,
+                                                                    1.0 - eps))
+
+
+def _selection_sizes(n_parents: int, settings: GASettings) -> dict:
+    n_sel = n_parents * settings.tournament_size if settings.selection == "tournament" else 1
+    return {"select": (n_sel,), "shuffle": (n_parents,)}
+
+
+def _select_parents(u_select, u_shuffle, p: int, n_parents: int, settings: GASettings):
+    """Parent indices (n_parents,) into a population of ``p`` ranked best first.
+
+    ``u_select``: (1,) for stochastic uniform, (n_parents * tournament_size,) for tournaments;
+    ``u_shuffle``: (n_parents,) uniforms for the shuffle.
+    """
+    if settings.selection == "tournament":
+        cand = jnp.minimum((u_select * p).astype(jnp.int32), p - 1)
+        # ranked population: the smallest index is the best candidate
+        parents = jnp.min(cand.reshape(n_parents, settings.tournament_size), axis=1)
+    else:
+        # fitscalingrank: expectation ~ 1/sqrt(rank), scaled to sum to the number of parents;
+        # selectionstochunif: one uniform offset, equally spaced pointers along the roulette.
+        expectation = 1.0 / jnp.sqrt(jnp.arange(1, p + 1, dtype=u_select.dtype))
+        expectation = expectation * (n_parents / jnp.sum(expectation))
+        wheel = jnp.cumsum(expectation)
+        pointers = u_select[0] + jnp.arange(n_parents, dtype=u_select.dtype)
+        parents = jnp.sum(wheel[None, :] <= pointers[:, None], axis=1)
+        parents = jnp.clip(parents, 0, p - 1).astype(jnp.int32)
+    # MATLAB shuffles the parents so that pairing is not correlated with rank.
+    return parents[jnp.argsort(u_shuffle)]
+
+
+def _crossover(u, p1, p2, better_is_1, lower, upper, settings: GASettings):
+    """Children (n, k) from parent pairs (n, k); ``u`` (n, k) uniforms; ``better_is_1`` (n,)
+    for heuristic."""
+    if settings.crossover == "scattered":
+        return jnp.where(u < 0.5, p1, p2)
+    if settings.crossover == "intermediate":
+        ratio = 1.0 if settings.crossover_ratio is None else settings.crossover_ratio
+        child = p1 + u * ratio * (p2 - p1)
+    elif settings.crossover == "blend":  # BLX-alpha: the parents' box widened by alpha
+        alpha = 0.5 if settings.crossover_ratio is None else settings.crossover_ratio
+        child = p1 + (u * (1.0 + 2.0 * alpha) - alpha) * (p2 - p1)
+    else:  # heuristic: beyond the better parent, away from the worse one
+        ratio = 1.2 if settings.crossover_ratio is None else settings.crossover_ratio
+        better = jnp.where(better_is_1[:, None], p1, p2)
+        worse = jnp.where(better_is_1[:, None], p2, p1)
+        child = worse + ratio * (better - worse)
+    return reflect_into_box(child, lower, upper)
+
+
+def _mutate(u, parents, step, gen, lower, upper, settings: GASettings):
+    """Mutants (n, k) of ``parents`` (n, k) from uniforms ``u`` (n, k), always in the box."""
+    width = upper - lower
+    z = _normal_from_uniform(u)
+    if settings.mutation == "gaussian":
+        frac = 1.0 - settings.mutation_shrink * gen / max(int(settings.generations), 1)
+        sigma = settings.mutation_scale * jnp.maximum(frac, 0.0) * width
+        return reflect_into_box(parents + sigma * z, lower, upper)
+    # adaptfeasible: flip the components leaving the box, then shorten the whole step so that
+    # the mutant lands inside (the direction is kept, as in a feasible-direction search).
+    delta = step * width * z
+    trial = parents + delta
+    delta = jnp.where((trial > upper) | (trial < lower), -delta, delta)
+    room = jnp.where(delta > 0, upper - parents, lower - parents)
+    safe = jnp.where(delta != 0, delta, 1.0)
+    t = jnp.where(delta != 0, room / safe, jnp.inf)
+    t = jnp.clip(jnp.min(t, axis=-1, keepdims=True), 0.0, 1.0)
+    return jnp.clip(parents + t * delta, lower, upper)
+
+
+# ---------------------------------------------------------------------------------------------
+# The compiled loop
+# ---------------------------------------------------------------------------------------------
+
+
+class _Core(NamedTuple):
+    out: GAOutput
+    best_aux: Any
+
+
+def _plain_evaluate(cost, constraints):
+    """``evaluate(x, key) -> (f, v, aux, counts)`` for a batched cost and constraints."""
+
+    def evaluate(x, key):
+        del key
+        f = sanitize_cost(cost(x))
+        if constraints is None:
+            v = jnp.zeros_like(f)
+        else:
+            v = total_violation(constraints(x)).astype(f.dtype)
+        return f, v, None, jnp.ones(x.shape[:1], jnp.int32)
+
+    return evaluate
+
+
+def _ga_core(evaluate, lower, upper, key, x0, settings: GASettings, batch_cost: int | None = None):
+    """The GA loop over a generic ``evaluate(x (B, k), key) -> (f, v, aux, counts)``.
+
+    ``aux`` is a pytree with leading axis B carried along with each design (the two-stage GA
+    stores the inner solution there); ``counts`` (B,) the cost evaluations each row spent;
+    ``batch_cost`` the most one generation's batch can spend (for the budget test).
+
+    The program calls ``evaluate`` at ONE site, inside the loop: the first
+    ``ceil(population / children)`` iterations evaluate the initial population in chunks of
+    the children's batch size (rows of the last chunk past the population are padding, not
+    counted), the following ones are generations. A separate evaluation of the initial
+    population before the loop would compile the cost -- or, for the two-stage GA, a whole
+    inner GA -- twice.
+    """
+    lower = jnp.asarray(lower)
+    upper = jnp.asarray(upper)
+    dtype = jnp.result_type(lower.dtype, upper.dtype, float)
+    lower, upper = lower.astype(dtype), upper.astype(dtype)
+    k = lower.shape[-1]
+    settings = settings.resolve(k)
+    p, n_elite, n_xover, n_mut = settings.counts(k)
+    n_children = p - n_elite
+    n_chunks = -(-p // n_children)
+    G = int(settings.generations)
+    S = int(settings.stall_generations)
+    tol_c = settings.constraint_tolerance
+    batch_cost = n_children if batch_cost is None else int(batch_cost)
+    budget = None if settings.max_evaluations is None else int(settings.max_evaluations)
+    if budget is not None and budget < p:
+        raise ValueError(f"max_evaluations={budget} is smaller than the initial population "
+                         f"({p} evaluations)")
+
+    # -- initial population: x0 rows first, the rest uniform in the box
+    key, k_init = jax.random.split(key)
+    pop0 = lower + (upper - lower) * jax.random.uniform(k_init, (p, k), dtype=dtype)
+    if x0 is not None:
+        x0 = jnp.atleast_2d(jnp.asarray(x0, dtype=dtype))
+        if x0.shape[-1] != k or x0.ndim != 2:
+            raise ValueError(f"x0 must be (k,) or (n, k) with k = {k}, got {x0.shape}")
+        n0 = min(x0.shape[0], p)
+        pop0 = pop0.at[:n0].set(jnp.clip(x0[:n0], lower, upper))
+    padded0 = jnp.concatenate([pop0, jnp.broadcast_to(pop0[:1], (n_chunks * n_children - p, k))])
+    real0 = jnp.arange(n_chunks * n_children) < p
+
+    # shapes of evaluate's outputs, to allocate the carried buffers
+    shapes = jax.eval_shape(evaluate, jax.ShapeDtypeStruct((n_children, k), dtype), key)
+    aux_shape = shapes[2]
+
+    def zeros_like_rows(rows):
+        return jax.tree_util.tree_map(
+            lambda a: jnp.zeros((rows, *a.shape[1:]), a.dtype), aux_shape)
+
+    def nan_hist(*shape):
+        return jnp.full((G + 1, *shape), jnp.nan, dtype=dtype)
+
+    hist = {
+        "best": nan_hist(),
+        "mean": nan_hist(),
+        "violation": nan_hist(),
+        "step": nan_hist(),
+        "evaluations": jnp.zeros((G + 1,), dtype=jnp.int32),
+    }
+    if settings.keep_population:
+        hist["population"] = nan_hist(p, k)
+
+    def record(hist, i, pop, f, best_f, best_v, step, n_evals):
+        finite = jnp.isfinite(f)
+        mean = jnp.sum(jnp.where(finite, f, 0.0)) / jnp.maximum(jnp.sum(finite), 1)
+        hist = dict(hist)
+        hist["best"] = hist["best"].at[i].set(best_f)
+        hist["mean"] = hist["mean"].at[i].set(jnp.where(jnp.any(finite), mean, jnp.nan))
+        hist["violation"] = hist["violation"].at[i].set(best_v)
+        hist["step"] = hist["step"].at[i].set(step)
+        hist["evaluations"] = hist["evaluations"].at[i].set(n_evals)
+        if "population" in hist:
+            hist["population"] = hist["population"].at[i].set(pop)
+        return hist
+
+    def termination(gen, hist, n_evals):
+        """Code after ``gen`` generations (0: keep going)."""
+        best, viol = hist["best"], hist["violation"]
+        past = jnp.maximum(gen - S, 0)
+        fb, fp = best[gen], best[past]
+        vb, vp = viol[gen], viol[past]
+        feas_b, feas_p = vb <= tol_c, vp <= tol_c
+        df = jnp.abs(fp - fb) <= settings.tolerance * jnp.maximum(1.0, jnp.abs(fb))
+        dv = jnp.abs(vp - vb) <= settings.tolerance * jnp.maximum(1.0, jnp.abs(vb))
+        # inf - inf is NaN: an all-failed population has not stalled, it keeps searching
+        stalled = (gen >= S) & jnp.where(feas_b & feas_p, df, (~feas_b) & (~feas_p) & dv)
+        code = jnp.where(stalled, _STALL, _RUNNING)
+        code = jnp.where((code == _RUNNING) & (gen >= G), _MAX_GEN, code)
+        if budget is not None:
+            over = n_evals + batch_cost > budget
+            code = jnp.where((code == _RUNNING) & over, _MAX_EVAL, code)
+        return code.astype(jnp.int32)
+
+    def rank_all(x, f, v, aux):
+        order = rank_order(f, v, tol_c)
+        return x[order], f[order], v[order], jax.tree_util.tree_map(lambda a: a[order], aux)
+
+    step0 = jnp.asarray(settings.mutation_scale, dtype=dtype)
+    zero_f = jnp.zeros((p,), dtype)
+    init = dict(
+        it=jnp.asarray(0, dtype=jnp.int32),   # loop iteration (chunks, then generations)
+        gen=jnp.asarray(0, dtype=jnp.int32),  # generations done after the initial population
+        key=key,
+        pop=pop0, f=zero_f, v=zero_f, aux=zeros_like_rows(p),
+        buf_f=jnp.zeros((n_chunks * n_children,), dtype),
+        buf_v=jnp.zeros((n_chunks * n_children,), dtype),
+        buf_aux=zeros_like_rows(n_chunks * n_children),
+        best_x=pop0[0], best_f=jnp.asarray(jnp.inf, dtype), best_v=jnp.asarray(jnp.inf, dtype),
+        best_aux=jax.tree_util.tree_map(lambda a: a[0], zeros_like_rows(1)),
+        step=step0,
+        n_evals=jnp.asarray(0, dtype=jnp.int32),
+        hist=hist,
+        term=jnp.asarray(_RUNNING, dtype=jnp.int32),
+    )
+
+    def make_children(s, u):
+        pop = s["pop"]  # ranked best first
+        n_parents = 2 * n_xover + n_mut
+        parents = _select_parents(u["select"], u["shuffle"], p, n_parents, settings)
+        p1, p2 = parents[:n_xover], parents[n_xover:2 * n_xover]
+        children = []
+        if n_xover > 0:
+            children.append(_crossover(u["cross"], pop[p1], pop[p2], p1 < p2, lower, upper,
+                                       settings))
+        if n_mut > 0:
+            children.append(_mutate(u["mutate"], pop[parents[2 * n_xover:]], s["step"],
+                                    s["gen"], lower, upper, settings))
+        return jnp.clip(jnp.concatenate(children, axis=0), lower, upper)
+
+    def absorb_initial(s, fk, vk, auxk, n_evals):
+        """Store one chunk of the initial population; rank it after the last chunk."""
+        start = s["it"] * n_children
+        put = lambda buf, new: jax.lax.dynamic_update_slice_in_dim(buf, new, start, 0)  # noqa
+        buf_f, buf_v = put(s["buf_f"], fk), put(s["buf_v"], vk)
+        buf_aux = jax.tree_util.tree_map(put, s["buf_aux"], auxk)
+        pop, f, v, aux = rank_all(pop0, buf_f[:p], buf_v[:p],
+                                  jax.tree_util.tree_map(lambda a: a[:p], buf_aux))
+        last = s["it"] == n_chunks - 1
+        hist = record(s["hist"], 0, pop, f, f[0], v[0], step0, n_evals)
+        keep = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
+            lambda a, b: jnp.where(last, a, b), new, old)
+        out = dict(s, buf_f=buf_f, buf_v=buf_v, buf_aux=buf_aux, n_evals=n_evals)
+        done = dict(pop=pop, f=f, v=v, aux=aux, best_x=pop[0], best_f=f[0], best_v=v[0],
+                    best_aux=jax.tree_util.tree_map(lambda a: a[0], aux), hist=hist,
+                    term=termination(jnp.asarray(0, jnp.int32), hist, n_evals))
+        for name, value in done.items():
+            out[name] = keep(value, s[name])
+        return out
+
+    def absorb_generation(s, kids, fk, vk, auxk, n_evals):
+        """Elites + children -> next ranked population; best, step, history, termination."""
+        f, v = s["f"], s["v"]
+        allx = jnp.concatenate([s["pop"][:n_elite], kids], axis=0)
+        allf = jnp.concatenate([f[:n_elite], fk])
+        allv = jnp.concatenate([v[:n_elite], vk])
+        allaux = jax.tree_util.tree_map(
+            lambda a, b: jnp.concatenate([a[:n_elite], b], axis=0), s["aux"], auxk)
+        allx, allf, allv, allaux = rank_all(allx, allf, allv, allaux)
+
+        improved = _better(allf[0], allv[0], s["best_f"], s["best_v"], tol_c)
+        pick = lambda new, old: jnp.where(improved, new, old)  # noqa: E731
+        best_x = pick(allx[0], s["best_x"])
+        best_f = pick(allf[0], s["best_f"])
+        best_v = pick(allv[0], s["best_v"])
+        best_aux = jax.tree_util.tree_map(lambda a, b: pick(a[0], b), allaux, s["best_aux"])
+        factor = jnp.where(improved, settings.adapt_expand, settings.adapt_contract)
+        step = jnp.clip(s["step"] * factor, settings.min_step, 1.0)
+
+        gen = s["gen"] + 1
+        hist = record(s["hist"], gen, allx, allf, best_f, best_v, step, n_evals)
+        return dict(s, gen=gen, pop=allx, f=allf, v=allv, aux=allaux,
+                    best_x=best_x, best_f=best_f, best_v=best_v, best_aux=best_aux,
+                    step=step, n_evals=n_evals, hist=hist,
+                    term=termination(gen, hist, n_evals))
+
+    def body(s):
+        key, k_u, k_eval = jax.random.split(s["key"], 3)
+        u = _draws(k_u, {**_selection_sizes(2 * n_xover + n_mut, settings),
+                         "cross": (n_xover, k), "mutate": (n_mut, k)}, dtype)
+        initial = s["it"] < n_chunks
+        chunk = jnp.minimum(s["it"], n_chunks - 1) * n_children
+        kids = jnp.where(initial, jax.lax.dynamic_slice_in_dim(padded0, chunk, n_children, 0),
+                         make_children(s, u))
+        fk, vk, auxk, counts = evaluate(kids, k_eval)
+        real = jnp.where(initial, jax.lax.dynamic_slice_in_dim(real0, chunk, n_children, 0),
+                         True)
+        n_evals = s["n_evals"] + jnp.sum(jnp.where(real, counts, 0)).astype(jnp.int32)
+        s = dict(s, key=key)
+        s = jax.lax.cond(initial,
+                         lambda s: absorb_initial(s, fk, vk, auxk, n_evals),
+                         lambda s: absorb_generation(s, kids, fk, vk, auxk, n_evals), s)
+        return dict(s, it=s["it"] + 1)
+
+    s = jax.lax.while_loop(lambda s: s["term"] == _RUNNING, body, init)
+    out = GAOutput(
+        best_x=s["best_x"], best_f=s["best_f"], history=s["hist"], evaluations=s["n_evals"],
+        termination=s["term"], best_violation=s["best_v"], generations=s["gen"],
+        population=s["pop"], population_f=s["f"], population_violation=s["v"],
+    )
+    return _Core(out=out, best_aux=s["best_aux"])
+
+
+def ga_run(cost: Callable, lower, upper, key, x0=None, settings: GASettings = GASettings(),
+           constraints: Callable | None = None) -> GAOutput:
+    """Pure GA run: traceable, ``jit``-able and ``vmap``-able over ``key``, ``x0``, the bounds
+    and any parameter the cost closes over.
+
+    Args:
+      cost: ``x (B, k) -> (B,)`` batched cost to minimise (called once per generation).
+      lower, upper: (k,) bounds.
+      key: PRNG key.
+      x0: optional (k,) or (n, k) designs placed first in the initial population.
+      settings: :class:`GASettings` (static).
+      constraints: optional ``x (B, k) -> (B, m)``, feasible where ``<= 0``.
+
+    Returns:
+      :class:`GAOutput` (fields in the order ``best_x, best_f, history, evaluations,
+      termination, ...``).
+    """
+    return _ga_core(_plain_evaluate(cost, constraints), lower, upper, key, x0, settings).out
+
+
+# ---------------------------------------------------------------------------------------------
+# User-facing wrapper
+# ---------------------------------------------------------------------------------------------
+
+_COMPILED: dict = {}
+
+
+def _compiled(tag, fn, static_key, args):
+    """AOT-compile ``fn(*args)`` once per ``(tag, static_key, shapes)``; returns (exe, seconds)."""
+    shapes = tuple((np.shape(a), str(jnp.result_type(a))) if a is not None else None
+                   for a in jax.tree_util.tree_leaves(args, is_leaf=lambda a: a is None))
+    cache_key = (tag, static_key, shapes, jax.config.jax_enable_x64)
+    if cache_key in _COMPILED:
+        return _COMPILED[cache_key], 0.0
+    t0 = time.perf_counter()
+    exe = jax.jit(fn).lower(*args).compile()
+    dt = time.perf_counter() - t0
+    if len(_COMPILED) > 64:  # keep the cache bounded; compiled programs hold device memory
+        _COMPILED.pop(next(iter(_COMPILED)))
+    _COMPILED[cache_key] = exe
+    return exe, dt
+
+
+def as_key(key):
+    """A PRNG key from a key or an int seed (``None`` -> seed 0)."""
+    if key is None:
+        return jax.random.PRNGKey(0)
+    if isinstance(key, (int, np.integer)):
+        return jax.random.PRNGKey(int(key))
+    return key
+
+
+def _settings_from(settings: GASettings | dict | None, **overrides) -> GASettings:
+    if settings is None:
+        settings = GASettings()
+    elif isinstance(settings, dict):
+        settings = GASettings(**settings)
+    overrides = {k: v for k, v in overrides.items() if v is not _UNSET}
+    return dataclasses.replace(settings, **overrides) if overrides else settings
+
+
+class _Unset:
+    def __repr__(self):
+        return "<default>"
+
+
+_UNSET = _Unset()
+
+
+def _history_numpy(hist: dict, n_rows: int) -> dict:
+    out = {}
+    for name, arr in hist.items():
+        out[name] = np.asarray(arr)[:n_rows]
+    return out
+
+
+def ga(
+    problem: Problem,
+    key=None,
+    population: int | None = None,
+    generations: int = 50,
+    elite_fraction: float = 0.05,
+    crossover_fraction: float = 0.8,
+    tolerance: float = 1e-6,
+    stall_generations: int = 2,
+    max_evaluations: int | None = None,
+    mutation_scale: float = 0.25,
+    *,
+    crossover: str = "intermediate",
+    mutation: str = "adaptfeasible",
+    selection: str = "stochastic_uniform",
+    constraint_tolerance: float = 1e-6,
+    keep_population: bool = False,
+    x0=None,
+    settings: GASettings | dict | None = None,
+) -> Result:
+    """Minimise ``problem.cost`` with the GA of this module (MATLAB ``ga`` defaults).
+
+    Args:
+      problem: the :class:`Problem` (constraints handled feasibility-first).
+      key: PRNG key or int seed (default 0); the run is deterministic for a given key.
+      population ... mutation_scale, crossover, mutation, selection, constraint_tolerance,
+        keep_population: see :class:`GASettings`.
+      x0: (k,) or (n, k) initial designs overriding ``problem.x0``.
+      settings: a full :class:`GASettings` (or dict); explicit keyword arguments are ignored
+        when given.
+
+    Returns:
+      :class:`Result`: ``history`` rows 0..generations (row 0 the initial population);
+      ``extra`` holds the final population (ranked), its costs and violations, the settings,
+      ``generations``, ``compile_time_s`` and ``run_time_s``.
+    """
+    if settings is None:
+        settings = GASettings(
+            population=population, generations=generations, elite_fraction=elite_fraction,
+            crossover_fraction=crossover_fraction, tolerance=tolerance,
+            stall_generations=stall_generations, max_evaluations=max_evaluations,
+            mutation_scale=mutation_scale, crossover=crossover, mutation=mutation,
+            selection=selection, constraint_tolerance=constraint_tolerance,
+            keep_population=keep_population)
+    settings = _settings_from(settings).resolve(problem.dim)
+    if problem.cost is None:
+        raise ValueError(f"ga needs a scalar cost; problem {problem.name!r} has only objectives "
+                         "(use nsga2)")
+    if settings.max_evaluations is not None and settings.max_evaluations < settings.population:
+        raise ValueError(f"max_evaluations={settings.max_evaluations} is smaller than the "
+                         f"initial population ({settings.population})")
+    x0 = problem.x0 if x0 is None else np.asarray(x0, dtype=np.float64)
+    t0 = time.perf_counter()
+    cost, constraints = problem.cost, problem.constraints
+
+    def run(lower, upper, key, x0):
+        return ga_run(cost, lower, upper, key, x0, settings, constraints)
+
+    args = (jnp.asarray(problem.lower), jnp.asarray(problem.upper), as_key(key),
+            None if x0 is None else jnp.asarray(x0))
+    exe, t_compile = _compiled("ga", run, (cost, constraints, settings), args)
+    t1 = time.perf_counter()
+    out = jax.block_until_ready(exe(*args))
+    t_run = time.perf_counter() - t1
+    gens = int(out.generations)
+    feasible = bool(out.best_violation <= settings.constraint_tolerance)
+    return Result(
+        x=np.asarray(out.best_x), f=float(out.best_f),
+        history=_history_numpy(out.history, gens + 1),
+        evaluations=int(out.evaluations), wall_time_s=time.perf_counter() - t0,
+        termination=TERMINATION_CODES[int(out.termination)], method="ga", feasible=feasible,
+        extra={
+            "generations": gens,
+            "best_violation": float(out.best_violation),
+            "population": np.asarray(out.population),
+            "population_f": np.asarray(out.population_f),
+            "population_violation": np.asarray(out.population_violation),
+            "settings": dataclasses.asdict(settings),
+            "compile_time_s": t_compile,
+            "run_time_s": t_run,
+        },
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Two-stage GA (inner bounds depend on the outer variables)
+# ---------------------------------------------------------------------------------------------
+
+DEFAULT_INNER = GASettings(generations=30, stall_generations=3)
+
+
+def default_inner_settings(k_inner: int) -> GASettings:
+    """Inner GA defaults: population max(10 ki, 10), 30 generations, stall window 3.
+
+    Smaller than the outer GA's (15 k, 50) because one inner run is spent per outer individual
+    and generation; the window of 3 (instead of 2) makes the short inner runs less likely to
+    stop on a lucky plateau.
+    """
+    return dataclasses.replace(DEFAULT_INNER, population=max(10 * int(k_inner), 10))
+
+
+def two_stage_ga_run(
+    cost: Callable,
+    outer_lower,
+    outer_upper,
+    inner_bounds_fn: Callable,
+    key,
+    outer_settings: GASettings,
+    inner_settings: GASettings,
+    outer_x0=None,
+    constraints: Callable | None = None,
+):
+    """Pure two-stage GA: an outer GA whose individuals are scored by an inner GA.
+
+    Args:
+      cost: ``(outer (B, ko), inner (B, ki)) -> (B,)`` batched cost.
+      outer_lower, outer_upper: (ko,) outer bounds.
+      inner_bounds_fn: ``outer (B, ko) -> (lower (B, ki), upper (B, ki))`` inner bounds of each
+        outer design (``lower <= upper``).
+      key: PRNG key.
+      outer_settings, inner_settings: :class:`GASettings` (static; populations resolved).
+      outer_x0: optional (ko,) or (n, ko) outer designs for the initial outer population.
+      constraints: optional ``(outer (B, ko), inner (B, ki)) -> (B, m)`` (``<= 0`` feasible),
+        handled by the inner GA; the outer GA ranks by the inner best's cost and violation.
+
+    Every outer generation runs the inner GAs of all its new individuals with ``jax.vmap``, so
+    one generation is one batched program: the cost sees ``(B_outer, P_inner)`` designs per
+    inner generation. The inner loops of one outer generation advance together; a finished
+    inner GA idles (masked) until the slowest one ends.
+
+    Returns:
+      ``(GAOutput of the outer GA, best inner x (ki,), inner evaluations spent on the best
+      outer individual ())``; ``GAOutput.evaluations`` counts every inner cost evaluation.
+    """
+    outer_lower = jnp.asarray(outer_lower)
+    ko = outer_lower.shape[-1]
+    outer_settings = outer_settings.resolve(ko)
+
+    def evaluate(xo, key):
+        lo, hi = inner_bounds_fn(xo)
+        keys = jax.random.split(key, xo.shape[0])
+
+        def inner(xo_i, lo_i, hi_i, key_i):
+            def cost_i(xi):
+                return cost(jnp.broadcast_to(xo_i, (xi.shape[0], ko)), xi)
+
+            cons_i = None
+            if constraints is not None:
+                def cons_i(xi):
+                    return constraints(jnp.broadcast_to(xo_i, (xi.shape[0], ko)), xi)
+
+            return _ga_core(_plain_evaluate(cost_i, cons_i), lo_i, hi_i, key_i, None,
+                            inner_settings).out
+
+        res = jax.vmap(inner)(xo, lo, hi, keys)
+        aux = {"inner_x": res.best_x, "inner_evaluations": res.evaluations}
+        return res.best_f, res.best_violation, aux, res.evaluations
+
+    ki = jax.eval_shape(inner_bounds_fn, jax.ShapeDtypeStruct((1, ko), outer_lower.dtype))[0]
+    ki = ki.shape[-1]
+    per_inner = inner_settings.max_run_evaluations(ki)
+    _, n_elite, _, _ = outer_settings.counts(ko)
+    batch_cost = (outer_settings.population - n_elite) * per_inner
+    core = _ga_core(evaluate, outer_lower, outer_upper, key, outer_x0, outer_settings,
+                    batch_cost=batch_cost)
+    return core.out, core.best_aux["inner_x"], core.best_aux["inner_evaluations"]
+
+
+def two_stage_ga(
+    outer_lower,
+    outer_upper,
+    inner_bounds_fn: Callable,
+    cost: Callable,
+    key=None,
+    *,
+    outer_settings: GASettings | dict | None = None,
+    inner_settings: GASettings | dict | None = None,
+    outer_x0=None,
+    constraints: Callable | None = None,
+) -> Result:
+    """Two-stage GA (the source's GD2+6 scheme): outer GA over the outer variables, an inner GA
+    over the inner variables within ``inner_bounds_fn(outer)`` for each outer individual.
+
+    Defaults: outer as :class:`GASettings` (15 ko, 50 generations, stall 2 / 1e-6); inner
+    :func:`default_inner_settings`. An outer budget ``outer_settings.max_evaluations`` counts
+    inner cost evaluations; the budget test assumes the worst case of every inner GA running to
+    its generation limit.
+
+    Returns:
+      :class:`Result` with ``x = concat(outer, inner)`` (ko + ki,), ``evaluations`` = all inner
+      cost evaluations, ``extra["outer_x"]``, ``extra["inner_x"]``, ``extra["outer_evaluations"]``
+      (outer individuals scored) and the settings. ``history`` is the outer GA's.
+    """
+    lo, hi = as_box(outer_lower, outer_upper, what="two_stage_ga outer bounds")
+    ko = lo.size
+    ki = jax.eval_shape(inner_bounds_fn, jax.ShapeDtypeStruct((1, ko), jnp.asarray(lo).dtype))
+    ki = ki[0].shape[-1]
+    outer = _settings_from(outer_settings).resolve(ko)
+    inner = (default_inner_settings(ki) if inner_settings is None
+             else _settings_from(inner_settings).resolve(ki))
+    t0 = time.perf_counter()
+
+    def run(lower, upper, key, x0):
+        return two_stage_ga_run(cost, lower, upper, inner_bounds_fn, key, outer, inner, x0,
+                                constraints)
+
+    x0 = None if outer_x0 is None else jnp.asarray(outer_x0)
+    args = (jnp.asarray(lo), jnp.asarray(hi), as_key(key), x0)
+    exe, t_compile = _compiled("two_stage_ga", run,
+                               (cost, inner_bounds_fn, constraints, outer, inner), args)
+    t1 = time.perf_counter()
+    out, inner_x, inner_evals = jax.block_until_ready(exe(*args))
+    t_run = time.perf_counter() - t1
+    gens = int(out.generations)
+    p_outer, n_elite, _, _ = outer.counts(ko)
+    x = np.concatenate([np.asarray(out.best_x), np.asarray(inner_x)])
+    return Result(
+        x=x, f=float(out.best_f), history=_history_numpy(out.history, gens + 1),
+        evaluations=int(out.evaluations), wall_time_s=time.perf_counter() - t0,
+        termination=TERMINATION_CODES[int(out.termination)], method="two_stage_ga",
+        feasible=bool(out.best_violation <= inner.constraint_tolerance),
+        extra={
+            "outer_x": np.asarray(out.best_x),
+            "inner_x": np.asarray(inner_x),
+            "generations": gens,
+            "outer_evaluations": p_outer + gens * (p_outer - n_elite),
+            "best_violation": float(out.best_violation),
+            "outer_settings": dataclasses.asdict(outer),
+            "inner_settings": dataclasses.asdict(inner),
+            "compile_time_s": t_compile,
+            "run_time_s": t_run,
+        },
+    )

@@ -1,0 +1,202 @@
+"""The optimisation problem every optimiser in :mod:`diffcell.optim` sees.
+
+A :class:`Problem` is a pure, *batched* cost over a box, with optional nonlinear inequality
+constraints and optional objectives for multi-objective methods. Optimisers know nothing else
+about the model behind it (ARCHITECTURE: "optim/ knows only a Problem"): the hexapod design
+problem, for instance, is ``Problem(cost=jax.vmap(design_cost_of_one), lower, upper)``.
+
+Conventions shared by every optimiser:
+
+* ``x`` is ``(B, k)``: ``B`` designs of ``k`` variables, batch dimension first; costs are
+  ``(B,)`` and are **minimised**.
+* constraints are ``g(x) <= 0`` element-wise, ``(B, m)``; the total violation of a design is
+  ``sum_i max(g_i, 0)`` (:func:`total_violation`), and a design is feasible when every
+  ``g_i <= constraint_tolerance``.
+* a NaN cost or constraint is treated as the worst possible value (+inf), so a model that fails
+  on some designs does not poison a population.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["Problem", "total_violation", "sanitize_cost", "as_box"]
+
+
+def as_box(lower, upper, what: str = "bounds") -> tuple[np.ndarray, np.ndarray]:
+    """Validate a box and return ``(lower, upper)`` as float64 ``(k,)`` NumPy arrays.
+
+    Raises:
+      ValueError: shapes differ or are not 1-D, a bound is not finite, or ``lower >= upper``
+        anywhere (a fixed variable belongs outside the problem, not in a zero-width box).
+    """
+    lo = np.asarray(lower, dtype=np.float64)
+    hi = np.asarray(upper, dtype=np.float64)
+    if lo.ndim == 0:
+        lo = lo[None]
+    if hi.ndim == 0:
+        hi = hi[None]
+    if lo.ndim != 1 or hi.ndim != 1:
+        raise ValueError(f"{what}: lower and upper must be 1-D (k,) arrays, got shapes "
+                         f"{lo.shape} and {hi.shape}")
+    if lo.shape != hi.shape:
+        raise ValueError(f"{what}: lower and upper have different shapes {lo.shape} and "
+                         f"{hi.shape}")
+    if lo.size == 0:
+        raise ValueError(f"{what}: the problem has no variables (k = 0)")
+    bad = ~(np.isfinite(lo) & np.isfinite(hi))
+    if bad.any():
+        raise ValueError(f"{what}: every bound must be finite; variables "
+                         f"{np.flatnonzero(bad).tolist()} are not (the optimisers sample the "
+                         "box uniformly, so they need a finite one)")
+    bad = ~(lo < hi)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"{what}: need lower < upper for every variable; variable {i} has "
+                         f"lower={lo[i]!r}, upper={hi[i]!r}")
+    return lo, hi
+
+
+def total_violation(g):
+    """Total constraint violation ``sum_i max(g_i, 0)``; g (B, m) -> (B,). NaN counts as +inf."""
+    g = jnp.where(jnp.isnan(g), jnp.inf, g)
+    return jnp.sum(jnp.maximum(g, 0.0), axis=-1)
+
+
+def sanitize_cost(f):
+    """Replace NaN costs by +inf so that failed evaluations rank last; (B,) -> (B,)."""
+    return jnp.where(jnp.isnan(f), jnp.inf, f)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Problem:
+    """A batched, box-bounded minimisation problem.
+
+    ``eq=False`` keeps identity hashing: optimisers cache compiled programs per problem.
+
+    Attributes:
+      cost: ``x (B, k) -> (B,)`` pure JAX cost to minimise (``jit``-able; differentiable if
+        gradient methods are used). May be ``None`` only when ``objectives`` is given.
+      lower: (k,) lower bounds (finite; stored as float64 NumPy).
+      upper: (k,) upper bounds, ``upper > lower``.
+      constraints: optional ``x (B, k) -> (B, m)``, feasible where all entries are ``<= 0``.
+      objectives: optional ``x (B, k) -> (B, n_obj)`` for multi-objective methods (NSGA-II).
+      x0: optional (k,) initial design (must lie in the box).
+      names: optional variable names, one per variable.
+      name: a label for reports.
+    """
+
+    cost: Callable | None
+    lower: np.ndarray
+    upper: np.ndarray
+    constraints: Callable | None = None
+    objectives: Callable | None = None
+    x0: np.ndarray | None = None
+    names: tuple[str, ...] | None = None
+    name: str = "problem"
+
+    def __post_init__(self):
+        if self.cost is None and self.objectives is None:
+            raise ValueError("Problem needs a cost (single objective) or objectives "
+                             "(multi-objective); both are None")
+        for field in ("cost", "constraints", "objectives"):
+            fn = getattr(self, field)
+            if fn is not None and not callable(fn):
+                raise ValueError(f"Problem.{field} must be callable, got {type(fn).__name__}")
+        lo, hi = as_box(self.lower, self.upper, what=f"Problem {self.name!r} bounds")
+        object.__setattr__(self, "lower", lo)
+        object.__setattr__(self, "upper", hi)
+        if self.x0 is not None:
+            x0 = np.asarray(self.x0, dtype=np.float64)
+            if x0.shape != lo.shape:
+                raise ValueError(f"Problem {self.name!r}: x0 has shape {x0.shape}, expected "
+                                 f"{lo.shape}")
+            if not np.all(np.isfinite(x0)):
+                raise ValueError(f"Problem {self.name!r}: x0 must be finite, got {x0}")
+            outside = (x0 < lo) | (x0 > hi)
+            if outside.any():
+                raise ValueError(f"Problem {self.name!r}: x0 lies outside the bounds in "
+                                 f"variables {np.flatnonzero(outside).tolist()}")
+            object.__setattr__(self, "x0", x0)
+        if self.names is not None:
+            names = tuple(str(n) for n in self.names)
+            if len(names) != lo.size:
+                raise ValueError(f"Problem {self.name!r}: {len(names)} names for {lo.size} "
+                                 "variables")
+            object.__setattr__(self, "names", names)
+
+    # -- construction ------------------------------------------------------------------------
+
+    @classmethod
+    def from_single(
+        cls,
+        cost_one: Callable | None,
+        lower,
+        upper,
+        constraints_one: Callable | None = None,
+        objectives_one: Callable | None = None,
+        **kwargs,
+    ) -> "Problem":
+        """Build a problem from functions of ONE design, batched with ``jax.vmap``.
+
+        Args:
+          cost_one: ``x (k,) -> ()``.
+          lower, upper: (k,) bounds.
+          constraints_one: optional ``x (k,) -> (m,)`` (``<= 0`` feasible).
+          objectives_one: optional ``x (k,) -> (n_obj,)``.
+          **kwargs: the remaining :class:`Problem` fields (``x0``, ``names``, ``name``).
+        """
+        vm = lambda fn: None if fn is None else jax.vmap(fn)  # noqa: E731
+        return cls(cost=vm(cost_one), lower=lower, upper=upper,
+                   constraints=vm(constraints_one), objectives=vm(objectives_one), **kwargs)
+
+    # -- helpers -----------------------------------------------------------------------------
+
+    @property
+    def dim(self) -> int:
+        """Number of design variables ``k``."""
+        return int(self.lower.size)
+
+    @property
+    def has_constraints(self) -> bool:
+        return self.constraints is not None
+
+    def evaluate(self, x):
+        """Cost of a batch, NaN mapped to +inf; x (B, k) -> (B,)."""
+        if self.cost is None:
+            raise ValueError(f"Problem {self.name!r} has no scalar cost (objectives only)")
+        return sanitize_cost(self.cost(x))
+
+    def violation(self, x):
+        """Total constraint violation of a batch; x (B, k) -> (B,) (zeros without constraints)."""
+        x = jnp.asarray(x)
+        if self.constraints is None:
+            return jnp.zeros(x.shape[:1], dtype=jnp.result_type(x, float))
+        return total_violation(self.constraints(x))
+
+    def max_constraint(self, x):
+        """Largest constraint value of a batch, ``max_i g_i``; (B, k) -> (B,) (-inf without)."""
+        x = jnp.asarray(x)
+        if self.constraints is None:
+            return jnp.full(x.shape[:1], -jnp.inf, dtype=jnp.result_type(x, float))
+        g = self.constraints(x)
+        return jnp.max(jnp.where(jnp.isnan(g), jnp.inf, g), axis=-1)
+
+    def is_feasible(self, x, tolerance: float = 1e-6):
+        """Bounds and constraints satisfied (constraints within ``tolerance``); (B, k) -> (B,)."""
+        x = jnp.asarray(x)
+        inside = jnp.all((x >= self.lower) & (x <= self.upper), axis=-1)
+        return inside & (self.max_constraint(x) <= tolerance)
+
+    def replace(self, **changes) -> "Problem":
+        """A copy with some fields replaced (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def variable_names(self) -> Sequence[str]:
+        """``names`` or ``("x0", "x1", ...)``."""
+        return self.names if self.names is not None else tuple(f"x{i}" for i in range(self.dim))

@@ -1,0 +1,54 @@
+"""evosax strategies through the Problem interface."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from optim_benchmarks import DISK_X
+
+from diffcell.optim import Problem, evosax_minimize
+from diffcell.optim.evosax_strategies import resolve_strategy
+
+
+def test_cma_es_sphere_and_rosenbrock(sphere, rosenbrock2):
+    res = evosax_minimize(sphere, 0, strategy="CMA_ES", generations=150)
+    np.testing.assert_allclose(res.x, 0.3, atol=1e-6)
+    assert res.evaluations == res.extra["population"] * 150
+    res = evosax_minimize(rosenbrock2, 0, strategy="CMA_ES", generations=300)
+    np.testing.assert_allclose(res.x, 1.0, atol=1e-4)
+    assert res.method == "CMA_ES"
+
+
+@pytest.mark.parametrize("strategy", ["de", "pso"])
+def test_population_strategies_sphere(sphere, strategy):
+    res = evosax_minimize(sphere, 0, strategy=strategy, generations=150)
+    np.testing.assert_allclose(res.x, 0.3, atol=1e-4)
+    # population-based: the evaluated initial population counts
+    assert res.evaluations == res.extra["population"] * 151
+
+
+def test_bounds_and_constraints():
+    lo, hi = np.array([0.0, 0.0]), np.array([1.0, 2.0])
+
+    def honeypot(x):  # any evaluation outside the box would win with -1e9
+        outside = jnp.any((x < lo) | (x > hi), axis=-1)
+        return jnp.where(outside, -1e9, jnp.sum((x - jnp.array([1.5, -1.0])) ** 2, axis=-1))
+
+    res = evosax_minimize(Problem(honeypot, lo, hi), 0, strategy="CMA_ES", generations=100)
+    assert res.f >= 0.0
+    np.testing.assert_allclose(res.x, [1.0, 0.0], atol=1e-6)  # the projection of the optimum
+    disk = Problem(lambda x: x[:, 0] + x[:, 1], -2 * np.ones(2), 2 * np.ones(2),
+                   constraints=lambda x: (x[:, 0] ** 2 + x[:, 1] ** 2 - 1.0)[:, None])
+    res = evosax_minimize(disk, 0, strategy="CMA_ES", generations=200)
+    assert res.feasible
+    np.testing.assert_allclose(res.x, DISK_X, atol=5e-3)
+
+
+def test_deterministic_and_errors(sphere):
+    a = evosax_minimize(sphere, 3, strategy="CMA_ES", generations=150)
+    b = evosax_minimize(sphere, 3, strategy="CMA_ES", generations=150)
+    np.testing.assert_array_equal(a.history["best"], b.history["best"])
+    with pytest.raises(ValueError, match="unknown evosax strategy"):
+        evosax_minimize(sphere, 0, strategy="NotAStrategy")
+    with pytest.raises(ValueError, match="params have no field"):
+        evosax_minimize(sphere, 0, strategy="CMA_ES", params={"bogus": 1.0})
+    assert resolve_strategy("de")[0] == "DifferentialEvolution"

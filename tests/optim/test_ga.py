@@ -1,0 +1,193 @@
+"""GA against known optima, bounds, determinism, termination rules and compiled structure."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from optim_benchmarks import DISK_X, G06_F, rastrigin
+
+from diffcell.optim import GASettings, Problem, ga, ga_run
+from diffcell.optim.ga import rank_order, reflect_into_box
+
+
+@pytest.mark.parametrize("k", [2, 4])
+def test_rastrigin_global_minimum_for_every_key(rastrigin_box, k):
+    cost, lo, hi = rastrigin_box
+    settings = GASettings(population=200, generations=300, stall_generations=30)
+    run = jax.jit(jax.vmap(lambda key: ga_run(cost, lo[:k], hi[:k], key, None, settings)))
+    out = run(jax.random.split(jax.random.PRNGKey(0), 4))
+    assert np.all(np.asarray(out.best_f) < 1e-5)
+    np.testing.assert_allclose(np.asarray(out.best_x), 0.0, atol=1e-3)
+
+
+def test_rosenbrock(rosenbrock2):
+    res = ga(rosenbrock2, 0, generations=300, stall_generations=30)
+    np.testing.assert_allclose(res.x, 1.0, atol=2e-2)
+    assert res.f < 1e-3 and res.feasible
+    assert res.termination in ("stall", "max_generations")
+    assert res.evaluations == res.history["evaluations"][-1] > 0
+    json.dumps(res.to_dict())
+
+
+def test_constrained_disk(disk):
+    """min x + y on the unit disk: -sqrt(2) at (-1, -1)/sqrt(2). The cost is flat to first
+    order along the circle, so x is looser than f."""
+    res = ga(disk, 0, generations=200, stall_generations=30)
+    assert res.feasible
+    assert res.extra["best_violation"] <= 1e-6
+    assert abs(res.f + np.sqrt(2.0)) < 1e-3
+    np.testing.assert_allclose(res.x, DISK_X, atol=3e-2)
+
+
+def test_constrained_g06(g06):
+    """g06's feasible set is a thin crescent: feasibility-first ranking must find it."""
+    res = ga(g06, 0, population=100, generations=300, stall_generations=30)
+    assert res.feasible
+    assert abs(res.f - G06_F) / abs(G06_F) < 5e-3
+
+
+def _honeypot(lo, hi):
+    """Sphere whose cost outside the box is hugely negative: any out-of-box evaluation
+    would win the run, so a non-negative result proves none happened."""
+    def cost(x):
+        outside = jnp.any((x < lo) | (x > hi), axis=-1)
+        return jnp.where(outside, -1e9, jnp.sum((x - hi) ** 2, axis=-1))  # optimum on a bound
+    return cost
+
+
+@pytest.mark.parametrize("crossover,mutation,selection", [
+    ("intermediate", "adaptfeasible", "stochastic_uniform"),
+    ("heuristic", "gaussian", "tournament"),
+    ("blend", "adaptfeasible", "stochastic_uniform"),
+])
+def test_bounds_never_violated(crossover, mutation, selection):
+    lo, hi = np.array([-1.0, 0.0, 2.0]), np.array([1.0, 0.5, 10.0])
+    problem = Problem(_honeypot(lo, hi), lo, hi)
+    res = ga(problem, 1, population=30, generations=40, stall_generations=40,
+             crossover=crossover, mutation=mutation, selection=selection,
+             mutation_scale=2.0 if mutation == "gaussian" else 0.25, keep_population=True)
+    pops = res.history["population"]
+    assert pops.shape == (res.generations + 1, 30, 3)
+    assert np.all(pops >= lo) and np.all(pops <= hi)
+    assert res.f >= 0.0
+    assert res.f < 0.05  # the optimum sits on the upper bound, reachable
+
+
+def test_deterministic_for_a_key(rosenbrock2):
+    a = ga(rosenbrock2, 7, generations=300, stall_generations=30)
+    b = ga(rosenbrock2, 7, generations=300, stall_generations=30)
+    c = ga(rosenbrock2, 8, generations=300, stall_generations=30)
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.history["best"], b.history["best"])
+    assert a.evaluations == b.evaluations
+    assert not np.array_equal(a.x, c.x)
+
+
+def test_stall_on_flat_function():
+    problem = Problem(lambda x: jnp.zeros(x.shape[0]), -np.ones(3), np.ones(3))
+    res = ga(problem, 0, generations=50, stall_generations=2)
+    assert res.termination == "stall"
+    assert res.generations == 2
+    assert res.history["best"].shape == (3,)
+
+
+def test_evaluation_budget_respected_exactly():
+    problem = Problem(lambda x: jnp.sum(x**2, axis=-1), -np.ones(2), np.ones(2))
+    res = ga(problem, 0, population=20, generations=1000, stall_generations=1000,
+             max_evaluations=500)
+    per_generation = 20 - 1  # ceil(0.05 * 20) = 1 elite, not re-evaluated
+    assert res.termination == "max_evaluations"
+    assert res.evaluations == 20 + res.generations * per_generation
+    assert res.evaluations <= 500 < res.evaluations + per_generation
+    assert res.history["evaluations"][-1] == res.evaluations
+    np.testing.assert_array_equal(np.diff(res.history["evaluations"]), per_generation)
+    with pytest.raises(ValueError, match="smaller than the initial population"):
+        ga(problem, 0, population=20, max_evaluations=10)
+
+
+def test_x0_in_initial_population():
+    x0 = np.array([0.123, -0.456, 0.789])
+    problem = Problem(lambda x: jnp.sum((x - x0) ** 2, axis=-1), -np.ones(3), np.ones(3), x0=x0)
+    res = ga(problem, 0, generations=1, keep_population=True)
+    np.testing.assert_array_equal(res.history["population"][0][0], x0)
+    np.testing.assert_array_equal(res.x, x0)
+    assert res.f == 0.0
+
+
+def test_vmap_over_keys_equals_separate_runs_and_over_a_cost_parameter():
+    lo, hi = -2.0 * np.ones(2), 2.0 * np.ones(2)
+    settings = GASettings(population=20, generations=60, stall_generations=10)
+
+    def run(key, centre):
+        return ga_run(lambda x: jnp.sum((x - centre) ** 2, axis=-1), lo, hi, key, None, settings)
+
+    keys = jax.random.split(jax.random.PRNGKey(3), 3)
+    centres = jnp.array([[0.5, -0.5], [1.0, 1.5], [-1.2, 0.3]])
+    batched = jax.jit(jax.vmap(run))(keys, centres)
+    single = jax.jit(run)
+    for i in range(3):
+        one = single(keys[i], centres[i])
+        np.testing.assert_allclose(np.asarray(batched.best_x[i]), np.asarray(one.best_x),
+                                   rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(batched.history["best"][i]),
+                                   np.asarray(one.history["best"]), rtol=1e-12, atol=1e-12)
+        assert int(batched.evaluations[i]) == int(one.evaluations)
+        assert int(batched.termination[i]) == int(one.termination)
+    np.testing.assert_allclose(np.asarray(batched.best_x), np.asarray(centres), atol=1e-2)
+
+
+def test_whole_run_is_one_compiled_program():
+    """The cost is traced a fixed number of times whatever the number of generations (no
+    Python loop over generations), and the program has a single while loop at top level
+    holding the only call site of the cost."""
+    traces = []
+
+    def cost(x):
+        traces.append(x.shape)
+        return jnp.sum(x**2, axis=-1)
+
+    lo, hi = -np.ones(2), np.ones(2)
+    counts = []
+    for generations in (3, 40):
+        traces.clear()
+        settings = GASettings(population=20, generations=generations)
+        jaxpr = jax.make_jaxpr(lambda key: ga_run(cost, lo, hi, key, None, settings))(
+            jax.random.PRNGKey(0))
+        counts.append(len(traces))
+        top = [eqn.primitive.name for eqn in jaxpr.jaxpr.eqns]
+        assert top.count("while") == 1
+    # once for the output shapes (jax.eval_shape), once inside the loop body
+    assert counts == [2, 2]
+    assert all(shape == (19, 2) for shape in traces)  # always the children's batch
+
+
+def test_rank_order_follows_debs_rules():
+    f = jnp.array([5.0, 1.0, 3.0, -10.0, jnp.nan, 2.0])
+    v = jnp.array([0.0, 0.0, 0.0, 2.0, 0.0, 0.5])
+    # feasible by cost (NaN last among feasible), then infeasible by violation
+    np.testing.assert_array_equal(np.asarray(rank_order(f, v)), [1, 2, 0, 4, 5, 3])
+
+
+def test_reflect_into_box_matches_mirror_images(rng):
+    lo, hi = np.array([0.0, -1.0]), np.array([1.0, 3.0])
+    x = rng.uniform(-20, 20, size=(500, 2))
+    y = np.asarray(reflect_into_box(jnp.asarray(x), lo, hi))
+    assert np.all(y >= lo) and np.all(y <= hi)
+    inside = (x >= lo) & (x <= hi)
+    np.testing.assert_allclose(y[inside], x[inside])
+    # a point just beyond a face comes back mirrored
+    np.testing.assert_allclose(np.asarray(reflect_into_box(jnp.array([1.25, 3.5]), lo, hi)),
+                               [0.75, 2.5])
+
+
+def test_settings_errors():
+    with pytest.raises(ValueError, match="crossover must be one of"):
+        GASettings(crossover="one-point")
+    with pytest.raises(ValueError, match="elite_fraction"):
+        GASettings(elite_fraction=1.5)
+    problem = Problem(None, -np.ones(2), np.ones(2), objectives=lambda x: x)
+    with pytest.raises(ValueError, match="nsga2"):
+        ga(problem, 0)
+    assert rastrigin(jnp.zeros((1, 3)))[0] == 0.0
