@@ -24,6 +24,7 @@ def test_help_and_version():
     assert r.returncode == 0 and r.stdout.startswith("diffcell ")
 
 
+@pytest.mark.slow
 def test_drill_config_writes_a_complete_run_directory(tmp_path):
     out = tmp_path / "run"
     r = _cli("drill-config", POINTING, "--out", out, "--quiet", "--set", "clik.starts=4",

@@ -45,6 +45,7 @@ def test_editable_install_maps_the_folders():
     assert Path(diffcell.__file__).resolve() == REPO / "diffcell" / "__init__.py"
 
 
+@pytest.mark.slow
 def test_built_wheel_imports_all_packages(tmp_path):
     r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
                         "-w", str(tmp_path), str(REPO)], capture_output=True, text=True, timeout=600)

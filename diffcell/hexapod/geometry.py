@@ -63,7 +63,8 @@ class Geometry:
       lower, upper: (k,) fixed bounds (SI: m, rad). For ``gd26`` the edge-point entries are the
         loosest bounds over all admissible sides; the tight ones are ``bounds(params)``.
       x0: (k,) initial design: the SPEC's initial hexapod where the family can express it,
-        else the centre of the bounds.
+        else the centre of the bounds (GD2+6: sides at their centres, edge points a quarter of
+        the way between their bounds, since the midpoint layout is architecturally singular).
       build: ``params (k,) -> (A (6, 3), B (6, 3))``.
       bounds: ``params (k,) -> (lower (k,), upper (k,))``, the bounds that apply to this design
         (equal to ``lower, upper`` except for ``gd26``).
@@ -169,6 +170,7 @@ def _gd26_edge_bounds(l_b, l):
     return lo, hi
 
 
+GD_X0_FRACTION = 0.25  # where x0 puts each edge point between its bounds (see _make)
 GD_SIDES_LOWER = np.array([0.30, 0.20])
 GD_SIDES_UPPER = np.array([0.70, 0.44])
 
@@ -266,13 +268,15 @@ def _make():
     gd_hi = np.concatenate([GD_SIDES_UPPER, np.maximum(hi_small, hi_big)])
     sides0 = 0.5 * (GD_SIDES_LOWER + GD_SIDES_UPPER)
     lo0, hi0 = (np.asarray(x) for x in _gd26_edge_bounds(sides0[0], sides0[1]))
-    gd_x0 = np.concatenate([sides0, 0.5 * (lo0 + hi0)])
+    # Not the box centre: with every edge point near its edge's midpoint a Griffis-Duffy
+    # platform is architecturally singular (singular at every pose), a useless start.
+    gd_x0 = np.concatenate([sides0, lo0 + GD_X0_FRACTION * (hi0 - lo0)])
     names = ("l_b", "l", "a_x2", "a_x4", "a_x6", "b_x1", "b_x3", "b_x5")
     fams["gd26"] = Geometry("gd26", names, gd_lo, gd_hi, gd_x0, _gd26_build, _gd26_bounds, False)
     u_lo = np.concatenate([GD_SIDES_LOWER, np.zeros(6)])
     u_hi = np.concatenate([GD_SIDES_UPPER, np.ones(6)])
     fams["gd26u"] = Geometry("gd26u", ("l_b", "l", "t_a2", "t_a4", "t_a6", "t_b1", "t_b3", "t_b5"),
-                             u_lo, u_hi, np.concatenate([sides0, np.full(6, 0.5)]),
+                             u_lo, u_hi, np.concatenate([sides0, np.full(6, GD_X0_FRACTION)]),
                              lambda p: _gd26_build(_gd26u_to_gd26(p)), _fixed_bounds(u_lo, u_hi), False)
     msp_lo = np.array([0.0, 0.0, 0.24, 0.05, 0.16, 0.05])
     msp_hi = np.array([60 * _D, 60 * _D, 0.35, 0.18, 0.22, 0.12])

@@ -14,6 +14,7 @@ def _cli(*args, cwd=None):
                           text=True, cwd=cwd, timeout=900)
 
 
+@pytest.mark.slow
 def test_hexapod_evaluate_writes_result_and_figures(tmp_path):
     out = tmp_path / "run"
     r = _cli("hexapod", "evaluate", CONFIG, "--out", out, "--quiet", "--set", "dt=0.1",

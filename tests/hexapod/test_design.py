@@ -31,11 +31,12 @@ def test_batched_equals_one_by_one_and_gradients_are_finite(rng):
     P = rng.uniform(g.lower, g.upper, size=(3, g.dim))
     f = lambda p: evaluate(g, p, CASE, n_slices=24)
     batch = jax.jit(jax.vmap(f))(jnp.asarray(P))
+    f_one = jax.jit(f)
     for i in range(3):
-        one = f(jnp.asarray(P[i]))
+        one = f_one(jnp.asarray(P[i]))
         np.testing.assert_allclose(batch.F[i], one.F, rtol=1e-10)
         np.testing.assert_allclose(batch.max_force_manufacturing[i], one.max_force_manufacturing, rtol=1e-10)
-    grad = jax.grad(lambda p: f(p).F)(jnp.asarray(P[0]))
+    grad = jax.jit(jax.grad(lambda p: f(p).F))(jnp.asarray(P[0]))
     assert np.all(np.isfinite(np.asarray(grad))) and np.any(np.asarray(grad) != 0)
 
 

@@ -131,12 +131,13 @@ def test_inverse_dynamics_is_batched_jittable_and_differentiable():
         return dyn.inverse_dynamics(A, B, hexapod_bodies(A, B), case)
 
     batched = jax.jit(jax.vmap(forces))(P)
-    np.testing.assert_allclose(batched[1], forces(P[1]), atol=1e-10)
-    grad = jax.grad(lambda p: jnp.mean(jnp.linalg.norm(forces(p), axis=-1)))(P[0])
+    np.testing.assert_allclose(batched[1], jax.jit(forces)(P[1]), atol=1e-10)
+    mean_norm = jax.jit(lambda p: jnp.mean(jnp.linalg.norm(forces(p), axis=-1)))
+    grad = jax.jit(jax.grad(mean_norm))(P[0])
     assert np.all(np.isfinite(np.asarray(grad)))
     h = 1e-6
     e = jnp.zeros(4).at[2].set(h)
-    f = lambda p: float(jnp.mean(jnp.linalg.norm(forces(p), axis=-1)))
+    f = lambda p: float(mean_norm(p))
     np.testing.assert_allclose(grad[2], (f(P[0] + e) - f(P[0] - e)) / (2 * h), rtol=1e-5)
 
 
