@@ -170,35 +170,29 @@ def workspace_figure(zs, areas, sections, volume, volume_grid):
     return fig
 
 
-def leg_forces_figure(ts, forces, titles):
-    """Leg forces over time, one panel per case."""
-    fig, axes = plt.subplots(1, len(forces), figsize=(4.2 * len(forces), 3.8), sharey=False)
+def _per_leg_panels(ts, series, titles, ylabel, height, sharey, limits=()):
+    """One panel per case, one line per leg; optional horizontal limit lines."""
+    fig, axes = plt.subplots(1, len(series), figsize=(4.2 * len(series), height), sharey=sharey)
     axes = np.atleast_1d(axes)
-    for ax, t, f, title in zip(axes, ts, forces, titles):
+    for ax, t, y, title in zip(axes, ts, series, titles):
         for i in range(6):
-            ax.plot(t, f[:, i], color=_LEG_COLORS[i], label=f"leg {i + 1}")
-        ax.set_xlabel("t [s]")
-        ax.set_title(title)
-        ax.grid(True, alpha=0.3)
-    axes[0].set_ylabel("leg force [N] (> 0 pushes the platform)")
-    axes[0].legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    return fig
-
-
-def leg_lengths_figure(ts, lengths, titles, leg_range):
-    """Leg lengths over time against the actuator range."""
-    fig, axes = plt.subplots(1, len(lengths), figsize=(4.2 * len(lengths), 3.5), sharey=True)
-    axes = np.atleast_1d(axes)
-    for ax, t, L, title in zip(axes, ts, lengths, titles):
-        for i in range(6):
-            ax.plot(t, L[:, i], color=_LEG_COLORS[i], label=f"leg {i + 1}")
-        for lim in leg_range:
+            ax.plot(t, y[:, i], color=_LEG_COLORS[i], label=f"leg {i + 1}")
+        for lim in limits:
             ax.axhline(lim, color="r", ls="--", lw=1)
         ax.set_xlabel("t [s]")
         ax.set_title(title)
         ax.grid(True, alpha=0.3)
-    axes[0].set_ylabel("leg length [m]")
+    axes[0].set_ylabel(ylabel)
     axes[0].legend(fontsize=7, ncol=2)
     fig.tight_layout()
     return fig
+
+
+def leg_forces_figure(ts, forces, titles):
+    """Leg forces over time, one panel per case."""
+    return _per_leg_panels(ts, forces, titles, "leg force [N] (> 0 pushes the platform)", 3.8, False)
+
+
+def leg_lengths_figure(ts, lengths, titles, leg_range):
+    """Leg lengths over time against the actuator range."""
+    return _per_leg_panels(ts, lengths, titles, "leg length [m]", 3.5, True, tuple(leg_range))
