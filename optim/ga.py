@@ -624,6 +624,16 @@ def _compiled(tag, fn, static_key, args):
     return exe, dt
 
 
+def _run_program(tag, run, static_key, lower, upper, key, x0):
+    """Compile (cached) and run ``run(lower, upper, key, x0)`` once; the shared tail of every
+    user-facing wrapper. Returns ``(outputs, compile_seconds, run_seconds)``."""
+    args = (jnp.asarray(lower), jnp.asarray(upper), as_key(key), None if x0 is None else jnp.asarray(x0))
+    exe, t_compile = _compiled(tag, run, static_key, args)
+    t1 = time.perf_counter()
+    out = jax.block_until_ready(exe(*args))
+    return out, t_compile, time.perf_counter() - t1
+
+
 def as_key(key):
     """A PRNG key from a key or an int seed (``None`` -> seed 0)."""
     if key is None:
@@ -715,12 +725,8 @@ def ga(
     def run(lower, upper, key, x0):
         return ga_run(cost, lower, upper, key, x0, settings, constraints)
 
-    args = (jnp.asarray(problem.lower), jnp.asarray(problem.upper), as_key(key),
-            None if x0 is None else jnp.asarray(x0))
-    exe, t_compile = _compiled("ga", run, (cost, constraints, settings), args)
-    t1 = time.perf_counter()
-    out = jax.block_until_ready(exe(*args))
-    t_run = time.perf_counter() - t1
+    out, t_compile, t_run = _run_program("ga", run, (cost, constraints, settings),
+                                         problem.lower, problem.upper, key, x0)
     gens = int(out.generations)
     feasible = bool(out.best_violation <= settings.constraint_tolerance)
     return Result(

@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .ga import _compiled, as_key
+from .ga import _run_program
 from .problem import Problem, sanitize_cost, total_violation
 from .result import Result
 
@@ -277,12 +277,8 @@ def multistart(
     def run(lower, upper, key, x0):
         return multistart_run(cost, lower, upper, key, x0, settings, constraints)
 
-    args = (jnp.asarray(problem.lower), jnp.asarray(problem.upper), as_key(key),
-            None if x0 is None else jnp.asarray(x0))
-    exe, t_compile = _compiled("multistart", run, (cost, constraints, settings), args)
-    t1 = time.perf_counter()
-    out = jax.block_until_ready(exe(*args))
-    t_run = time.perf_counter() - t1
+    out, t_compile, t_run = _run_program("multistart", run, (cost, constraints, settings),
+                                         problem.lower, problem.upper, key, x0)
     out = {k: np.asarray(v) for k, v in out.items()}
 
     tf, tv, tn = out["trace_f"], out["trace_violation"], out["trace_evaluations"]

@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .ga import _compiled, _draws, as_key
+from .ga import _draws, _run_program
 from .problem import Problem, total_violation
 from .result import Result
 
@@ -412,12 +412,8 @@ def nsga2(
     def run(lower, upper, key, x0):
         return nsga2_run(objectives, lower, upper, key, x0, settings, constraints)
 
-    args = (jnp.asarray(problem.lower), jnp.asarray(problem.upper), as_key(key),
-            None if x0 is None else jnp.asarray(x0))
-    exe, t_compile = _compiled("nsga2", run, (objectives, constraints, settings), args)
-    t1 = time.perf_counter()
-    out = jax.block_until_ready(exe(*args))
-    t_run = time.perf_counter() - t1
+    out, t_compile, t_run = _run_program("nsga2", run, (objectives, constraints, settings),
+                                         problem.lower, problem.upper, key, x0)
 
     pop = np.asarray(out.population)
     F = np.asarray(out.objectives)
