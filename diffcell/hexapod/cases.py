@@ -25,7 +25,7 @@ from diffcell.hexapod.bodies import WORKOBJECT, Payload
 from diffcell.hexapod.geometry import INITIAL_POSE
 from diffcell.spatial import xyz_to_matrix
 
-__all__ = ["Case", "case_study", "CASES", "FINAL_POSE", "FINAL_POSE_2", "cubic_trajectory"]
+__all__ = ["Case", "case_study", "compress_case", "CASES", "FINAL_POSE", "FINAL_POSE_2", "cubic_trajectory"]
 
 _D = math.pi / 180.0
 FINAL_POSE = np.array([0.0064, -0.0043, 0.6930, 8 * _D, -3 * _D, -1 * _D])
@@ -47,6 +47,8 @@ class Case:
       force_point: (3,) its point of application, platform frame (m).
       positioning: (T,) bool, samples while the platform moves.
       manufacturing: (T,) bool, samples while the external force acts.
+      weight: (T,) how many original samples each sample stands for (``None``: one each; see
+        :func:`compress_case`).
       name: case key (static).
     """
 
@@ -58,11 +60,42 @@ class Case:
     force_point: jax.Array
     positioning: jax.Array
     manufacturing: jax.Array
+    weight: jax.Array | None = None
     name: str = dataclasses.field(default="", metadata={"static": True})
 
     @property
     def dt(self) -> float:
         return float(self.t[1] - self.t[0])
+
+    @property
+    def samples(self) -> jax.Array:
+        """Number of original samples (sum of the weights), as an array."""
+        return jnp.asarray(self.t.shape[0], self.t.dtype) if self.weight is None else jnp.sum(self.weight)
+
+
+def compress_case(case: Case) -> Case:
+    """Merge runs of consecutive identical samples (pose, rates, force and phase flags) into one
+    sample whose ``weight`` counts them.
+
+    Exact for everything :func:`diffcell.hexapod.design.evaluate` reports (sums are weighted,
+    maxima and minima do not change); the hold phases of cases II and robust shrink from 301
+    samples to three, so an evaluation does about 1.6x less work. ``t`` keeps each run's first
+    time, so a compressed case is not for plotting. Needs concrete (non-traced) arrays.
+    """
+    cols = [np.asarray(x).reshape(len(case.t), -1) for x in
+            (case.pose, case.velocity, case.acceleration, case.force, case.positioning, case.manufacturing)]
+    rows = np.concatenate([c.astype(np.float64) for c in cols], axis=1)
+    new_run = np.ones(len(rows), bool)
+    new_run[1:] = np.any(rows[1:] != rows[:-1], axis=1)
+    starts = np.flatnonzero(new_run)
+    base = np.ones(len(rows)) if case.weight is None else np.asarray(case.weight, np.float64)
+    weight = np.add.reduceat(base, starts)
+    take = lambda x: jnp.asarray(np.asarray(x)[starts])
+    return Case(t=take(case.t), pose=take(case.pose), velocity=take(case.velocity),
+                acceleration=take(case.acceleration), force=take(case.force),
+                force_point=case.force_point, positioning=take(case.positioning),
+                manufacturing=take(case.manufacturing),
+                weight=jnp.asarray(weight, np.asarray(case.t).dtype), name=case.name)
 
 
 def cubic_trajectory(t, start, end, duration):

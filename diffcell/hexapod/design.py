@@ -20,8 +20,9 @@ import jax
 import jax.numpy as jnp
 
 from diffcell.hexapod.bodies import WORKOBJECT, Payload, hexapod_bodies, leg_home_frames
-from diffcell.hexapod.cases import Case
+from diffcell.hexapod.cases import Case, compress_case
 from diffcell.hexapod.dynamics import inverse_dynamics, inverse_dynamics_at
+from diffcell.hexapod.newton_euler import inverse_condition_numbers, leg_forces_and_lengths, platform_motion
 from diffcell.hexapod.geometry import INITIAL_POSE, LEG_LENGTH_RANGE, Geometry
 from diffcell.hexapod.kinematics import inverse_condition_number, leg_lengths
 from diffcell.hexapod.workspace import workspace_volume
@@ -64,10 +65,22 @@ def leg_forces(geometry: Geometry, params, case: Case, payload: Payload = WORKOB
     return inverse_dynamics(A, B, hexapod_bodies(A, B, payload), case)
 
 
+def _compressed(case: Case) -> Case:
+    """``compress_case(case)`` when the case is concrete; a traced case is used as it is."""
+    try:
+        return compress_case(case)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return case
+
+
+METHODS = ("newton_euler", "kane", "lagrange")
+
+
 def evaluate(geometry: Geometry, params, case: Case, k1: float = 0.1, k2: float = 100.0,
              payload: Payload = WORKOBJECT, leg_range=LEG_LENGTH_RANGE, n_slices: int = 48,
              condition_stride: int = 10, min_inverse_condition: float = 1e-3,
-             force_cap: float = 1e6, method: str = "kane", time_chunk: int = 16) -> DesignEvaluation:
+             force_cap: float = 1e6, method: str = "newton_euler", time_chunk: int = 0,
+             compress: bool = True, slice_batch: int = 8) -> DesignEvaluation:
     """Evaluate one design (SPEC §2.2).
 
     Args:
@@ -80,20 +93,31 @@ def evaluate(geometry: Geometry, params, case: Case, k1: float = 0.1, k2: float 
         an SVD per sample would dominate the cost).
       min_inverse_condition: feasibility threshold on ``sigma_min/sigma_max``.
       force_cap: |leg force| ceiling (N) applied to singular designs' non-finite forces.
-      method: inverse-dynamics route, ``"kane"`` (default, cheaper) or ``"lagrange"``.
-      time_chunk: samples evaluated side by side per scan step (static; a speed/memory knob
-        that does not change the results).
+      method: inverse-dynamics route: ``"newton_euler"`` (default: closed form, fastest, see
+        :mod:`diffcell.hexapod.newton_euler`), ``"kane"`` or ``"lagrange"`` (autodiff routes of
+        :mod:`diffcell.hexapod.dynamics`; same numbers to round-off).
+      time_chunk: samples evaluated side by side per scan step (static; 0: all at once). A
+        speed/memory knob that does not change the results.
+      compress: merge runs of identical samples first (:func:`compress_case`; exact). Only
+        possible for a concrete case (one closed over, not passed as a traced argument).
+      slice_batch: workspace slices computed side by side (static; 0: all; default 8, the fastest
+        on an H100 at large batches; see
+        :func:`diffcell.hexapod.workspace.workspace_volume`).
     """
+    if method not in METHODS:
+        raise ValueError(f"unknown inverse-dynamics method {method!r}: expected one of {', '.join(METHODS)}")
     params = jnp.asarray(params)
     A, B = geometry.build(params)
     bodies = hexapod_bodies(A, B, payload)
     R0 = leg_home_frames(A, B, jnp.asarray(INITIAL_POSE, A.dtype))
     l_min, l_max = leg_range
+    if compress:
+        case = _compressed(case)
 
-    # Samples are processed in chunks of ``time_chunk``: vmapped inside a chunk (wide, fused
-    # kernels), scanned over chunks (memory of one chunk per design). One sample per scan step
-    # is launch-bound on a GPU; the whole trajectory at once does not fit for 1e5 designs.
+    # Samples are processed in chunks of ``time_chunk``: vectorised inside a chunk (wide, fused
+    # kernels), scanned over chunks (memory of one chunk per design).
     n = case.t.shape[0]
+    time_chunk = n if time_chunk <= 0 else min(time_chunk, n)
     chunks = -(-n // time_chunk)
     pad = chunks * time_chunk - n
 
@@ -101,33 +125,46 @@ def evaluate(geometry: Geometry, params, case: Case, k1: float = 0.1, k2: float 
         tail = jnp.repeat(x[-1:], pad, axis=0) if fill is None else jnp.full((pad,) + x.shape[1:], fill, x.dtype)
         return jnp.concatenate([x, tail]).reshape((chunks, time_chunk) + x.shape[1:])
 
-    weight = padded(jnp.ones(n, A.dtype), 0.0)
+    weight = jnp.ones(n, A.dtype) if case.weight is None else case.weight.astype(A.dtype)
     samples = (padded(case.pose), padded(case.velocity), padded(case.acceleration), padded(case.force),
-               padded(case.positioning, False), padded(case.manufacturing, False), weight)
+               padded(case.positioning, False), padded(case.manufacturing, False), padded(weight, 0.0))
 
-    def forces(x, xd, xdd, f):
-        tau = inverse_dynamics_at(A, B, bodies, R0, x, xd, xdd, f, case.force_point, method=method)
-        return jnp.clip(jnp.nan_to_num(tau, nan=force_cap, posinf=force_cap, neginf=-force_cap),
-                        -force_cap, force_cap)
+    def forces_and_lengths(x, xd, xdd, f):
+        if method == "newton_euler":
+            tau, lengths = leg_forces_and_lengths(A, B, bodies, R0, platform_motion(x, xd, xdd), f,
+                                                  case.force_point)
+        else:
+            tau = jax.vmap(lambda *s: inverse_dynamics_at(A, B, bodies, R0, *s, case.force_point,
+                                                          method=method))(x, xd, xdd, f)
+            lengths = jax.vmap(lambda p: leg_lengths(A, B, p))(x)
+        tau = jnp.clip(jnp.nan_to_num(tau, nan=force_cap, posinf=force_cap, neginf=-force_cap),
+                       -force_cap, force_cap)
+        return tau, lengths
 
     def step(carry, chunk):
         total, max_pos, max_man, margin = carry
         x, xd, xdd, f, positioning, manufacturing, w = chunk
-        tau = jax.vmap(forces)(x, xd, xdd, f)
+        tau, lengths = forces_and_lengths(x, xd, xdd, f)
         absmax = jnp.max(jnp.abs(tau), axis=-1)
-        lengths = jax.vmap(lambda p: leg_lengths(A, B, p))(x)
         m = jnp.min(jnp.minimum(lengths - l_min, l_max - lengths), axis=-1)
-        return (total + jnp.sum(w * jnp.linalg.norm(tau, axis=-1)),
+        return (total + jnp.sum(w * jnp.sqrt(jnp.sum(tau * tau, axis=-1))),
                 jnp.maximum(max_pos, jnp.max(jnp.where(positioning, absmax, 0.0))),
                 jnp.maximum(max_man, jnp.max(jnp.where(manufacturing, absmax, 0.0))),
                 jnp.minimum(margin, jnp.min(jnp.where(w > 0, m, jnp.inf)))), None
 
     zero = jnp.zeros((), A.dtype)
-    (total, max_pos, max_man, margin), _ = jax.lax.scan(step, (zero, zero, zero, zero + jnp.inf), samples)
-    W1 = total / case.t.shape[0]
+    init = (zero, zero, zero, zero + jnp.inf)
+    if chunks == 1:
+        (total, max_pos, max_man, margin), _ = step(init, jax.tree_util.tree_map(lambda s: s[0], samples))
+    else:
+        (total, max_pos, max_man, margin), _ = jax.lax.scan(step, init, samples)
+    W1 = total / jnp.sum(weight)
     sampled = case.pose[::condition_stride]
-    inv_cond = jnp.min(jax.vmap(lambda x: inverse_condition_number(A, B, x))(sampled))
-    volume = workspace_volume(A, B, l_min, l_max, n_slices=n_slices)
+    if method == "newton_euler":
+        inv_cond = jnp.min(inverse_condition_numbers(A, B, sampled))
+    else:
+        inv_cond = jnp.min(jax.vmap(lambda x: inverse_condition_number(A, B, x))(sampled))
+    volume = workspace_volume(A, B, l_min, l_max, n_slices=n_slices, slice_batch=slice_batch)
     in_bounds = geometry.in_bounds(params)
     legs_ok = margin >= 0
     regular = inv_cond >= min_inverse_condition

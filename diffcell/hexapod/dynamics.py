@@ -28,6 +28,7 @@ from diffcell.hexapod.bodies import HexapodBodies, leg_home_frames, leg_rotation
 from diffcell.hexapod.cases import Case
 from diffcell.hexapod.geometry import INITIAL_POSE
 from diffcell.hexapod.kinematics import analytic_jacobian
+from diffcell.hexapod.newton_euler import leg_forces_and_lengths, platform_motion
 from diffcell.spatial import xyz_to_matrix
 
 __all__ = ["GRAVITY", "body_states", "energies", "generalized_forces", "inverse_dynamics",
@@ -126,14 +127,22 @@ def inverse_dynamics_at(A, B, bodies: HexapodBodies, R0, pose, velocity, acceler
 
     ``method="lagrange"`` (reference) differentiates the Lagrangian; ``"kane"`` computes the
     same generalised forces by Kane's method (body accelerations and virtual work), a second,
-    independently derived route to the same equations (they agree to round-off; tests check it).
+    independently derived route to the same equations; ``"newton_euler"`` is the hand-derived
+    closed form of :mod:`diffcell.hexapod.newton_euler` (the fast one). All three agree to
+    round-off; tests check it.
     """
+    if method == "newton_euler":
+        f = jnp.zeros((1, 3), pose.dtype) if force is None else jnp.reshape(force, (1, 3))
+        point = jnp.zeros(3, pose.dtype) if force_point is None else force_point
+        motion = platform_motion(pose[None], velocity[None], acceleration[None])
+        return leg_forces_and_lengths(A, B, bodies, R0, motion, f, point, gravity)[0][0]
     if method == "lagrange":
         Q = _lagrange_generalized_forces(A, B, bodies, R0, pose, velocity, acceleration, gravity)
     elif method == "kane":
         Q = _kane_generalized_forces(A, B, bodies, R0, pose, velocity, acceleration, gravity)
     else:
-        raise ValueError(f"unknown inverse-dynamics method {method!r}: expected 'lagrange' or 'kane'")
+        raise ValueError(f"unknown inverse-dynamics method {method!r}: expected 'newton_euler', "
+                         "'kane' or 'lagrange'")
     if force is not None:
         Q = Q - generalized_forces(B, pose, force, force_point)
     JA = analytic_jacobian(A, B, pose)
@@ -149,7 +158,7 @@ def inverse_dynamics(A, B, bodies: HexapodBodies, case: Case, home_pose=None,
       case: :class:`diffcell.hexapod.cases.Case`.
       home_pose: (6,) pose that defines the legs' universal-joint home frames (default the
         SPEC's initial pose; it only affects the leg spin, i.e. results at the 1e-4 level).
-      method: ``"lagrange"`` or ``"kane"`` (see :func:`inverse_dynamics_at`).
+      method: ``"lagrange"``, ``"kane"`` or ``"newton_euler"`` (see :func:`inverse_dynamics_at`).
 
     Returns:
       (T, 6) leg forces, positive pushing the platform away from the base.

@@ -423,7 +423,7 @@ def _volume_nodes(c, z_lo, z_hi, l_min, n_slices, uniform_height):
     return jnp.concatenate(zs), jnp.concatenate(ws)
 
 
-def workspace_volume(A, B, l_min, l_max, rotation=None, n_slices=64):
+def workspace_volume(A, B, l_min, l_max, rotation=None, n_slices=64, slice_batch=8):
     """Volume (m^3) of the upper-half positional workspace: exact slice areas integrated over z.
 
     The height range is :func:`workspace_z_range` (``max_i c_i,z`` up to the exact top of the
@@ -441,6 +441,9 @@ def workspace_volume(A, B, l_min, l_max, rotation=None, n_slices=64):
       A, B, rotation: as :func:`shell_centres`. l_min, l_max: leg length range, m.
       n_slices: number of slices (static). ``rotation=None`` uses two panels, any given
         rotation three (the legs' cusps then sit at different heights).
+      slice_batch: slices computed side by side (static; 0: all; default 8). A speed/memory knob that
+        does not change the result: under ``vmap`` over many designs a smaller value keeps each
+        step's intermediates small enough for the GPU's cache.
 
     Returns:
       () volume, m^3; 0 for an empty workspace.
@@ -451,7 +454,11 @@ def workspace_volume(A, B, l_min, l_max, rotation=None, n_slices=64):
     z_lo, z_hi = workspace_z_range(A, B, l_min, l_max, rotation)
     zs, ws = _volume_nodes(c, z_lo, z_hi, l_min, n_slices, uniform_height=rotation is None)
     prep = _prepare(c, l_max)
-    areas = jax.vmap(lambda z: _slice_area_prepared(prep, z, l_min, l_max))(zs)
+    area = lambda z: _slice_area_prepared(prep, z, l_min, l_max)
+    if slice_batch <= 0 or slice_batch >= n_slices:
+        areas = jax.vmap(area)(zs)
+    else:
+        areas = jax.lax.map(area, zs, batch_size=slice_batch)
     return jnp.sum(ws * areas)
 
 
