@@ -1,0 +1,214 @@
+"""MuJoCo / MJX scene of the drilling cell (SPEC §1): the COMAU SmartSix on its track built from
+the DH table of :func:`diffcell.robots.comau_smartsix_track`, the F/T sensor at the flange, the
+drilling tool, the compliant panel, an optional jig plate and an optional clamping robot.
+
+Model (angles in radians: ``<compiler angle="radian"/>``):
+
+* **One body per DH frame.** Body ``link{i}`` *is* DH frame ``i`` at ``q = 0``:
+  ``pos``/``quat`` = ``A_i(0)`` relative to ``link{i-1}``. Joint ``i`` acts about the z axis of
+  frame ``i - 1``; expressed in body ``i``'s own coordinates its axis is ``R_i(0)^T e_z`` through
+  the point ``-R_i(0)^T p_i(0)`` (frame ``i - 1``'s origin), so MuJoCo's ``qpos`` equals the DH
+  joint vector (track in m, the rest in rad) and :func:`diffcell.robots.fk` is the kinematics
+  of the model (a test). Joint ranges are the robot's DH limits.
+* **Links** are capsules from frame ``i - 1``'s origin to frame ``i``'s (radius 0.08 m for the
+  arm, *assumed*), a small sphere where the two coincide. Masses (*assumed*, the COMAU
+  SmartSix weighs about 170 kg): track carriage 60 kg, then 55, 40, 25, 12, 5, 1 kg; inertias
+  follow from the capsules (``inertiafromgeom``). Links do not collide (contype 0).
+* **Servo.** One ``position`` actuator per joint, ``kp = wn^2 I_a``, ``kv = 2 zeta wn I_a`` on a
+  joint armature ``I_a`` (reflected motor inertia, *assumed* large enough to dominate the link
+  inertia seen by the joint) and the links' weight compensated (``gravcomp="1"``, as the robot
+  controller does; the tool's weight is not, so it loads the F/T sensor), with ``wn, zeta`` = :data:`diffcell.control.force.SERVO_WN`,
+  ``SERVO_ZETA`` (the identified joint dynamics the compensators were designed for). The 8 ms
+  delay line lives in the environment, not in MJCF.
+* **F/T sensor.** ``tool`` is a child body of the flange (welded) whose origin is the flange;
+  the site ``ft_site`` at its origin, axes = flange axes, carries a MuJoCo ``force`` and
+  ``torque`` sensor: the wrench the flange applies to the tool (MuJoCo's convention), i.e. in
+  static contact ``-(contact wrench + tool weight)`` about the flange. A site ``tcp`` marks the
+  TCP (z = drill axis).
+* **Tool**: a capsule drill (MJX has no cylinder-box collisions) of radius 0.01 m whose tip
+  sphere touches the TCP; pointing (along flange z, 350 mm) or hanging (``Ry(pi/2)``, offset
+  (325, 0, 25) mm: along flange x). Tool mass 3 kg (*assumed*) plus the spindle body.
+* **Panel**: a box, the only geom the drill collides with, compliant through ``solref = (-k, -b)``
+  and ``friction``. MuJoCo reads direct ``solref`` values per unit of the contact's effective
+  mass: in static contact the penetration is ``r = (1 - d) f / (d k m_eff)`` (impedance ``d`` from
+  ``solimp``, here 0.9), so ``k`` is an acceleration stiffness (1/s^2), not N/m. The reduced-order
+  environment (:mod:`diffcell.envs.drilling`) uses the SPEC's elastic model in N/m directly.
+  The default ``k = 300`` gives about 1e5 N/m at the drilling pose for an effective tip mass of
+  ~40 kg (*assumed*; heavy joint armature makes the tip heavy).
+* **Jig** (optional): a plate in front of the panel with a square bush hole (four boxes).
+* **Clamping robot** (optional): a second COMAU on its track facing the first from the far side
+  of the panel (bodies prefixed ``clamp_``), same servo; it does not collide.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from diffcell.control.force import SERVO_WN, SERVO_ZETA
+from diffcell.robots import SerialRobot, comau_smartsix_track, dh_transform
+
+__all__ = ["CellScene", "cell_mjcf", "cell_model", "LINK_MASSES", "TOOL_MASS", "ARMATURE"]
+
+LINK_MASSES = (60.0, 55.0, 40.0, 25.0, 12.0, 5.0, 1.0)  # kg, assumed (see module docstring)
+ARMATURE = (400.0, 40.0, 40.0, 20.0, 4.0, 4.0, 2.0)  # kg (track) or kg m^2, assumed
+TOOL_MASS = 3.0  # kg, assumed
+LINK_RADIUS = 0.08  # m
+DRILL_RADIUS = 0.01  # m
+
+
+@dataclasses.dataclass(frozen=True)
+class CellScene:
+    """What goes into the scene (SI units, robot base frame = world frame).
+
+    Attributes:
+      tool: ``"pointing"`` or ``"hanging"``.
+      panel_point: (3,) point on the panel's front face (m).
+      panel_normal: (3,) drilling direction, into the panel (unit after normalisation).
+      panel_size: (width, height, thickness) m.
+      stiffness, damping: direct ``solref`` stiffness (1/s^2) and damping (1/s), see above; friction: sliding
+        friction coefficient.
+      jig: add a jig plate with a bush hole centred on ``panel_point``;
+      jig_thickness, jig_hole: plate thickness (m) and bush hole side (m).
+      clamp_robot: add the clamping robot on the far side.
+      timestep: s (2 ms, the robot interface period).
+    """
+
+    tool: str = "pointing"
+    panel_point: tuple = (0.4, 1.6, 1.1)
+    panel_normal: tuple = (0.0, 1.0, 0.0)
+    panel_size: tuple = (1.0, 1.0, 0.010)
+    stiffness: float = 300.0
+    damping: float = 30.0
+    friction: float = 0.3
+    jig: bool = False
+    jig_thickness: float = 0.010
+    jig_hole: float = 0.024
+    clamp_robot: bool = False
+    timestep: float = 0.002
+
+
+def _f(x) -> str:
+    return " ".join(repr(float(v)) for v in np.atleast_1d(np.asarray(x, float)))
+
+
+def _quat(R) -> np.ndarray:
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.asarray(R, float).ravel())
+    return q
+
+
+def _frame_from_normal(n):
+    """Rotation whose z axis is ``n`` (3,) and x axis horizontal where possible."""
+    n = np.asarray(n, float) / np.linalg.norm(n)
+    ref = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    x = np.cross(ref, n)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(n, x), n])
+
+
+def _robot_xml(robot: SerialRobot, prefix: str, base_pos, base_R, tool_xml: str) -> tuple[str, str]:
+    """Bodies and actuators of one robot; returns (worldbody xml, actuator xml)."""
+    kinds = robot.joint_types
+    T0 = np.asarray(robot.base, float)
+    R_b = np.asarray(base_R, float) @ T0[:3, :3]
+    p_b = np.asarray(base_pos, float) + np.asarray(base_R, float) @ T0[:3, 3]
+    lo, hi = np.asarray(robot.q_lower), np.asarray(robot.q_upper)
+    opened = [f'<body name="{prefix}link0" pos="{_f(p_b)}" quat="{_f(_quat(R_b))}">',
+              f'<geom type="box" size="0.2 0.2 0.05" rgba="0.3 0.3 0.3 1" contype="0" conaffinity="0" mass="0"/>']
+    acts = []
+    wn, zeta = SERVO_WN, SERVO_ZETA
+    for i, kind in enumerate(kinds):
+        A = np.asarray(dh_transform(robot.alpha[i], robot.a[i], robot.d[i], robot.theta[i]), float)
+        R, p = A[:3, :3], A[:3, 3]
+        jpos, jaxis = -R.T @ p, R.T @ np.array([0.0, 0.0, 1.0])
+        jtype = "hinge" if kind == "R" else "slide"
+        name = f"{prefix}joint{i + 1}"
+        seg = float(np.linalg.norm(p))
+        geom = (f'<geom type="capsule" fromto="{_f(jpos)} 0 0 0" size="{LINK_RADIUS}" mass="{LINK_MASSES[i]}" '
+                if seg > 1e-6 else f'<geom type="sphere" size="{LINK_RADIUS}" mass="{LINK_MASSES[i]}" ')
+        geom += 'contype="0" conaffinity="0" rgba="0.9 0.5 0.1 1"/>'
+        opened.append(f'<body name="{prefix}link{i + 1}" pos="{_f(p)}" quat="{_f(_quat(R))}" gravcomp="1">')
+        opened.append(f'<joint name="{name}" type="{jtype}" pos="{_f(jpos)}" axis="{_f(jaxis)}" '
+                      f'range="{float(lo[i])!r} {float(hi[i])!r}" armature="{ARMATURE[i]}" damping="0"/>')
+        opened.append(geom)
+        Ia = ARMATURE[i]
+        acts.append(f'<position name="{prefix}servo{i + 1}" joint="{name}" kp="{wn * wn * Ia!r}" '
+                    f'kv="{2 * zeta * wn * Ia!r}"/>')
+    opened.append(tool_xml)
+    body = "\n".join(opened) + "\n" + "</body>" * (len(kinds) + 1)
+    return body, "\n".join(acts)
+
+
+def _tool_xml(robot: SerialRobot, prefix: str, with_sensor: bool) -> str:
+    T = np.asarray(robot.tool, float)
+    tip, axis = T[:3, 3], T[:3, 2]
+    # The drill runs along the approach axis and ends (sphere surface) at the TCP.
+    start = tip - axis * (0.350 - DRILL_RADIUS) if abs(tip[2] - 0.35) < 1e-9 else np.array([0.0, 0.0, tip[2]])
+    end = tip - axis * DRILL_RADIUS
+    drill = (f'<geom name="{prefix}drill" type="capsule" fromto="{_f(start)} {_f(end)}" size="{DRILL_RADIUS}" '
+             f'mass="{TOOL_MASS}" contype="1" conaffinity="0" condim="3" rgba="0.7 0.7 0.8 1"/>')
+    sites = (f'<site name="{prefix}ft_site" pos="0 0 0" size="0.02"/>'
+             f'<site name="{prefix}tcp" pos="{_f(tip)}" quat="{_f(_quat(T[:3, :3]))}" size="0.005"/>')
+    return f'<body name="{prefix}tool" pos="0 0 0">{drill}{sites if with_sensor else ""}</body>'
+
+
+def cell_mjcf(scene: CellScene = CellScene()) -> str:
+    """MJCF text of the drilling cell."""
+    robot = comau_smartsix_track(scene.tool)
+    n = np.asarray(scene.panel_normal, float)
+    n /= np.linalg.norm(n)
+    Rp = _frame_from_normal(n)
+    w, h, t = scene.panel_size
+    centre = np.asarray(scene.panel_point, float) + n * t / 2  # the front face passes through the point
+    k, b = scene.stiffness, scene.damping
+    contact = f'solref="{-k!r} {-b!r}" solimp="0.9 0.9 0.001" friction="{scene.friction!r} 0.005 0.0001"'
+    world = [f'<geom name="panel" type="box" pos="{_f(centre)}" quat="{_f(_quat(Rp))}" size="{w / 2!r} {h / 2!r} {t / 2!r}" '
+             f'contype="0" conaffinity="1" condim="3" {contact} rgba="0.8 0.8 0.6 1"/>']
+    if scene.jig:
+        s, tj = scene.jig_hole, scene.jig_thickness
+        jc = np.asarray(scene.panel_point, float) - n * tj / 2
+        half = 0.1  # plate half-size (m)
+        arm = (half - s / 2) / 2
+        for nm, (du, dv, su, sv) in {"n": (0, s / 2 + arm, half, arm), "s": (0, -(s / 2 + arm), half, arm),
+                                     "e": (s / 2 + arm, 0, arm, s / 2), "w": (-(s / 2 + arm), 0, arm, s / 2)}.items():
+            pos = jc + Rp[:, 0] * du + Rp[:, 1] * dv
+            world.append(f'<geom name="jig_{nm}" type="box" pos="{_f(pos)}" quat="{_f(_quat(Rp))}" '
+                         f'size="{su!r} {sv!r} {tj / 2!r}" contype="0" conaffinity="1" condim="3" {contact} '
+                         f'rgba="0.4 0.6 0.8 1"/>')
+    body, acts = _robot_xml(robot, "", np.zeros(3), np.eye(3), _tool_xml(robot, "", True))
+    world.append(body)
+    if scene.clamp_robot:
+        # Mirror of the drilling robot through the panel: rotated by pi about the panel's vertical
+        # axis through the drilling point, so that it reaches the same point from behind.
+        p0 = np.asarray(scene.panel_point, float) + n * t
+        Rz = np.array([[-1.0, 0, 0], [0, -1.0, 0], [0, 0, 1.0]])
+        base = p0 + Rz @ (-np.asarray(scene.panel_point, float)) + n * 0.0
+        cbody, cacts = _robot_xml(comau_smartsix_track("pointing"), "clamp_", base, Rz,
+                                  _tool_xml(comau_smartsix_track("pointing"), "clamp_", False))
+        world.append(cbody)
+        acts += "\n" + cacts
+    return f"""<mujoco model="drilling_cell">
+  <compiler angle="radian" inertiafromgeom="true" autolimits="true"/>
+  <option timestep="{scene.timestep!r}" integrator="implicitfast" cone="elliptic" impratio="10"/>
+  <worldbody>
+{chr(10).join(world)}
+  </worldbody>
+  <actuator>
+{acts}
+  </actuator>
+  <sensor>
+    <force name="ft_force" site="ft_site"/>
+    <torque name="ft_torque" site="ft_site"/>
+  </sensor>
+</mujoco>
+"""
+
+
+def cell_model(scene: CellScene = CellScene()) -> mujoco.MjModel:
+    """Compiled MuJoCo model of :func:`cell_mjcf` (``mjx.put_model`` it for MJX)."""
+    return mujoco.MjModel.from_xml_string(cell_mjcf(scene))

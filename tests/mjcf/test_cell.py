@@ -1,0 +1,90 @@
+"""MuJoCo / MJX drilling cell (diffcell.mjcf.cell) against the DH kinematics and a static
+balance of the tool: the F/T sensor reads minus (contact wrench + tool weight) about the flange."""
+
+import jax
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from diffcell.mjcf.cell import CellScene, cell_model
+from diffcell.robots import comau_smartsix_track, fk
+
+# Drilling configurations of `diffcell drill-config configs/cell/drill_{pointing,hanging}.yaml`.
+Q_POINTING = np.array([0.06884722, 1.21793693, -0.87675668, -0.7980616, 1.29597988, 0.36725585, 3.2479022])
+Q_HANGING = np.array([0.99866923, -0.41425822, -2.44379673, 0.67689921, -1.65829272, -0.41132681, 6.4419736])
+NORMAL = np.array([0.0, 1.0, 0.0])
+
+
+def test_model_kinematics_is_the_dh_table(rng):
+    for tool in ("pointing", "hanging"):
+        robot = comau_smartsix_track(tool)
+        m = cell_model(CellScene(tool=tool))
+        d = mujoco.MjData(m)
+        # compiler angle="radian": the joint ranges are the DH limits, not degrees
+        np.testing.assert_allclose(m.jnt_range[:7], np.stack([robot.q_lower, robot.q_upper], 1), rtol=1e-6)
+        for _ in range(3):
+            q = rng.uniform(robot.q_lower, robot.q_upper)
+            d.qpos[:7] = q
+            mujoco.mj_kinematics(m, d)
+            T = np.asarray(fk(robot, q))
+            s = m.site("tcp").id
+            np.testing.assert_allclose(d.site_xpos[s], T[:3, 3], atol=1e-6)
+            np.testing.assert_allclose(d.site_xmat[s].reshape(3, 3), T[:3, :3], atol=1e-6)
+
+
+def _static_wrench(tool, q, depth, **scene_kw):
+    robot = comau_smartsix_track(tool)
+    T = np.asarray(fk(robot, q))
+    m = cell_model(CellScene(tool=tool, panel_point=tuple(T[:3, 3] - depth * NORMAL), **scene_kw))
+    d = mujoco.MjData(m)
+    d.qpos[:7] = q
+    d.ctrl[:7] = q
+    for _ in range(1500):  # 3 s: the servo and the contact settle
+        mujoco.mj_step(m, d)
+    assert np.abs(d.qvel).max() < 1e-2  # quasi-static: MuJoCo's soft friction creeps slowly
+    tool_id, site = m.body("tool").id, m.site("ft_site").id
+    R, p = d.site_xmat[site].reshape(3, 3), d.site_xpos[site]
+    F, M = np.zeros(3), np.zeros(3)
+    for i in range(d.ncon):
+        c = d.contact[i]
+        f6 = np.zeros(6)
+        mujoco.mj_contactForce(m, d, i, f6)  # in the contact frame, geom1 on geom2
+        fw = c.frame.reshape(3, 3).T @ f6[:3]
+        on_tool = fw if m.geom_bodyid[c.geom2] == tool_id else -fw
+        F += on_tool
+        M += np.cross(c.pos - p, on_tool)
+    W = m.body_mass[tool_id] * np.array([0.0, 0.0, -9.81])
+    F += W
+    M += np.cross(d.xipos[tool_id] - p, W)
+    return d.sensordata.copy(), -np.concatenate([R.T @ F, R.T @ M]), d.ncon
+
+
+def test_ft_sensor_reads_the_static_contact_wrench():
+    for tool, q in (("pointing", Q_POINTING), ("hanging", Q_HANGING)):
+        sensor, expected, ncon = _static_wrench(tool, q, depth=2e-4)
+        assert ncon >= 1
+        # the contact pushes back along the drill axis (flange z pointing, flange x hanging),
+        # (a clearly non-zero load)
+        axis = 2 if tool == "pointing" else 0
+        assert abs(sensor[axis]) > 10.0
+        np.testing.assert_allclose(sensor, expected, rtol=1e-3, atol=1e-3 * np.abs(expected).max())
+
+
+def test_free_tool_reads_its_weight():
+    sensor, expected, ncon = _static_wrench("pointing", Q_POINTING, depth=-0.05)
+    assert ncon == 0
+    np.testing.assert_allclose(np.linalg.norm(sensor[:3]), 3.0 * 9.81, rtol=1e-4)
+    np.testing.assert_allclose(sensor, expected, atol=1e-6 * 30)
+
+
+def test_optional_parts_compile_and_mjx_step_matches_cpu():
+    m = cell_model(CellScene(jig=True, clamp_robot=True))
+    assert m.nu == 14 and m.ngeom > 16
+    m = cell_model(CellScene())
+    d = mujoco.MjData(m)
+    d.qpos[:7] = Q_POINTING
+    d.ctrl[:7] = Q_POINTING + 0.01
+    mx = mjx.put_model(m)
+    dx = jax.jit(mjx.step)(mx, mjx.put_data(m, d))
+    mujoco.mj_step(m, d)
+    np.testing.assert_allclose(np.asarray(dx.qpos), d.qpos, atol=1e-9)
