@@ -36,6 +36,7 @@ from diffcell.manipulability import force_transmission_ratio
 from diffcell.robots import (
     SerialRobot,
     analytic_jacobian,
+    fk,
     jacobian,
     joint_frames,
     tcp_pose_zyz,
@@ -56,6 +57,9 @@ __all__ = [
     "sample_configurations",
     "optimize_drilling_configuration",
     "behind_panel",
+    "rotvec_matrix",
+    "pose_error",
+    "pose_clik_step",
 ]
 
 
@@ -353,3 +357,41 @@ def optimize_drilling_configuration(
         start_feasible=feasible,
         chosen_start=chosen,
     )
+
+
+# --------------------------------------------------------------------------- 6-D pose tracking
+
+
+def rotvec_matrix(v):
+    """Rotation matrix (3, 3) of a rotation vector ``v`` (3,) rad (Rodrigues; smooth at 0)."""
+    th2 = jnp.sum(v * v)
+    small = th2 < 1e-12
+    th = jnp.sqrt(jnp.where(small, 1.0, th2))
+    # Taylor series below 1e-6 rad keep the value and the gradient finite at v = 0.
+    a = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)
+    b = jnp.where(small, 0.5 - th2 / 24.0, (1.0 - jnp.cos(th)) / jnp.where(small, 1.0, th2))
+    K = jnp.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]], dtype=v.dtype)
+    return jnp.eye(3, dtype=v.dtype) + a * K + b * (K @ K)
+
+
+def pose_error(T_d, T):
+    """6-D error ``[p_d - p; e_o]`` (m, rad) between (4, 4) poses, reference-frame axes.
+
+    ``e_o = (n x n_d + s x s_d + a x a_d) / 2`` (Siciliano et al., *Robotics*, eq. 3.85): the
+    axis-angle error times sin(angle), exact direction, accurate for the small errors of
+    per-sample tracking.
+    """
+    e_p = T_d[:3, 3] - T[:3, 3]
+    e_o = 0.5 * jnp.sum(jnp.cross(T[:3, :3].T, T_d[:3, :3].T), axis=0)
+    return jnp.concatenate([e_p, e_o])
+
+
+def pose_clik_step(robot: SerialRobot, q, T_d, gain: float = 1.0, damping: float = 1e-2):
+    """One CLIK iteration on the full 6-D pose: ``q + gain J^+(q) e(q)``, clipped to the limits.
+
+    Used at every 2 ms sample of the force controller (the target moves by micrometres per
+    sample, so one iteration tracks it); ``J^+`` is the damped pseudo-inverse. (n,) -> (n,).
+    """
+    e = pose_error(T_d, fk(robot, q))
+    dq = damped_pinv(jacobian(robot, q), damping=damping) @ e
+    return jnp.clip(q + gain * dq, robot.q_lower, robot.q_upper)
