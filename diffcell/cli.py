@@ -224,5 +224,40 @@ def hexapod_evaluate(
     out.print(f"figures: {', '.join(str(f) for f in figures)}", highlight=False)
 
 
+@app.command("evaluate")
+def evaluate(
+    env: str = typer.Option(..., "--env", help="Environment id, e.g. diffcell/DrillingForce-v0"),
+    controller: str = typer.Option("classical", "--controller", help="Controller to evaluate, e.g. classical"),
+    config: Path = typer.Option(..., "--config", help="YAML config, e.g. configs/eval/drilling_thesis.yaml"),
+    set_: Optional[List[str]] = SetOption,
+    out_dir: Optional[Path] = OutOption,
+    quiet: bool = QuietOption,
+):
+    """Evaluate a controller on an environment's scenario grid: metrics.json and figures."""
+    from diffcell.jobs.evaluate import resolve
+
+    try:
+        run_evaluation, model, controllers = resolve(env)
+    except KeyError as exc:
+        _fail(str(exc.args[0]))
+    if controllers and controller not in controllers:
+        _fail(f"unknown controller {controller!r} for {env}; expected one of {list(controllers)}")
+    cfg, run = _start(config, model, "evaluate", set_, out_dir)
+    with _Stages(quiet) as stages:
+        result = run_evaluation(cfg, controller, stages)
+        figures = [run.save_figure(name, fig) for name, fig in result.pop("figures").items()]
+    run.write_json("metrics.json", {"env": env, "controller": controller, "episodes": result["records"],
+                                    "summary": result["summary"]})
+    if "design" in result:
+        run.write_json("control_design.json", result["design"])
+    run.write_csv("metrics.csv", result["records"])
+    run.write_manifest(seed=getattr(cfg, "seed", None))
+    if not quiet:
+        for key, value in result["summary"].items():
+            out.print(f"{key}: {value}", highlight=False)
+    out.print(f"results: {run.path}/metrics.json, metrics.csv", highlight=False)
+    out.print(f"figures: {', '.join(str(f) for f in figures)}", highlight=False)
+
+
 if __name__ == "__main__":  # pragma: no cover
     app()

@@ -25,6 +25,8 @@ __all__ = [
     "dump_config",
     "DrillConfig",
     "HexapodEvaluateConfig",
+    "DrillingEnvSection",
+    "DrillingEvaluateConfig",
 ]
 
 M = TypeVar("M", bound=BaseModel)
@@ -332,3 +334,74 @@ class HexapodEvaluateConfig(StrictModel):
         if isinstance(self.params, dict):
             return np.array([self.params[n] for n in g.names], float)
         return np.asarray(self.params, float)
+
+
+# --------------------------------------------------------------------------- drilling environments
+
+
+Range = tuple[float, float]
+
+
+class DrillingEnvSection(StrictModel):
+    """The drilling environment (``diffcell.envs.drilling.DrillingConfig``); SI units, ranges
+    ``[low, high]`` are drawn per episode (domain randomisation), ``low == high`` fixes a value."""
+
+    tool: Literal["pointing", "hanging"] = "pointing"
+    stiffness: Range = Field((1.0e5, 1.0e5), description="panel normal stiffness range (N/m)")
+    tangential_ratio: PositiveFloat = 0.5
+    friction: Range = (0.5, 0.5)
+    foot_radius: PositiveFloat = 0.03
+    sensor_noise: tuple[NonNegativeFloat, NonNegativeFloat] = (0.0, 0.0)
+    sensor_bias: tuple[NonNegativeFloat, NonNegativeFloat] = (0.0, 0.0)
+    delay_steps: Annotated[int, Field(ge=0, le=50)] = 4
+    approach_gap: NonNegativeFloat = 0.0002
+    cut_start_s: NonNegativeFloat = 1.0
+    thrust_fraction: Annotated[float, Field(gt=0, le=1)] = 0.8
+    feed_rate: PositiveFloat = 0.002
+    cutting_thrust: NonNegativeFloat = 30.0
+    panel_thickness: PositiveFloat = 0.004
+    max_force: PositiveFloat = 600.0
+    max_skating: PositiveFloat = 0.002
+    max_cut_angle_deg: PositiveFloat = 2.0
+    max_steps: Annotated[int, Field(ge=1)] = 2000
+
+    @field_validator("stiffness", "friction")
+    @classmethod
+    def _ranges(cls, v, info):
+        if not 0 < v[0] <= v[1]:
+            raise ValueError(f"{info.field_name}: expected 0 < low <= high, got {list(v)}")
+        return v
+
+    def to_env_config(self, **extra):
+        """The environment's frozen dataclass (home pose and hole of the chosen tool)."""
+        from diffcell.envs.drilling import HOLE, HOME_Q, DrillingConfig
+
+        d = {k: tuple(v) if isinstance(v, list) else v for k, v in self.model_dump().items()}
+        d.update(extra)
+        return DrillingConfig(home_q=HOME_Q[self.tool], hole=HOLE[self.tool], **d)
+
+
+class DrillingGridSection(StrictModel):
+    """The source's scenario grid (SPEC §1.4): thrust set-points x initial misalignments."""
+
+    force_setpoints: list[PositiveFloat] = Field([50.0, 100.0, 200.0], min_length=1, description="N")
+    misalignments_deg: list[Annotated[float, Field(ge=0, lt=45)]] = Field([0.0, 5.0, 10.0, 15.0], min_length=1)
+    episodes: PositiveInt = Field(1, description="episodes per grid point (other parameters randomised)")
+
+
+class DrillingMetricsSection(StrictModel):
+    """Bands of the settling times (where the source is silent)."""
+
+    normal_band: Annotated[float, Field(gt=0, lt=1)] = Field(0.05, description="fraction of f_d")
+    tangential_band_N: PositiveFloat = 2.0
+
+
+class DrillingEvaluateConfig(StrictModel):
+    """``diffcell evaluate --env diffcell/DrillingForce-v0``: a controller over the scenario grid."""
+
+    env: DrillingEnvSection = DrillingEnvSection()
+    grid: DrillingGridSection = DrillingGridSection()
+    metrics: DrillingMetricsSection = DrillingMetricsSection()
+    steps: Annotated[int, Field(ge=10)] = 2000
+    seed: int = 0
+    float64: bool = False

@@ -16,6 +16,10 @@ __all__ = [
     "workspace_figure",
     "leg_forces_figure",
     "leg_lengths_figure",
+    "drilling_series_figure",
+    "loop_step_figure",
+    "loop_bode_figure",
+    "loop_nichols_figure",
 ]
 
 
@@ -196,3 +200,100 @@ def leg_forces_figure(ts, forces, titles):
 def leg_lengths_figure(ts, lengths, titles, leg_range):
     """Leg lengths over time against the actuator range."""
     return _per_leg_panels(ts, lengths, titles, "leg length [m]", 3.5, True, tuple(leg_range))
+
+
+# --------------------------------------------------------------------------- drilling
+
+
+def drilling_series_figure(t, grid, series, title):
+    """Time series of the drilling grid, one column per thrust set-point, one line per misalignment.
+
+    Args:
+      t: (T,) s; grid: list of (f_d N, misalignment deg) per episode; series: {ylabel: (E, T)}.
+    """
+    forces = sorted({g[0] for g in grid})
+    fig, axes = plt.subplots(len(series), len(forces), figsize=(4.2 * len(forces), 2.8 * len(series)),
+                             squeeze=False, sharex=True)
+    cmap = plt.get_cmap("viridis")
+    angles = sorted({g[1] for g in grid})
+    for r, (ylabel, data) in enumerate(series.items()):
+        for c, f in enumerate(forces):
+            ax = axes[r, c]
+            for e, (fd, a) in enumerate(grid):
+                if fd != f:
+                    continue
+                ax.plot(t, data[e], color=cmap(angles.index(a) / max(1, len(angles) - 1)), lw=1.2,
+                        label=f"{a:g} deg")
+            ax.grid(alpha=0.3)
+            if r == 0:
+                ax.set_title(f"{title}: f_d = {f:g} N")
+            if c == 0:
+                ax.set_ylabel(ylabel)
+            if r == len(series) - 1:
+                ax.set_xlabel("t (s)")
+    axes[0, -1].legend(title="initial misalignment", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def loop_step_figure(reports):
+    """Closed-loop unit-step responses of the discretised force/moment loops (with the delay)."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for r in reports:
+        ax.plot(r["t"], r["y"], label=f"{r['loop']}: settles {r['settling_time_s']:.2f} s")
+    ax.axhline(1.02, color="k", lw=0.5, ls=":")
+    ax.axhline(0.98, color="k", lw=0.5, ls=":")
+    ax.set_xlim(0, 1.5)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("closed-loop step response")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def _frequency_response(L, w):
+    import control
+
+    resp = control.frequency_response(L, w)
+    return np.asarray(resp.magnitude).ravel(), np.unwrap(np.asarray(resp.phase).ravel())
+
+
+def loop_bode_figure(loops, names, w=None):
+    """Bode plot of the discretised open loops ``C_d G_d z^-4`` (python-control frequency responses)."""
+    w = np.geomspace(1.0, 0.99 * np.pi / loops[0].dt, 600) if w is None else w
+    fig, (am, ap) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    for L, name in zip(loops, names):
+        mag, ph = _frequency_response(L, w)
+        am.semilogx(w, 20 * np.log10(mag), label=name)
+        ap.semilogx(w, np.degrees(ph))
+    am.axhline(0, color="k", lw=0.5)
+    ap.axhline(-180, color="k", lw=0.5)
+    am.set_ylabel("|L| (dB)")
+    ap.set_ylabel("phase (deg)")
+    ap.set_xlabel("w (rad/s)")
+    am.legend(fontsize=8)
+    for a in (am, ap):
+        a.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    return fig
+
+
+def loop_nichols_figure(loops, names, w=None):
+    """Nichols chart (open-loop gain vs phase) of the discretised loops; the critical point is
+    (-180 deg, 0 dB), the box marks GM 12 dB / PM 50 deg."""
+    w = np.geomspace(1.0, 0.99 * np.pi / loops[0].dt, 600) if w is None else w
+    fig, ax = plt.subplots(figsize=(6.5, 5))
+    for L, name in zip(loops, names):
+        mag, ph = _frequency_response(L, w)
+        ax.plot(np.degrees(ph), 20 * np.log10(mag), label=name)
+    ax.plot([-230, -130, -130, -230, -230], [-12, -12, 12, 12, -12], "k:", lw=0.8, label="GM 12 dB, PM 50 deg")
+    ax.plot(-180, 0, "r+", ms=12)
+    ax.set_xlim(-400, 0)
+    ax.set_ylim(-60, 40)
+    ax.set_xlabel("open-loop phase (deg)")
+    ax.set_ylabel("open-loop gain (dB)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig

@@ -25,10 +25,12 @@ so that the classical controller and learned policies are compared on the same p
   TCP: ``f_e`` (force the tool exerts on the panel) and the moment about the TCP, TCP axes. Moments
   are referred to the TCP (the end-effector frame) so that they measure the misalignment and
   not the lever arm of the tangential force; ``r x f`` at the flange is the tangential force loop's.
-* **Drilling**: from ``cut_start_s`` on, while the thrust is at least ``thrust_fraction f_d``, the
-  drill advances at ``feed_rate`` (the material under the tip is removed, so the surface rest
-  position moves with the drill); the hole is through at ``panel_thickness``: success if the
-  angularity stayed within limits.
+* **Drilling** (a drilling end-effector with its own feed behind a pressure foot, as the source's
+  pneumatic unit): from ``cut_start_s`` on, while the foot thrust is at least ``thrust_fraction
+  f_d``, the drill advances at ``feed_rate`` inside the end-effector and its cutting thrust
+  ``cutting_thrust`` (*assumed*) pushes back on the robot along the drill axis -- a step
+  disturbance of the normal loop; the hole is through at ``panel_thickness``: success if the limits
+  held.
 
 Episodes start ``approach_gap`` before the panel along the (misaligned) drill axis; the
 misalignment between drill axis and panel normal is drawn per episode (axis uniform in the tool
@@ -90,7 +92,8 @@ class DrillingConfig:
       tool_mass, tool_cog: payload (kg, m in flange axes) -- weight in the reading, removed by the
         identified payload.
       approach_gap: initial distance to the panel along the drill axis (m).
-      cut_start_s, thrust_fraction, feed_rate, panel_thickness: drilling phase (s, -, m/s, m).
+      cut_start_s, thrust_fraction, feed_rate, cutting_thrust, panel_thickness: drilling phase
+        (s, -, m/s, N, m).
       max_force, max_skating, max_cut_angle_deg: termination limits (N, m, deg).
       max_steps: truncation.
       action_position, action_angle: bounds of the pose correction, |dp_i| and |dphi_i| (m, rad).
@@ -121,6 +124,7 @@ class DrillingConfig:
     cut_start_s: float = 1.0
     thrust_fraction: float = 0.8
     feed_rate: float = 0.002
+    cutting_thrust: float = 30.0
     panel_thickness: float = 0.004
     max_force: float = 600.0
     max_skating: float = 0.002
@@ -284,12 +288,12 @@ class DrillingEnv:
                          * jnp.asarray([c.sensor_bias[0]] * 3 + [c.sensor_bias[1]] * 3)).astype(self.dtype),
         )
 
-    def _contact(self, T, v_tip, anchor, started, depth, params):
+    def _contact(self, T, v_tip, anchor, started, cut_thrust, params):
         """Contact wrench on the panel and the new anchor. Returns (f_e (3,) world N,
         m_foot (3,) world N·m moment the tool exerts on the panel about the tip, anchor, in_contact)."""
         c, n = self.config, self._n
         p, z = T[:3, 3], T[:3, 2]
-        pen = jnp.dot(p - self._hole, n) - depth
+        pen = jnp.dot(p - self._hole, n)
         in_contact = pen > 0
         K = params.stiffness
         f_n = jnp.where(in_contact, jnp.maximum(K * pen + c.damping_ratio * K * jnp.dot(v_tip, n), 0.0), 0.0)
@@ -312,7 +316,8 @@ class DrillingEnv:
         m_mag = jnp.sqrt(jnp.sum(m_foot**2) + 1e-18)
         m_max = c.foot_radius * f_n
         m_foot = jnp.where(in_contact, m_foot * jnp.minimum(1.0, m_max / m_mag), 0.0)
-        return n * f_n + f_t, m_foot, anchor, in_contact
+        # The drill's cutting thrust acts along the drill axis on top of the foot force.
+        return n * f_n + f_t + z * jnp.where(in_contact, cut_thrust, 0.0), m_foot, anchor, in_contact
 
     def _measure(self, T, f_e, m_tip, params, key):
         """Compensated wrench at the TCP (6,) from the flange sensor reading (TCP axes)."""
@@ -407,7 +412,8 @@ class DrillingEnv:
         T = fk(self.robot, q)
         v_tip = jacobian(self.robot, q)[:3] @ qd
         params = state.params
-        f_e, m_tip, anchor, in_contact = self._contact(T, v_tip, state.anchor, state.contact_started, state.depth, params)
+        cut_thrust = jnp.where(state.cutting & (state.depth < c.panel_thickness), c.cutting_thrust, 0.0)
+        f_e, m_tip, anchor, in_contact = self._contact(T, v_tip, state.anchor, state.contact_started, cut_thrust, params)
         first = in_contact & ~state.contact_started
         anchor0 = jnp.where(first, anchor, state.anchor0)
         started = state.contact_started | in_contact

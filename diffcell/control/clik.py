@@ -386,12 +386,18 @@ def pose_error(T_d, T):
     return jnp.concatenate([e_p, e_o])
 
 
-def pose_clik_step(robot: SerialRobot, q, T_d, gain: float = 1.0, damping: float = 1e-2):
-    """One CLIK iteration on the full 6-D pose: ``q + gain J^+(q) e(q)``, clipped to the limits.
+def pose_clik_step(robot: SerialRobot, q, T_d, gain: float = 1.0, damping: float = 1e-2,
+                   limit_margin: float = 0.05):
+    """One CLIK iteration on the full 6-D pose: ``q + gain W (J W)^+ e(q)``, clipped to the limits.
 
     Used at every 2 ms sample of the force controller (the target moves by micrometres per
-    sample, so one iteration tracks it); ``J^+`` is the damped pseudo-inverse. (n,) -> (n,).
+    sample, so one iteration tracks it); ``(J W)^+`` is the damped pseudo-inverse. ``W`` is a
+    weighted-least-norm weighting (Chan and Dubey, 1995): a joint within ``limit_margin`` (rad or
+    m) of a limit gets a weight shrinking linearly to 1e-3, so the redundant joints take over its
+    share of the motion instead of being clipped (which would stall the iteration). (n,) -> (n,).
     """
     e = pose_error(T_d, fk(robot, q))
-    dq = damped_pinv(jacobian(robot, q), damping=damping) @ e
+    room = jnp.minimum(q - robot.q_lower, robot.q_upper - q)
+    w = jnp.clip(room / limit_margin, 1e-3, 1.0)
+    dq = w * (damped_pinv(jacobian(robot, q) * w, damping=damping) @ e)
     return jnp.clip(q + gain * dq, robot.q_lower, robot.q_upper)
