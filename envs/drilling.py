@@ -63,12 +63,15 @@ __all__ = ["DrillingConfig", "EpisodeParams", "DrillingState", "DrillingEnv", "O
            "FORCE_SCALE", "MOMENT_SCALE", "POSITION_SCALE", "ANGLE_SCALE"]
 
 # Drilling configurations found by `diffcell drill-config configs/cell/drill_{pointing,hanging}.yaml`
-# (DH joints; the TCP is on the hole, the drill axis along the panel normal +y).
+# (DH joints; the TCP is on the hole, the drill axis along the panel normal +y). The pointing
+# optimum puts the track at 0.069 m, 7 cm from its limit; the track runs along the panel normal, so
+# the environment moves it to 0.3 m and the hole (panel) 0.231 m further along +y with it: the
+# arm pose is the optimum's, and the track keeps room for corrections in both directions.
 HOME_Q = {
-    "pointing": (0.06884722, 1.21793693, -0.87675668, -0.7980616, 1.29597988, 0.36725585, 3.2479022),
+    "pointing": (0.3, 1.21793693, -0.87675668, -0.7980616, 1.29597988, 0.36725585, 3.2479022),
     "hanging": (0.99866923, -0.41425822, -2.44379673, 0.67689921, -1.65829272, -0.41132681, 6.4419736),
 }
-HOLE = {"pointing": (0.4, 1.6, 1.1), "hanging": (0.4, 1.2, 1.1)}
+HOLE = {"pointing": (0.4, 1.83115256, 1.1), "hanging": (0.4, 1.2, 1.1)}
 
 # The observation layout and scales are shared with the classical controller (a core object).
 

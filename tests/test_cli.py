@@ -84,3 +84,25 @@ def test_bad_input_gives_a_message_and_exit_code_2(tmp_path, args, message):
 def test_bad_cli_argument_is_a_usage_error():
     r = _cli("drill-config", POINTING, "--no-such-flag")
     assert r.returncode == 2 and "Traceback" not in r.stderr
+
+
+def test_evaluate_drilling_writes_metrics_and_figures(tmp_path):
+    cfg = tmp_path / "eval.yaml"
+    cfg.write_text("grid: {force_setpoints: [100], misalignments_deg: [5]}\nsteps: 150\n")
+    out = tmp_path / "run"
+    r = _cli("evaluate", "--env", "diffcell/DrillingForce-v0", "--controller", "classical", "--config", cfg,
+             "--out", out, "--quiet")
+    assert r.returncode == 0, r.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    rec = metrics["episodes"][0]
+    for key in ("force_setpoint_N", "misalignment0_deg", "max_moment_Nm", "max_tangential_N", "normal_settle_s",
+                "tangential_settle_s", "final_misalignment_deg", "skating_mm", "success"):
+        assert key in rec, key
+    assert rec["force_setpoint_N"] == 100 and rec["misalignment0_deg"] == 5
+    for name in ("forces.png", "moments.png", "misalignment.png", "bode.png", "nichols.png", "step_responses.png"):
+        assert (out / name).stat().st_size > 0, name
+    r = _cli("evaluate", "--env", "diffcell/Nope-v0", "--config", cfg, "--out", tmp_path / "x")
+    assert r.returncode == 2 and "no evaluator" in r.stderr
+    r = _cli("evaluate", "--env", "diffcell/DrillingForce-v0", "--controller", "magic", "--config", cfg,
+             "--out", tmp_path / "y")
+    assert r.returncode == 2 and "unknown controller" in r.stderr

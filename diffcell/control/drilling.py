@@ -43,7 +43,7 @@ ANGLE_SCALE = 0.1  # rad
 
 
 @jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)  # identity hash: ``jax.jit(controller)`` works
 class ClassicalController:
     """Five SISO compensators on the TCP-frame wrench errors -> bounded pose correction.
 

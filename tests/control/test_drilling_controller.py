@@ -1,0 +1,47 @@
+"""The classical force/moment controller (diffcell.control.drilling) in the drilling environment:
+SPEC §1.4's reported behaviour on part of the source's grid, and the policy interface."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from diffcell.config import DrillingEvaluateConfig
+from diffcell.control.drilling import ClassicalController
+from diffcell.envs.drilling import DrillingConfig, DrillingEnv
+from diffcell.jobs.drilling_evaluate import episode_metrics, rollout
+
+
+def test_controller_is_a_batched_jittable_policy():
+    ctrl = ClassicalController.for_env(DrillingConfig())
+    obs = jnp.zeros((4, 24)).at[:, 8].set(1.0)  # f_d = 100 N along z, no contact yet
+    state = ctrl.init((4,))
+    action, state = jax.jit(ctrl)(state, obs)
+    assert action.shape == (4, 6) and state.shape[:2] == (4, 5)
+    # pushes forward along the drill axis only, and integrates the error (grows step by step)
+    assert np.all(np.asarray(action[:, 2]) > 0) and np.allclose(action[:, [0, 1, 3, 4, 5]], 0)
+    a2, _ = ctrl(state, obs)
+    assert np.all(np.asarray(a2[:, 2]) > np.asarray(action[:, 2]))
+
+
+def test_classical_controller_meets_the_reported_behaviour():
+    # f_d in {50, 100} N x misalignment {5, 10} deg over 1.2 s (contact, settling, start of the cut).
+    cfg = DrillingEvaluateConfig(steps=600)
+    env = DrillingEnv(cfg.env.to_env_config())
+    grid = [(f, a) for f in (50.0, 100.0) for a in (5.0, 10.0)]
+    keys = jax.random.split(jax.random.PRNGKey(0), len(grid))
+    overrides = {"force_setpoint": jnp.asarray([g[0] for g in grid]),
+                 "misalignment": jnp.deg2rad(jnp.asarray([g[1] for g in grid]))}
+    traj = jax.tree_util.tree_map(np.asarray, rollout(env, "classical", keys, overrides, cfg.steps))
+    for i, (f_d, a) in enumerate(grid):
+        m = episode_metrics(traj, i, f_d, cfg)
+        assert m["max_moment_Nm"] < 5.0
+        if a <= 5.0:  # beyond, the point contact's f_n sin(angle) exceeds 12 N (docs/drilling.md)
+            assert m["max_tangential_N"] < 12.0
+        assert m["normal_settle_s"] is not None and m["normal_settle_s"] < 0.8
+        assert m["tangential_settle_s"] is not None and m["tangential_settle_s"] < 0.8
+        assert m["final_misalignment_deg"] < 0.1  # decays to zero from 5-10 deg
+        assert m["skating_mm"] < 0.5
+        # force set-point held before the cut starts
+        t = traj["time_s"][i]
+        sel = (t > 0.8) & (t < 1.0)
+        np.testing.assert_allclose(traj["thrust_N"][i][sel], f_d, rtol=0.02)
