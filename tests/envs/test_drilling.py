@@ -26,18 +26,27 @@ def test_check_env_single():
     assert set(info) >= {"misalignment_deg", "skating_mm", "thrust_N"}
 
 
-def test_vector_env_spaces_and_next_step_autoreset():
-    envs = gym.make_vec("diffcell/DrillingForce-v0", num_envs=3, max_steps=5)
-    assert envs.observation_space.shape == (3, 24) and envs.action_space.shape == (3, 6)
+def test_vector_env_spaces_autoreset_and_random_actions():
+    # One batched env (one compile) for the spaces, NEXT_STEP autoreset, 10 000 random actions and
+    # NaN actions, with every domain-randomisation range open.
+    envs = gym.make_vec("diffcell/DrillingForce-v0", num_envs=100, max_steps=5,
+                        misalignment_deg=(0.0, 15.0), force_setpoint=(50.0, 200.0), stiffness=(5e4, 2e5),
+                        friction=(0.3, 0.6), sensor_noise=(0.5, 0.05), sensor_bias=(0.0, 1.0))
+    assert envs.observation_space.shape == (100, 24) and envs.action_space.shape == (100, 6)
     assert envs.single_action_space == gym.spaces.Box(-1, 1, (6,), np.float32)
     obs, _ = envs.reset(seed=0)
-    assert obs.shape == (3, 24)
-    for _ in range(5):
-        obs, rew, term, trunc, info = envs.step(envs.action_space.sample())
-    assert np.all(term | trunc)  # every episode ends at max_steps
-    obs, rew, term, trunc, info = envs.step(envs.action_space.sample())
-    # next step: reset, zero reward, nothing finished, time back at zero
-    assert not np.any(term | trunc) and np.all(rew == 0) and np.all(info["time_s"] == 0)
+    assert obs.shape == (100, 24)
+    rng = np.random.default_rng(0)
+    for k in range(100):  # 100 x 100 = 10 000 random actions, autoresets every 6 steps
+        obs, rew, term, trunc, info = envs.step(rng.uniform(-1, 1, (100, 6)).astype(np.float32))
+        assert np.all(np.isfinite(obs)) and np.all(np.isfinite(rew))
+        if k == 4:
+            assert np.all(term | trunc)  # every episode ends at max_steps (or earlier)
+        if k == 5:  # next step: reset, zero reward, nothing finished, time back at zero
+            assert not np.any(term | trunc) and np.all(rew == 0) and np.all(info["time_s"] == 0)
+    bad = np.full((100, 6), np.nan, np.float32)
+    obs, rew, term, trunc, info = envs.step(bad)
+    assert np.all(np.isfinite(obs)) and np.all(np.isfinite(rew))
     envs.close()
 
 
@@ -53,7 +62,7 @@ def test_home_configurations_put_the_drill_on_the_hole_along_the_normal():
 
 def test_reset_draws_the_configured_misalignment():
     env = DrillingEnv(DrillingConfig(misalignment_deg=(10.0, 10.0)))
-    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 4))
     np.testing.assert_allclose(states.metrics["misalignment_deg"], 10.0, atol=0.05)
 
 
@@ -67,18 +76,3 @@ def test_static_press_reads_the_elastic_force():
     s = jax.lax.fori_loop(0, 300, lambda i, s: env.step(s, a), s)
     np.testing.assert_allclose(float(s.wrench[2]), cfg.stiffness[0] * 1e-3, rtol=2e-3)
     assert np.abs(np.asarray(s.wrench)[[0, 1, 3, 4]]).max() < 1e-2
-
-
-def test_random_actions_and_nan_actions_are_safe():
-    envs = gym.make_vec("diffcell/DrillingForce-v0", num_envs=100, max_steps=40,
-                        misalignment_deg=(0.0, 15.0), force_setpoint=(50.0, 200.0), stiffness=(5e4, 2e5),
-                        friction=(0.3, 0.6), sensor_noise=(0.5, 0.05), sensor_bias=(0.0, 1.0))
-    envs.reset(seed=1)
-    rng = np.random.default_rng(0)
-    for _ in range(100):  # 100 x 100 = 10 000 random actions, several autoresets
-        obs, rew, term, trunc, info = envs.step(rng.uniform(-1, 1, (100, 6)).astype(np.float32))
-        assert np.all(np.isfinite(obs)) and np.all(np.isfinite(rew))
-    bad = np.full((100, 6), np.nan, np.float32)
-    obs, rew, term, trunc, info = envs.step(bad)
-    assert np.all(np.isfinite(obs)) and np.all(np.isfinite(rew))
-    envs.close()
