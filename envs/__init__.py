@@ -9,12 +9,12 @@ from gymnasium.envs.registration import register, registry
 
 __all__ = ["ENV_IDS"]
 
-ENV_IDS = ("diffcell/DrillingForce-v0",)
+ENV_IDS = ("diffcell/DrillingForce-v0", "diffcell/JigInsertion-v0")
 
-# Re-importing must not re-register (gymnasium warns on overrides).
-if "diffcell/DrillingForce-v0" not in registry:
-    register(
-        id="diffcell/DrillingForce-v0",
-        entry_point="diffcell.envs.gym:DrillingForceEnv",
-        vector_entry_point="diffcell.envs.gym:DrillingForceVectorEnv",
-    )
+_ENTRY_POINTS = {
+    "diffcell/DrillingForce-v0": ("diffcell.envs.gym:DrillingForceEnv", "diffcell.envs.gym:DrillingForceVectorEnv"),
+    "diffcell/JigInsertion-v0": ("diffcell.envs.gym:JigInsertionGymEnv", "diffcell.envs.gym:JigInsertionVectorEnv"),
+}
+for _id, (_single, _vector) in _ENTRY_POINTS.items():
+    if _id not in registry:  # re-importing must not re-register (gymnasium warns on overrides)
+        register(id=_id, entry_point=_single, vector_entry_point=_vector)

@@ -175,6 +175,7 @@ class EpisodeParams:
     misalignment: jax.Array  # rad
     misalignment_axis: jax.Array  # rad, direction of the tilt axis in the tool x-y plane
     sensor_bias: jax.Array  # (6,) N, N·m
+    offset: jax.Array  # (3,) m, lateral start offset from the hole axis (jig insertion; 0 here)
 
 
 @jax.tree_util.register_dataclass
@@ -191,7 +192,9 @@ class DrillingState:
       prev_action: (6,); obs: (24,); reward, done, terminated, truncated: ();
       step: () int; params: :class:`EpisodeParams`; key: PRNG key (noise);
       ctrl: compensator state of the embedded classical controller (residual mode);
-      metrics: dict of () arrays (see :meth:`DrillingEnv.metrics_names`).
+      metrics: dict of () arrays (see :meth:`DrillingEnv.metrics_names`);
+      phase, phase_t0: () int phase and its start time (s) (JigInsertion's insertion / drilling /
+        extraction; always 0 here).
     """
 
     q: jax.Array
@@ -216,6 +219,8 @@ class DrillingState:
     key: jax.Array
     ctrl: jax.Array
     metrics: dict
+    phase: jax.Array
+    phase_t0: jax.Array
 
 
 def _servo_matrices(wn: float, zeta: float, dt: float):
@@ -280,7 +285,7 @@ class DrillingEnv:
     # ------------------------------------------------------------------ physics
     def _params(self, key) -> EpisodeParams:
         c = self.config
-        k = jax.random.split(key, 6)
+        k = jax.random.split(key, 7)
         return EpisodeParams(
             stiffness=_uniform(k[0], c.stiffness).astype(self.dtype),
             friction=_uniform(k[1], c.friction).astype(self.dtype),
@@ -289,7 +294,15 @@ class DrillingEnv:
             misalignment_axis=jax.random.uniform(k[4], (), minval=0.0, maxval=2 * jnp.pi).astype(self.dtype),
             sensor_bias=(jax.random.uniform(k[5], (6,), minval=-1.0, maxval=1.0)
                          * jnp.asarray([c.sensor_bias[0]] * 3 + [c.sensor_bias[1]] * 3)).astype(self.dtype),
+            offset=self._draw_offset(k[6]),
         )
+
+    def _draw_offset(self, key):
+        return jnp.zeros(3, self.dtype)
+
+    def _approach_point(self, params):
+        """Point the drill axis aims at when the episode starts (the hole)."""
+        return self._hole
 
     def _contact(self, T, v_tip, anchor, started, cut_thrust, params):
         """Contact wrench on the panel and the new anchor. Returns (f_e (3,) world N,
@@ -367,7 +380,7 @@ class DrillingEnv:
         tilt = rotvec_matrix(params.misalignment * jnp.stack([jnp.cos(a), jnp.sin(a), jnp.zeros_like(a)]))
         R0 = self._T_home[:3, :3] @ tilt
         z0 = R0[:, 2]
-        p0 = self._hole - c.approach_gap * z0 / jnp.dot(z0, self._n)
+        p0 = self._approach_point(params) - c.approach_gap * z0 / jnp.dot(z0, self._n)
         T_nom = jnp.eye(4, dtype=self.dtype).at[:3, :3].set(R0).at[:3, 3].set(p0)
         q = jax.lax.fori_loop(0, 30, lambda i, q: pose_clik_step(self.robot, q, T_nom), self._home_q)
         T = fk(self.robot, q)
@@ -386,10 +399,11 @@ class DrillingEnv:
             obs=self._observe(T, T_nom, wrench, params.force_setpoint, prev),
             reward=jnp.zeros((), self.dtype), done=jnp.asarray(False), terminated=jnp.asarray(False),
             truncated=jnp.asarray(False), step=jnp.zeros((), jnp.int32), params=params, key=k_next, ctrl=ctrl,
-            metrics=metrics)
+            metrics=metrics, phase=jnp.zeros((), jnp.int32), phase_t0=jnp.zeros((), self.dtype))
 
-    def step(self, state: DrillingState, action) -> DrillingState:
-        """Advance one sample (dt). ``action`` (6,) in [-1, 1]; non-finite entries count as 0."""
+    def _actuate(self, state: DrillingState, action):
+        """Action -> pose correction -> CLIK -> delay line -> servo. Returns
+        (action used, invalid flag, ctrl state, q_cmd, delay, q, qd)."""
         c = self.config
         action = jnp.asarray(action, self.dtype)
         finite = jnp.isfinite(action)
@@ -412,6 +426,12 @@ class DrillingEnv:
             q_ref, delay = q_cmd, state.delay
         q = self._Ad[0, 0] * state.q + self._Ad[0, 1] * state.qd + self._Bd[0] * q_ref
         qd = self._Ad[1, 0] * state.q + self._Ad[1, 1] * state.qd + self._Bd[1] * q_ref
+        return action, invalid, ctrl, q_cmd, delay, q, qd
+
+    def step(self, state: DrillingState, action) -> DrillingState:
+        """Advance one sample (dt). ``action`` (6,) in [-1, 1]; non-finite entries count as 0."""
+        c = self.config
+        action, invalid, ctrl, q_cmd, delay, q, qd = self._actuate(state, action)
         T = fk(self.robot, q)
         v_tip = jacobian(self.robot, q)[:3] @ qd
         params = state.params
@@ -457,6 +477,6 @@ class DrillingEnv:
             contact_started=started, depth=depth, cutting=state.cutting | cutting, wrench=wrench,
             prev_action=action, obs=obs, reward=reward.astype(self.dtype), done=terminated | truncated,
             terminated=terminated, truncated=truncated, step=step, params=params, key=key, ctrl=ctrl,
-            metrics=metrics)
+            metrics=metrics, phase=state.phase, phase_t0=state.phase_t0)
         # A finished episode stays put until it is reset (no stepping past the end).
         return jax.tree_util.tree_map(lambda old, nw: jnp.where(state.done, old, nw), state, new)

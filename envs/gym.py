@@ -1,5 +1,7 @@
 """Gymnasium adapters of the JAX-native environment cores.
 
+The ``JigInsertion-v0`` classes are the same adapters over :class:`diffcell.envs.jig.JigInsertionEnv`.
+
 * :class:`DrillingForceEnv` -- one environment, numpy in and out (``gymnasium.make``);
 * :class:`DrillingForceVectorEnv` -- ``num_envs`` environments in one ``vmap``-ed, jit-compiled
   step (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``, the default for
@@ -22,17 +24,19 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from diffcell.envs.drilling import ACTION_SIZE, OBS_SIZE, DrillingConfig, DrillingEnv
+from diffcell.envs.jig import JigConfig, JigInsertionEnv
 
-__all__ = ["DrillingForceEnv", "DrillingForceVectorEnv", "make_config"]
+__all__ = ["DrillingForceEnv", "DrillingForceVectorEnv", "JigInsertionGymEnv", "JigInsertionVectorEnv",
+           "make_config"]
 
 
-def make_config(config: DrillingConfig | None = None, **kwargs) -> DrillingConfig:
+def make_config(config=None, config_class=DrillingConfig, **kwargs):
     """A config from an optional base and field overrides (lists become tuples)."""
-    base = config if config is not None else DrillingConfig()
+    base = config if config is not None else config_class()
     kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
-    unknown = sorted(set(kwargs) - {f.name for f in dataclasses.fields(DrillingConfig)})
+    unknown = sorted(set(kwargs) - {f.name for f in dataclasses.fields(type(base))})
     if unknown:
-        raise TypeError(f"unknown DrillingConfig field(s) {unknown}")
+        raise TypeError(f"unknown {type(base).__name__} field(s) {unknown}")
     return dataclasses.replace(base, **kwargs)
 
 
@@ -51,12 +55,13 @@ class DrillingForceEnv(gym.Env):
     """
 
     metadata = {"render_modes": []}
+    core_class, config_class = DrillingEnv, DrillingConfig
 
     def __init__(self, config: DrillingConfig | None = None, render_mode=None, **kwargs):
         if render_mode is not None:
-            raise ValueError("DrillingForce-v0 has no render modes")
-        self.config = make_config(config, **kwargs)
-        self.core = DrillingEnv(self.config)
+            raise ValueError(f"{type(self).__name__} has no render modes")
+        self.config = make_config(config, self.config_class, **kwargs)
+        self.core = self.core_class(self.config)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (OBS_SIZE,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_SIZE,), np.float32)
         self._reset = jax.jit(self.core.reset)
@@ -90,15 +95,16 @@ class DrillingForceVectorEnv(VectorEnv):
     """``num_envs`` drilling environments stepped as one batched JAX program (NEXT_STEP autoreset)."""
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+    core_class, config_class = DrillingEnv, DrillingConfig
 
     def __init__(self, num_envs: int = 1, config: DrillingConfig | None = None, render_mode=None, **kwargs):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if render_mode is not None:
-            raise ValueError("DrillingForce-v0 has no render modes")
+            raise ValueError(f"{type(self).__name__} has no render modes")
         kwargs.pop("max_episode_steps", None)  # episode length is the config's max_steps
-        self.config = make_config(config, **kwargs)
-        self.core = DrillingEnv(self.config)
+        self.config = make_config(config, self.config_class, **kwargs)
+        self.core = self.core_class(self.config)
         self.num_envs = num_envs
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (OBS_SIZE,), np.float32)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_SIZE,), np.float32)
@@ -139,3 +145,16 @@ class DrillingForceVectorEnv(VectorEnv):
         s = self._state
         return (np.asarray(s.obs, np.float32), np.asarray(s.reward, np.float64), np.asarray(s.terminated),
                 np.asarray(s.truncated), _info(s, True))
+
+
+class JigInsertionGymEnv(DrillingForceEnv):
+    """``diffcell/JigInsertion-v0``: insertion into the jig bush, drilling, extraction
+    (:mod:`diffcell.envs.jig`); same spaces as ``DrillingForce-v0``, ``info`` adds the phase."""
+
+    core_class, config_class = JigInsertionEnv, JigConfig
+
+
+class JigInsertionVectorEnv(DrillingForceVectorEnv):
+    """Batched ``diffcell/JigInsertion-v0`` (NEXT_STEP autoreset)."""
+
+    core_class, config_class = JigInsertionEnv, JigConfig
