@@ -13,16 +13,14 @@ from diffcell.control.drilling import ClassicalController
 from diffcell.envs.jig import JigConfig, JigInsertionEnv
 
 
-def test_check_env_jig_and_vector_spaces():
+def test_check_env_jig():
+    # The vector adapter is the DrillingForce one over another core (tested there).
     env = gym.make("diffcell/JigInsertion-v0", max_steps=40)
     check_env(env.unwrapped, skip_render_check=True)
-    envs = gym.make_vec("diffcell/JigInsertion-v0", num_envs=2, max_steps=3)
-    obs, _ = envs.reset(seed=0)
-    assert obs.shape == (2, 24) and envs.action_space.shape == (2, 6)
-    for _ in range(3):
-        obs, rew, term, trunc, info = envs.step(np.full((2, 6), np.nan, np.float32))  # NaN: safe
-    assert np.all(term | trunc) and np.all(np.isfinite(obs))
-    assert "phase" in info
+    obs, info = env.reset(seed=0)
+    obs, rew, term, trunc, info = env.step(np.full(6, np.nan, np.float32))  # NaN: safe
+    assert np.all(np.isfinite(obs)) and info["phase"] == 0 and info["invalid_action"] == 1
+    assert gym.spec("diffcell/JigInsertion-v0").vector_entry_point.endswith("JigInsertionVectorEnv")
 
 
 def test_bad_jig_config_is_rejected():

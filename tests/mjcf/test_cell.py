@@ -1,7 +1,6 @@
 """MuJoCo / MJX drilling cell (diffcell.mjcf.cell) against the DH kinematics and a static
 balance of the tool: the F/T sensor reads minus (contact wrench + tool weight) about the flange."""
 
-import jax
 import mujoco
 import numpy as np
 from mujoco import mjx
@@ -77,14 +76,10 @@ def test_free_tool_reads_its_weight():
     np.testing.assert_allclose(sensor, expected, atol=1e-6 * 30)
 
 
-def test_optional_parts_compile_and_mjx_step_matches_cpu():
+def test_optional_parts_compile_and_the_scene_goes_to_mjx():
     m = cell_model(CellScene(jig=True, clamp_robot=True))
     assert m.nu == 14 and m.ngeom > 16
-    m = cell_model(CellScene())
-    d = mujoco.MjData(m)
-    d.qpos[:7] = Q_POINTING
-    d.ctrl[:7] = Q_POINTING + 0.01
-    mx = mjx.put_model(m)
-    dx = jax.jit(mjx.step)(mx, mjx.put_data(m, d))
-    mujoco.mj_step(m, d)
-    np.testing.assert_allclose(np.asarray(dx.qpos), d.qpos, atol=1e-9)
+    # put_model rejects features MJX does not support; stepping it is bench/drilling_env.py's job
+    # (an MJX compile costs ~30 s of CPU, too much for the test suite).
+    mx = mjx.put_model(cell_model(CellScene()))
+    assert mx.nq == 7 and mx.nu == 7
