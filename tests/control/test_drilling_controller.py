@@ -1,6 +1,8 @@
 """The classical force/moment controller (diffcell.control.drilling) in the drilling environment:
 SPEC §1.4's reported behaviour on part of the source's grid, and the policy interface."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -45,3 +47,24 @@ def test_classical_controller_meets_the_reported_behaviour():
         t = traj["time_s"][i]
         sel = (t > 0.8) & (t < 1.0)
         np.testing.assert_allclose(traj["thrust_N"][i][sel], f_d, rtol=0.02)
+
+
+def test_residual_mode_with_zero_action_is_the_classical_controller():
+    cfg = DrillingConfig(force_setpoint=(100.0, 100.0), misalignment_deg=(8.0, 8.0))
+    plain, residual = DrillingEnv(cfg), DrillingEnv(dataclasses.replace(cfg, residual=True))
+    ctrl = ClassicalController.for_env(cfg)
+    key = jax.random.PRNGKey(3)
+
+    def classical(_):
+        s, c = plain.reset(key), ctrl.init()
+        body = lambda carry, _: (lambda a, c: ((plain.step(carry[0], a), c), None))(*ctrl(carry[1], carry[0].obs))
+        return jax.lax.scan(body, (s, c), None, length=150)[0][0]
+
+    def zero_residual(_):
+        s = residual.reset(key)
+        return jax.lax.scan(lambda s, _: (residual.step(s, jnp.zeros(6)), None), s, None, length=150)[0]
+
+    a, b = jax.jit(classical)(0), jax.jit(zero_residual)(0)
+    np.testing.assert_allclose(np.asarray(b.q), np.asarray(a.q), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(b.wrench), np.asarray(a.wrench), atol=1e-3)
+    assert float(a.metrics["thrust_N"]) > 10.0  # in contact: the comparison is not trivial
