@@ -386,18 +386,25 @@ def pose_error(T_d, T):
     return jnp.concatenate([e_p, e_o])
 
 
-def pose_clik_step(robot: SerialRobot, q, T_d, gain: float = 1.0, damping: float = 1e-2,
+def pose_clik_step(robot: SerialRobot, q, T_d, gain: float = 1.0, damping: float = 1e-3,
                    limit_margin: float = 0.05):
-    """One CLIK iteration on the full 6-D pose: ``q + gain W (J W)^+ e(q)``, clipped to the limits.
+    """One CLIK iteration on the full 6-D pose: ``q + gain W J_w^T (J_w J_w^T + l^2 I)^-1 e(q)``
+    with ``J_w = J W``, clipped to the limits.
 
     Used at every 2 ms sample of the force controller (the target moves by micrometres per
-    sample, so one iteration tracks it); ``(J W)^+`` is the damped pseudo-inverse. ``W`` is a
-    weighted-least-norm weighting (Chan and Dubey, 1995): a joint within ``limit_margin`` (rad or
-    m) of a limit gets a weight shrinking linearly to 1e-3, so the redundant joints take over its
-    share of the motion instead of being clipped (which would stall the iteration). (n,) -> (n,).
+    sample, so one iteration tracks it). Damped least squares with a constant damping ``l``
+    (Nakamura and Hanafusa, 1986; Wampler, 1986): a 6 x 6 Cholesky solve instead of the SVD of
+    :func:`diffcell.spatial.damped_pinv`, much cheaper batched on a GPU; far from singularities it
+    differs from the exact pseudo-inverse by ``O(l^2 / sigma_min^2)`` (1e-6 relative here), and
+    the closed loop removes that residual at the next sample. ``W`` is a weighted-least-norm
+    weighting (Chan and Dubey, 1995): a joint within ``limit_margin`` (rad or m) of a limit gets a
+    weight shrinking linearly to 1e-3, so the redundant joints take over its share of the motion
+    instead of being clipped (which would stall the iteration). (n,) -> (n,).
     """
     e = pose_error(T_d, fk(robot, q))
     room = jnp.minimum(q - robot.q_lower, robot.q_upper - q)
     w = jnp.clip(room / limit_margin, 1e-3, 1.0)
-    dq = w * (damped_pinv(jacobian(robot, q) * w, damping=damping) @ e)
+    Jw = jacobian(robot, q) * w
+    A = Jw @ Jw.T + (damping**2) * jnp.eye(6, dtype=Jw.dtype)
+    dq = w * (Jw.T @ jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(A), e))
     return jnp.clip(q + gain * dq, robot.q_lower, robot.q_upper)
