@@ -46,8 +46,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -355,7 +353,6 @@ class DrillingEnv:
         return jnp.concatenate([Rt.T @ f, Rt.T @ mu_tcp])
 
     def _observe(self, T, T_nom, wrench, f_d, prev_action):
-        c = self.config
         dp = T_nom[:3, :3].T @ (T[:3, 3] - T_nom[:3, 3])
         Rrel = T_nom[:3, :3].T @ T[:3, :3]
         dphi = 0.5 * jnp.array([Rrel[2, 1] - Rrel[1, 2], Rrel[0, 2] - Rrel[2, 0], Rrel[1, 0] - Rrel[0, 1]])
@@ -386,7 +383,6 @@ class DrillingEnv:
         T = fk(self.robot, q)
         T_nom = T  # what the robot believes it is aligned with: its actual start pose
         zeros3 = jnp.zeros(3, self.dtype)
-        f0 = jnp.zeros(6, self.dtype)
         wrench = self._measure(T, zeros3, zeros3, params, k_noise)
         prev = jnp.zeros(ACTION_SIZE, self.dtype)
         metrics = {name: jnp.zeros((), self.dtype) for name in self.metrics_names()}

@@ -43,9 +43,6 @@ Model (angles in radians: ``<compiler angle="radian"/>``):
 from __future__ import annotations
 
 import dataclasses
-import math
-
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 
@@ -119,7 +116,7 @@ def _robot_xml(robot: SerialRobot, prefix: str, base_pos, base_R, tool_xml: str)
     p_b = np.asarray(base_pos, float) + np.asarray(base_R, float) @ T0[:3, 3]
     lo, hi = np.asarray(robot.q_lower), np.asarray(robot.q_upper)
     opened = [f'<body name="{prefix}link0" pos="{_f(p_b)}" quat="{_f(_quat(R_b))}">',
-              f'<geom type="box" size="0.2 0.2 0.05" rgba="0.3 0.3 0.3 1" contype="0" conaffinity="0" mass="0"/>']
+              '<geom type="box" size="0.2 0.2 0.05" rgba="0.3 0.3 0.3 1" contype="0" conaffinity="0" mass="0"/>']
     acts = []
     wn, zeta = SERVO_WN, SERVO_ZETA
     for i, kind in enumerate(kinds):

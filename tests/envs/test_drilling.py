@@ -1,17 +1,13 @@
 """Drilling environments: Gymnasium conformance, the batched core, robustness to bad actions and
 the classical controller against the SPEC §1.4 figures."""
 
-import dataclasses
-
 import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 from gymnasium.utils.env_checker import check_env
 
 import diffcell.envs  # noqa: F401  (registers the ids)
-from diffcell.control.drilling import ClassicalController
 from diffcell.envs.drilling import DrillingConfig, DrillingEnv
 from diffcell.robots import fk
 

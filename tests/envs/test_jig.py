@@ -3,7 +3,6 @@ despite offset and misalignment beyond the clearance, drilling, extraction)."""
 
 import gymnasium as gym
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
