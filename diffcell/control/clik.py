@@ -36,6 +36,7 @@ from diffcell.manipulability import force_transmission_ratio
 from diffcell.robots import (
     SerialRobot,
     analytic_jacobian,
+    fk,
     jacobian,
     joint_frames,
     tcp_pose_zyz,
@@ -56,6 +57,9 @@ __all__ = [
     "sample_configurations",
     "optimize_drilling_configuration",
     "behind_panel",
+    "rotvec_matrix",
+    "pose_error",
+    "pose_clik_step",
 ]
 
 
@@ -353,3 +357,54 @@ def optimize_drilling_configuration(
         start_feasible=feasible,
         chosen_start=chosen,
     )
+
+
+# --------------------------------------------------------------------------- 6-D pose tracking
+
+
+def rotvec_matrix(v):
+    """Rotation matrix (3, 3) of a rotation vector ``v`` (3,) rad (Rodrigues; smooth at 0)."""
+    th2 = jnp.sum(v * v)
+    small = th2 < 1e-12
+    th = jnp.sqrt(jnp.where(small, 1.0, th2))
+    # Taylor series below 1e-6 rad keep the value and the gradient finite at v = 0.
+    a = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)
+    b = jnp.where(small, 0.5 - th2 / 24.0, (1.0 - jnp.cos(th)) / jnp.where(small, 1.0, th2))
+    K = jnp.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]], dtype=v.dtype)
+    return jnp.eye(3, dtype=v.dtype) + a * K + b * (K @ K)
+
+
+def pose_error(T_d, T):
+    """6-D error ``[p_d - p; e_o]`` (m, rad) between (4, 4) poses, reference-frame axes.
+
+    ``e_o = (n x n_d + s x s_d + a x a_d) / 2`` (Siciliano et al., *Robotics*, eq. 3.85): the
+    axis-angle error times sin(angle), exact direction, accurate for the small errors of
+    per-sample tracking.
+    """
+    e_p = T_d[:3, 3] - T[:3, 3]
+    e_o = 0.5 * jnp.sum(jnp.cross(T[:3, :3].T, T_d[:3, :3].T), axis=0)
+    return jnp.concatenate([e_p, e_o])
+
+
+def pose_clik_step(robot: SerialRobot, q, T_d, gain: float = 1.0, damping: float = 1e-3,
+                   limit_margin: float = 0.05):
+    """One CLIK iteration on the full 6-D pose: ``q + gain W J_w^T (J_w J_w^T + l^2 I)^-1 e(q)``
+    with ``J_w = J W``, clipped to the limits.
+
+    Used at every 2 ms sample of the force controller (the target moves by micrometres per
+    sample, so one iteration tracks it). Damped least squares with a constant damping ``l``
+    (Nakamura and Hanafusa, 1986; Wampler, 1986): a 6 x 6 Cholesky solve instead of the SVD of
+    :func:`diffcell.spatial.damped_pinv`, much cheaper batched on a GPU; far from singularities it
+    differs from the exact pseudo-inverse by ``O(l^2 / sigma_min^2)`` (1e-6 relative here), and
+    the closed loop removes that residual at the next sample. ``W`` is a weighted-least-norm
+    weighting (Chan and Dubey, 1995): a joint within ``limit_margin`` (rad or m) of a limit gets a
+    weight shrinking linearly to 1e-3, so the redundant joints take over its share of the motion
+    instead of being clipped (which would stall the iteration). (n,) -> (n,).
+    """
+    e = pose_error(T_d, fk(robot, q))
+    room = jnp.minimum(q - robot.q_lower, robot.q_upper - q)
+    w = jnp.clip(room / limit_margin, 1e-3, 1.0)
+    Jw = jacobian(robot, q) * w
+    A = Jw @ Jw.T + (damping**2) * jnp.eye(6, dtype=Jw.dtype)
+    dq = w * (Jw.T @ jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(A), e))
+    return jnp.clip(q + gain * dq, robot.q_lower, robot.q_upper)
