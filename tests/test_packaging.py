@@ -12,7 +12,7 @@ REPO = Path(__file__).resolve().parent.parent
 PACKAGES = {"diffcell": "diffcell", "diffcell.envs": "envs", "diffcell.optim": "optim",
             "diffcell.training": "training", "diffcell.control": "diffcell/control",
             "diffcell.hexapod": "diffcell/hexapod", "diffcell.mjcf": "diffcell/mjcf",
-            "diffcell.jobs": "diffcell/jobs"}
+            "diffcell.jobs": "diffcell/jobs", "diffcell.vision": "diffcell/vision"}
 
 
 def _modules():
