@@ -1,0 +1,373 @@
+"""Visual servoing and the thermographic monitoring controller (SPEC §4.3-4.4).
+
+:class:`MonitoringController` is the full classical law of SPEC §4.4 as a pure pytree with the
+call signature of a policy: ``controller(observation) -> action`` (7,) in [-1, 1] (joint
+velocities scaled to the 200 deg/s limits); ``jax.jit`` and ``jax.vmap`` apply directly. Its
+model of the world is what the real cell knows: the robot's kinematics, the calibrated camera
+intrinsics and the panel plane (from the object calibration, SPEC §5); everything else comes from
+the observation (:data:`OBS_FIELDS`).
+
+The law, with ``lambda_d = sigmoid(alpha_d (c_d - d))`` and ``lambda_T = sigmoid(alpha_T (T_c - T))``:
+
+* position control ``q'_PC = J^+ ([p'_ref; omega_ref] + K_pos [p_ref - p; e_R])`` on the camera
+  pose along a quintic trajectory (in position and ZYZ angles) from ``x_start`` to ``x_ref`` in
+  ``traj_time`` s, with the geometric Jacobian and the rotation-vector error ``e_R`` of
+  ``R_ref R^T`` (free of the ZYZ singularity that a pushed-away camera can reach);
+* obstacle avoidance along ``J_OA = D^T J_P / ||D||``: SPEC's ``q'_OA = J_P^T V_max D/||D||``
+  (``oa_mapping="transpose"``) or, the default, the same direction scaled by the damped inverse
+  of ``J_OA`` so that the distance grows at V_max (``"dls"``; with ``J_P^T`` the upper arm
+  escapes at ~1 cm/s and case 1 collides -- docs/thermal.md); see
+  :func:`diffcell.control.tasks.obstacle_avoidance`;
+* FOV task on k points of the observed ellipse: ``q'_FOV = (J_mv L J^c)^+ gamma (s_des - s)``;
+* optical-axis task on the ellipse and three points: ``q'_OPT = J^+ blockdiag(R, R) L_s^+ K e``;
+* ``q'_PC-OA = (1 - lambda_d) q'_PC + lambda_d [q'_OA + N_OA q'_PC]``;
+* ``q'_IBVS-OA = lambda_d [q'_OA + N_OA q'_FOV] + (1 - lambda_d) q'_FOV + N_OA-FOV q'_OPT``;
+* ``q' = lambda_T q'_PC-OA + (1 - lambda_T) q'_IBVS-OA``, scaled uniformly into the speed limits.
+
+Choices where SPEC is silent or ambiguous (also in docs/thermal.md):
+
+* SPEC writes the IBVS blend as ``lambda [q'_OA + N_OA q'_FOV] + (1 - lambda) [N_OA-FOV q'_OPT]``,
+  which, read literally, drops the FOV task whenever the obstacle is far. We keep the FOV task in
+  both branches and always run the optical-axis task in the null space of ``[J_OA; J_FOV]``.
+* The k FOV points are taken evenly spaced on the *observed* ellipse (the observation carries the
+  ellipse, not the k points), their depths from the known panel plane, ``1/Z = alpha X + beta Y +
+  gamma``; the ellipse's interaction matrix uses the circle reconstructed by back-projecting them.
+* The three points of the optical-axis task are where rays from the ellipse centre at image angles
+  0, 120 and 240 deg meet the ellipse; their interaction matrices are those of points at the
+  plane's depth (the usual augmentation).
+* When the features are not valid (hot spot out of view) the IBVS tasks are switched off; the
+  measured maximum temperature then is the ambient one, so ``lambda_T`` selects position control.
+* K_pos = 2 1/s (*assumed*); pseudo-inverses of the robot Jacobian are damped (damping 0.05
+  below a smallest singular value of 0.1, *assumed*): the avoidance can push the wrist towards
+  singular configurations, where an undamped inverse commands hundreds of rad/s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+
+from diffcell.control import tasks
+from diffcell.robots import SerialRobot, analytic_jacobian, fk, jacobian, tcp_pose_zyz, yaskawa_sia5f
+from diffcell.spatial import damped_pinv, wrap_angle, zyz_rate_matrix, zyz_to_matrix
+from diffcell.vision import features as ft
+from diffcell.vision.camera import Camera, sim_camera, to_normalized, to_pixels
+from diffcell.vision.image import ellipse_geometry, ellipse_points
+
+__all__ = [
+    "OBS_FIELDS",
+    "OBS_SIZE",
+    "split_observation",
+    "join_observation",
+    "MonitoringScene",
+    "thesis_scene",
+    "ray_points_on_ellipse",
+    "ring_features",
+    "MonitoringController",
+    "monitoring_controller",
+    "pose_ik",
+    "quintic",
+    "ibvs_velocity",
+]
+
+# Observation layout (name, size); units: ellipse normalised, points/mean px, variance px^2,
+# t_max degC, q rad, qd rad/s, distance m, obstacle m (world), time s.
+OBS_FIELDS = (("ellipse", 5), ("points", 6), ("mean", 2), ("variance", 2), ("visible", 1),
+              ("t_max", 1), ("q", 7), ("qd", 7), ("distance", 1), ("obstacle", 3), ("time", 1))
+OBS_SIZE = sum(n for _, n in OBS_FIELDS)
+
+
+def split_observation(obs):
+    """Flat observation (..., OBS_SIZE) -> dict of (..., size) arrays (size-1 fields squeezed)."""
+    out, i = {}, 0
+    for name, n in OBS_FIELDS:
+        v = obs[..., i:i + n]
+        out[name] = v[..., 0] if n == 1 else v
+        i += n
+    return out
+
+
+def join_observation(parts: dict):
+    """Inverse of :func:`split_observation` (broadcasting scalars)."""
+    vals = [jnp.reshape(jnp.asarray(parts[name]), (-1,))[:n] if n > 1 else jnp.reshape(jnp.asarray(parts[name]), (1,))
+            for name, n in OBS_FIELDS]
+    return jnp.concatenate([v.astype(jnp.result_type(float)) for v in vals])
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class MonitoringScene:
+    """Geometry of the monitoring scenario (world frame, m).
+
+    ``panel_point`` (3,) and ``panel_normal`` (3,, unit, towards the robot) define the panel plane;
+    ``hole`` (3,) is the drilling point; ``ring_radius`` the heated ring's nominal radius;
+    ``q_desired`` (7,) the desired configuration; ``x_start``, ``x_ref`` (6,) the start and rough
+    reference poses (m, ZYZ rad); ``s_m_des`` (2,) px, ``s_v_des`` (2,) px^2 desired FOV features;
+    ``s_e_des`` (5,) desired ellipse, ``p_des`` (3, 2) px desired three points.
+    """
+
+    panel_point: jax.Array
+    panel_normal: jax.Array
+    hole: jax.Array
+    ring_radius: jax.Array
+    q_desired: jax.Array
+    x_start: jax.Array
+    x_ref: jax.Array
+    s_m_des: jax.Array
+    s_v_des: jax.Array
+    s_e_des: jax.Array
+    p_des: jax.Array
+
+
+_DEG = math.pi / 180.0
+THESIS_Q_DESIRED = (0.0, math.pi / 4, 0.0, math.pi / 4, 0.0, math.pi / 2, math.pi / 2)
+THESIS_X_REF = (0.4046, 0.0560, 0.6882, 4.5089 * _DEG, 86.4111 * _DEG, -90.2828 * _DEG)
+THESIS_X_START = (0.2197, 0.0971, 0.6281, 12.6276 * _DEG, 79.2127 * _DEG, -85.7664 * _DEG)
+THESIS_S_V = 290.2494  # px^2 on the simulation camera
+
+
+def ray_points_on_ellipse(s, angles=(0.0, 2 * math.pi / 3, 4 * math.pi / 3)):
+    """(len(angles), 2) points where rays from the conic's centre at ``angles`` (rad, image frame)
+    meet the conic ``s`` (5,). Zeros for a degenerate conic."""
+    c, axes, _ = ellipse_geometry(s)
+    A = jnp.array([[1.0, -s[1]], [-s[1], s[0]]], dtype=s.dtype)
+    k = -(s[4] + s[2:4] @ c)
+    d = jnp.stack([jnp.cos(jnp.asarray(angles)), jnp.sin(jnp.asarray(angles))], -1).astype(s.dtype)
+    q = jnp.einsum("ki,ij,kj->k", d, A, d)
+    rho = jnp.sqrt(jnp.maximum(k, 0.0) / jnp.where(q > 0, q, 1.0))
+    ok = axes[1] > 0
+    return jnp.where(ok, c + rho[:, None] * d, 0.0)
+
+
+def ring_features(camera: Camera, T_wc, hole, normal, radius, k: int = 10):
+    """Exact features of the heated ring (a 3-D circle) seen from camera pose ``T_wc`` (4, 4).
+
+    Returns a dict: ``ellipse`` (5,) normalised, ``points`` (3, 2) px, ``mean`` (2,) px and
+    ``variance`` (2,) px^2 of k evenly spaced ring points, ``visible`` (bool: every ring point in
+    front of the camera and inside the image), ``hole_px`` (2,) and ``hole_in_view``. Invalid
+    features are zeros (finite), never NaN.
+    """
+    from diffcell.vision.camera import in_image, project, world_to_camera
+
+    R = T_wc[:3, :3]
+    c_c = world_to_camera(T_wc, hole)
+    n_c = normal @ R
+    ring = ft.circle_points(hole, normal, radius, k)
+    xy, z, front = project(world_to_camera(T_wc, ring))
+    uv = to_pixels(camera, xy)
+    visible = jnp.all(front & in_image(camera, uv)) & (jnp.abs(n_c @ c_c) > 1e-6)
+    # the conic needs the camera off the ring's plane; substitute a harmless circle otherwise
+    safe_c = jnp.where(visible, c_c, jnp.array([0.0, 0.0, 1.0], c_c.dtype))
+    safe_n = jnp.where(visible, n_c, jnp.array([0.0, 0.0, -1.0], c_c.dtype))
+    s = ft.circle_ellipse(safe_c, safe_n, radius)
+    m, v = ft.mean_variance(uv)
+    hxy, _, hfront = project(c_c)
+    hole_px = to_pixels(camera, hxy)
+    z2 = jnp.zeros(2, uv.dtype)
+    return {
+        "ellipse": jnp.where(visible, s, 0.0),
+        "points": jnp.where(visible, to_pixels(camera, ray_points_on_ellipse(s)), 0.0),
+        "mean": jnp.where(visible, m, z2),
+        "variance": jnp.where(visible, v, z2),
+        "visible": visible,
+        "hole_px": jnp.where(hfront, hole_px, z2),
+        "hole_in_view": hfront & in_image(camera, hole_px),
+    }
+
+
+def quintic(x0, x1, duration, t):
+    """Quintic point-to-point reference: ``(x, x')`` at time ``t`` (rest to rest in ``duration``)."""
+    tau = jnp.clip(t / duration, 0.0, 1.0)
+    s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+    ds = jnp.where((t >= 0) & (t <= duration), (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / duration, 0.0)
+    return x0 + s * (x1 - x0), ds * (x1 - x0)
+
+
+def _rotation_error(R_ref, R):
+    """Rotation vector (3,) of ``R_ref R^T`` (world axes): the orientation error of the pose task,
+    free of the ZYZ representation singularity."""
+    E = R_ref @ R.T
+    v = 0.5 * jnp.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
+    c = jnp.clip(0.5 * (jnp.trace(E) - 1.0), -1.0, 1.0)
+    s = jnp.linalg.norm(v)
+    angle = jnp.arctan2(s, c)
+    return v * jnp.where(s > 1e-9, angle / jnp.maximum(s, 1e-12), 1.0)
+
+
+def _pose_error(x_ref, x):
+    return jnp.concatenate([x_ref[:3] - x[:3], wrap_angle(x_ref[3:] - x[3:])])
+
+
+def pose_ik(robot: SerialRobot, x_target, q0, iterations: int = 200):
+    """Joint configuration (n,) reaching the TCP pose ``x_target`` (6,) (m, ZYZ rad) from ``q0``
+    (damped Newton on the analytic Jacobian, steps capped at 0.2 rad, null space towards ``q0``)."""
+
+    q0 = jnp.asarray(q0)
+
+    def body(_, q):
+        e = _pose_error(x_target, tcp_pose_zyz(robot, q))
+        JA = analytic_jacobian(robot, q)
+        Jp = damped_pinv(JA)
+        # the redundancy keeps the solution near q0 (and so inside the joint limits)
+        dq = Jp @ e + 0.1 * (jnp.eye(q.shape[0], dtype=q.dtype) - Jp @ JA) @ (q0 - q)
+        n = jnp.linalg.norm(dq)
+        return q + dq * jnp.minimum(1.0, 0.2 / jnp.maximum(n, 1e-12))
+
+    return jax.lax.fori_loop(0, iterations, body, q0)
+
+
+def thesis_scene(robot: SerialRobot | None = None, camera: Camera | None = None) -> MonitoringScene:
+    """The monitoring scenario of SPEC §4.4.
+
+    The panel is the plane ``x = x_ee(q_d) + 0.7 m`` facing the robot; the hole is where the
+    optical axis at ``q_d`` meets it. The ring radius is chosen so that the k = 10 ring points give
+    SPEC's desired variance ``s_v = 290.2494 px^2`` on the simulation camera at ``q_d``
+    (``r = sqrt(2 s_v) Z / f`` = 21.1 mm); with another camera the desired features are that
+    camera's image of the ring at ``q_d`` (for the simulation camera: ``s_m = [512, 512]`` px).
+    """
+    robot = robot or yaskawa_sia5f()
+    camera = camera or sim_camera()
+    qd = jnp.asarray(THESIS_Q_DESIRED)
+    T = fk(robot, qd)
+    dist = 0.7
+    axis = T[:3, 2]
+    hole = T[:3, 3] + dist * axis
+    normal = -axis
+    f_sim = 800.0
+    radius = math.sqrt(2 * THESIS_S_V) * dist / f_sim
+    feats = ring_features(camera, T, hole, normal, radius)
+    return MonitoringScene(
+        panel_point=hole, panel_normal=normal, hole=hole, ring_radius=jnp.asarray(radius),
+        q_desired=qd, x_start=jnp.asarray(THESIS_X_START), x_ref=jnp.asarray(THESIS_X_REF),
+        s_m_des=feats["mean"], s_v_des=feats["variance"], s_e_des=feats["ellipse"],
+        p_des=feats["points"].reshape(3, 2))
+
+
+def ibvs_velocity(L, error, gain):
+    """Resolved-velocity IBVS: the camera screw (6,) ``L^+ gain error`` for an interaction matrix
+    ``L`` (m, 6) and feature error ``s_d - s`` (m,)."""
+    return damped_pinv(L, 1e-8, 1e-7) @ (gain * error)
+
+
+def _blockdiag(R):
+    Z = jnp.zeros_like(R)
+    return jnp.block([[R, Z], [Z, R]])
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class MonitoringController:
+    """The classical monitoring law (see the module docstring); call it on an observation.
+
+    ``controller(obs)`` -> action (7,) in [-1, 1]; ``controller.components(obs)`` -> dict of the
+    task velocities (rad/s), the blends and the speed-limit scale (for figures and tests).
+    """
+
+    robot: SerialRobot
+    camera: Camera
+    scene: MonitoringScene
+    obstacle_radius: jax.Array
+    traj_time: jax.Array
+    gamma: jax.Array
+    k_opt: jax.Array
+    k_pos: jax.Array
+    v_max: jax.Array
+    alpha_d: jax.Array
+    c_d: jax.Array
+    alpha_T: jax.Array
+    t_switch: jax.Array
+    fov_points: int = dataclasses.field(metadata={"static": True}, default=10)
+    oa_damping: jax.Array = None
+    damping: jax.Array = None
+    damping_threshold: jax.Array = None
+    oa_mapping: str = dataclasses.field(metadata={"static": True}, default="dls")
+
+    def components(self, obs):
+        o = split_observation(obs)
+        rob, cam, sc = self.robot, self.camera, self.scene
+        q = o["q"]
+        T = fk(rob, q)
+        R, t = T[:3, :3], T[:3, 3]
+        J = jacobian(rob, q)
+        Jc = _blockdiag(R.T) @ J
+        n_c = sc.panel_normal @ R
+        abc = ft.plane_inverse_depth(n_c, (sc.panel_point - t) @ R)
+        visible = o["visible"] > 0.5
+
+        def depth(xy):
+            inv = xy @ abc[:2] + abc[2]
+            return 1.0 / jnp.maximum(inv, 1e-3)  # a plane behind the camera: far points
+
+        s_e = jnp.where(visible, o["ellipse"], sc.s_e_des)
+        # FOV task on k points of the observed ellipse
+        pts = ellipse_points(s_e, self.fov_points)
+        Z = depth(pts)
+        f = jnp.stack([cam.fx, cam.fy])
+        L_px = (ft.points_interaction(pts, Z).reshape(-1, 2, 6) * f[None, :, None]).reshape(-1, 6)
+        J_fov = ft.mean_variance_jacobian(to_pixels(cam, pts)) @ L_px @ Jc
+        s_fov = jnp.concatenate([o["mean"], o["variance"]])
+        s_fov_des = jnp.concatenate([sc.s_m_des, sc.s_v_des])
+        qd_fov = damped_pinv(J_fov) @ (self.gamma * (s_fov_des - s_fov))
+        # optical-axis task on the ellipse and three points
+        P3 = (Z[:, None] * jnp.concatenate([pts, jnp.ones_like(pts[:, :1])], -1))
+        center = P3.mean(0)
+        radius = jnp.linalg.norm(P3 - center, axis=-1).mean()
+        L_e = ft.circle_interaction(center, n_c, radius)
+        p_obs = to_normalized(cam, o["points"].reshape(3, 2))
+        L_p = ft.points_interaction(p_obs, depth(p_obs))
+        L_s = jnp.concatenate([L_e, L_p], 0)
+        e_opt = jnp.concatenate([sc.s_e_des - s_e, (to_normalized(cam, sc.p_des) - p_obs).reshape(-1)])
+        v_cam = ibvs_velocity(L_s, e_opt, self.k_opt)
+        qd_opt = damped_pinv(J, self.damping, self.damping_threshold) @ (_blockdiag(R) @ v_cam)
+        qd_fov = jnp.where(visible, qd_fov, 0.0)
+        qd_opt = jnp.where(visible, qd_opt, 0.0)
+        # position control along the start trajectory
+        x_r, xd_r = quintic(sc.x_start, sc.x_ref, self.traj_time, o["time"])
+        R_r = zyz_to_matrix(x_r[3:])
+        w_r = zyz_rate_matrix(x_r[3:]) @ xd_r[3:]
+        e_x = jnp.concatenate([x_r[:3] - t, _rotation_error(R_r, R)])
+        qd_pc = damped_pinv(J, self.damping, self.damping_threshold) @ (jnp.concatenate([xd_r[:3], w_r])
+                                                                        + self.k_pos * e_x)
+        # obstacle avoidance and the blends
+        oa = tasks.obstacle_avoidance(rob, q, o["obstacle"], self.obstacle_radius, self.v_max, self.oa_mapping,
+                                     self.oa_damping)
+        lam_d = tasks.sigmoid_blend(oa["distance"], self.alpha_d, self.c_d)
+        N_oa = tasks.null_space(oa["J"])
+        qd_pc_oa = (1 - lam_d) * qd_pc + lam_d * (oa["qd"] + N_oa @ qd_pc)
+        N_oa_fov = tasks.null_space(jnp.concatenate([oa["J"], J_fov], 0))
+        qd_ibvs_oa = lam_d * (oa["qd"] + N_oa @ qd_fov) + (1 - lam_d) * qd_fov + N_oa_fov @ qd_opt
+        lam_T = tasks.sigmoid_blend(o["t_max"], self.alpha_T, self.t_switch)
+        qd_raw = lam_T * qd_pc_oa + (1 - lam_T) * qd_ibvs_oa
+        qd, scale = tasks.limit_joint_speed(qd_raw, rob.qd_max)
+        return {"qd": qd, "qd_raw": qd_raw, "scale": scale, "qd_pc": qd_pc, "qd_oa": oa["qd"], "qd_fov": qd_fov,
+                "qd_opt": qd_opt, "qd_pc_oa": qd_pc_oa, "qd_ibvs_oa": qd_ibvs_oa, "lambda_d": lam_d,
+                "lambda_T": lam_T, "distance": oa["distance"], "J_oa": oa["J"], "J_fov": J_fov,
+                "fov_error": s_fov_des - s_fov, "opt_error": e_opt}
+
+    def __call__(self, obs):
+        """Observation (OBS_SIZE,) -> action (7,) in [-1, 1]."""
+        return self.components(obs)["qd"] / self.robot.qd_max
+
+
+def monitoring_controller(robot: SerialRobot | None = None, camera: Camera | None = None,
+                          scene: MonitoringScene | None = None, *, obstacle_radius: float = 0.05,
+                          traj_time: float = 3.0, gamma: float = 3.0, k_opt: float = 0.5,
+                          k_pos: float = 2.0, v_max: float = 0.2, alpha_d: float = 50.0, c_d: float = 0.4,
+                          alpha_T: float = 0.2, t_switch: float = 45.0, fov_points: int = 10,
+                          oa_mapping: str = "dls", oa_damping: float = 0.1, damping: float = 0.05,
+                          damping_threshold: float = 0.1) -> MonitoringController:
+    """The controller with SPEC §4.4's gains (gamma1 = gamma2 = 3, K = 0.5 I, V_max = 0.2 m/s,
+    alpha = 50, c = 0.4 m, temperature switch 0.2 / 45 degC)."""
+    robot = robot or yaskawa_sia5f()
+    camera = camera or sim_camera()
+    scene = scene or thesis_scene(robot, camera)
+    a = lambda x: jnp.asarray(x, dtype=robot.a.dtype)
+    return MonitoringController(robot=robot, camera=camera, scene=scene, obstacle_radius=a(obstacle_radius),
+                                traj_time=a(traj_time), gamma=a(gamma), k_opt=a(k_opt), k_pos=a(k_pos),
+                                v_max=a(v_max), alpha_d=a(alpha_d), c_d=a(c_d), alpha_T=a(alpha_T),
+                                t_switch=a(t_switch), oa_damping=a(oa_damping), damping=a(damping),
+                                damping_threshold=a(damping_threshold), fov_points=fov_points,
+                                oa_mapping=oa_mapping)

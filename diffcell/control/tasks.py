@@ -1,0 +1,137 @@
+"""Multi-task priority, obstacle avoidance and sigmoid blends (SPEC §4.2, §4.4).
+
+* :func:`priority_velocities` -- the singularity-robust multi-task priority of SPEC §4.2,
+  ``q' = J_1^+ s'_1 + N_1 J_2^+ s'_2 + N_12 J_3^+ s'_3 + ...`` with ``N_1..i = I - J_1..i^+ J_1..i``
+  and ``J_1..i`` the stacked Jacobians; a task never disturbs the ones above it
+  (``J_1 q' = s'_1`` whenever ``J_1`` has full row rank).
+* :func:`null_space` -- ``I - J^+ J``.
+* :func:`sigmoid_blend` -- ``lambda(x) = 1 / (1 + exp(-alpha (c - x)))`` (computed as
+  ``jax.nn.sigmoid``, which does not overflow for large arguments).
+* :func:`closest_link_point`, :func:`point_jacobian`, :func:`obstacle_avoidance` -- the closest
+  points ``P`` (robot) and ``O`` (obstacle) and ``q'_OA = J_P^T V_max D / ||D||``.
+* :func:`limit_joint_speed` -- scales a joint-velocity vector uniformly so that no joint exceeds
+  its limit (a uniform scale keeps the direction, hence the priority structure).
+
+The robot's links are the segments between consecutive DH frame origins (the arm's skeleton);
+distances are measured from that skeleton to the obstacle's *surface* (centre distance minus the
+obstacle radius). Link radii are not modelled: they belong in the safety radius (docs/thermal.md).
+Pseudo-inverses are the damped ones of :func:`diffcell.spatial.damped_pinv`.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+
+from diffcell.robots import SerialRobot, joint_frames
+from diffcell.spatial import damped_pinv, safe_norm
+
+__all__ = [
+    "null_space",
+    "priority_velocities",
+    "sigmoid_blend",
+    "link_segments",
+    "closest_link_point",
+    "point_jacobian",
+    "obstacle_avoidance",
+    "limit_joint_speed",
+]
+
+
+def null_space(J, damping: float = 1e-3):
+    """Null-space projector (n, n) ``I - J^+ J`` of a task Jacobian (m, n)."""
+    return jnp.eye(J.shape[-1], dtype=J.dtype) - damped_pinv(J, damping) @ J
+
+
+def priority_velocities(jacobians: Sequence[jax.Array], commands: Sequence[jax.Array], damping: float = 1e-3):
+    """Joint velocities (n,) for tasks in decreasing priority (SPEC §4.2).
+
+    Args:
+      jacobians: task Jacobians ``J_i`` (m_i, n); commands: task velocities ``s'_i`` (m_i,).
+    """
+    if len(jacobians) != len(commands) or not jacobians:
+        raise ValueError("priority_velocities needs one command per task Jacobian (at least one task)")
+    qd = damped_pinv(jacobians[0], damping) @ commands[0]
+    for i in range(1, len(jacobians)):
+        N = null_space(jnp.concatenate(jacobians[:i], 0), damping)
+        qd = qd + N @ (damped_pinv(jacobians[i], damping) @ commands[i])
+    return qd
+
+
+def sigmoid_blend(x, alpha, c):
+    """``1 / (1 + exp(-alpha (c - x)))``: ~1 for x well below c, ~0 well above."""
+    return jax.nn.sigmoid(alpha * (c - x))
+
+
+def link_segments(robot: SerialRobot, q):
+    """(n, 2, 3) m: segment i joins the origins of DH frames i and i+1 (rigid with link i+1)."""
+    o = joint_frames(robot, q)[:, :3, 3]
+    return jnp.stack([o[:-1], o[1:]], 1)
+
+
+def _closest_on_segment(a, b, p):
+    ab = b - a
+    t = jnp.clip(((p - a) @ ab) / jnp.maximum(ab @ ab, 1e-18), 0.0, 1.0)
+    return a + t * ab
+
+
+def closest_link_point(robot: SerialRobot, q, obstacle, obstacle_radius=0.0):
+    """Closest point of the arm's skeleton to a sphere obstacle.
+
+    Args:
+      q: (n,) joints; obstacle: (3,) sphere centre m; obstacle_radius: m.
+    Returns:
+      ``(P (3,), link index (int, segment i moves with joints 0..i), distance)``: distance from
+      ``P`` to the sphere's surface, m (negative inside the sphere).
+    """
+    seg = link_segments(robot, q)
+    P = jax.vmap(lambda s: _closest_on_segment(s[0], s[1], obstacle))(seg)
+    dist = safe_norm(P - obstacle)
+    i = jnp.argmin(dist)
+    return P[i], i, dist[i] - obstacle_radius
+
+
+def point_jacobian(robot: SerialRobot, q, point, link):
+    """(3, n) positional Jacobian of a point rigid with segment ``link`` (joints 0..link move it)."""
+    F = joint_frames(robot, q)
+    cols = []
+    for j in range(robot.dof):
+        z, o = F[j][:3, 2], F[j][:3, 3]
+        col = jnp.cross(z, point - o) if robot.joint_types[j] == "R" else z
+        cols.append(jnp.where(j <= link, col, 0.0))
+    return jnp.stack(cols, 1)
+
+
+def obstacle_avoidance(robot: SerialRobot, q, obstacle, obstacle_radius=0.0, v_max: float = 0.2,
+                       mapping: str = "transpose", dls_damping: float = 0.1):
+    """The avoidance task of SPEC §4.4.
+
+    Args:
+      mapping: ``"transpose"`` -- SPEC's ``q'_OA = J_P^T V_rep`` (which equals ``J_OA^T V_max``);
+        ``"dls"`` -- the same direction with the damped inverse of the distance Jacobian,
+        ``q'_OA = J_OA^T V_max / (|J_OA|^2 + mu^2)``, ``mu = dls_damping`` (m): where the arm can
+        move the closest point away, the distance grows at ``V_max`` itself. ``J_P^T`` alone makes
+        it grow at ``|J_OA|^2 V_max``, for the upper arm ~0.05 V_max: too slow to escape an
+        obstacle moving at a few cm/s. Both stay in the row space of ``J_OA``: they change the
+        distance and nothing else, so the lower tasks, in its null space, are not disturbed.
+    Returns a dict: ``qd`` (n,), ``J`` (1, n) ``= D^T J_P / ||D||`` (the rate of the distance,
+    whose null space the lower tasks use), ``distance`` m, ``P`` (3,), ``link``.
+    """
+    if mapping not in ("transpose", "dls"):
+        raise ValueError(f"mapping must be 'transpose' or 'dls', not {mapping!r}")
+    P, link, dist = closest_link_point(robot, q, obstacle, obstacle_radius)
+    D = P - obstacle
+    u = D / safe_norm(D)
+    Jp = point_jacobian(robot, q, P, link)
+    J_oa = u @ Jp
+    gain = 1.0 if mapping == "transpose" else 1.0 / (J_oa @ J_oa + dls_damping**2)
+    return {"qd": gain * v_max * J_oa, "J": J_oa[None, :], "distance": dist, "P": P, "link": link}
+
+
+def limit_joint_speed(qd, qd_max):
+    """Scale ``qd`` (n,) uniformly so that ``|qd_i| <= qd_max_i``; returns ``(qd, scale <= 1)``."""
+    ratio = jnp.max(jnp.abs(qd) / qd_max)
+    scale = 1.0 / jnp.maximum(ratio, 1.0)
+    return qd * scale, scale
