@@ -24,7 +24,8 @@ Core (:class:`ThermalMonitoring`): pure ``reset(key) -> ThermalState`` and
   - w_clearance max(0, 1 - d / clearance) - w_smooth |a - a_prev|^2 - w_lost (1 - in view)
   - w_collision [collision]`` (weights *assumed*, :class:`ThermalParams`).
 * Termination: collision (obstacle distance below ``safety_radius``) or the ring out of view
-  longer than ``max_lost_time``; truncation at ``episode_time``.
+  longer than ``max_lost_time`` after ``lost_grace`` s (the start trajectory, during which the
+  ring may be outside the narrow PI450 view); truncation at ``episode_time``.
 * Obstacle: a sphere approaching, passing and leaving a point of the arm (:class:`ObstaclePath`),
   closest at ``t_c``. Scenarios: ``"link3"`` (case 1, the upper arm), ``"link6"`` (case 2, the
   wrist), ``"random"`` (random link point, side, direction, miss distance, retreat, period, speed
@@ -74,6 +75,7 @@ class ThermalParams:
     safety_radius: float = 0.10
     obstacle_radius: float = 0.05
     max_lost_time: float = 2.0
+    lost_grace: float = 3.0  # s: the start trajectory; the ring may be out of the PI450's view
     init_noise: float = 0.0
     w_feature: float = 1.0
     w_axis: float = 1.0
@@ -268,7 +270,7 @@ class ThermalMonitoring:
         key, k_obs = jax.random.split(state.key)
         obs, img, metrics = self._observe(q, qd, t, heat, state.path.position(t), k_obs)
         collided = metrics["distance"] < p.safety_radius
-        lost = jnp.where(metrics["in_view"], 0.0, state.lost_time + p.dt)
+        lost = jnp.where(metrics["in_view"] | (t <= p.lost_grace), 0.0, state.lost_time + p.dt)
         metrics["collided"] = collided
         reward = self._reward(obs, metrics, a, state.prev_action, collided)
         steps = state.step_count + 1
