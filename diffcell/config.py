@@ -25,6 +25,7 @@ __all__ = [
     "dump_config",
     "DrillConfig",
     "HexapodEvaluateConfig",
+    "ThermalEvaluateConfig",
 ]
 
 M = TypeVar("M", bound=BaseModel)
@@ -332,3 +333,51 @@ class HexapodEvaluateConfig(StrictModel):
         if isinstance(self.params, dict):
             return np.array([self.params[n] for n in g.names], float)
         return np.asarray(self.params, float)
+
+
+# --------------------------------------------------------------------------- thermal monitoring
+
+
+class ThermalControllerSection(StrictModel):
+    """Gains of the classical monitoring law (SPEC §4.4; K_pos and the dampings *assumed*)."""
+
+    gamma: PositiveFloat = 3.0
+    k_opt: PositiveFloat = 0.5
+    k_pos: PositiveFloat = 2.0
+    v_max: PositiveFloat = 0.2
+    alpha_d: PositiveFloat = 50.0
+    c_d: PositiveFloat = 0.4
+    alpha_T: PositiveFloat = 0.2
+    t_switch: float = 45.0
+    oa_mapping: Literal["dls", "transpose"] = "dls"
+    oa_damping: PositiveFloat = 0.1
+    damping: PositiveFloat = 0.05
+
+
+class ThermalEvaluateConfig(StrictModel):
+    """Evaluation of a controller on ``diffcell/ThermalMonitoring-v0`` (SPEC §4.4).
+
+    ``cases``: the source's named cases (``link3``: obstacle near link 3, ``link6``: near link 6)
+    and/or ``random`` obstacle paths (``random_episodes`` of them). ``max_lost_time`` defaults to
+    the episode length: the source's cases run to the end whatever the view.
+    """
+
+    env: Literal["diffcell/ThermalMonitoring-v0"] = "diffcell/ThermalMonitoring-v0"
+    cases: list[Literal["link3", "link6", "random"]] = Field(default_factory=lambda: ["link3", "link6"], min_length=1)
+    random_episodes: PositiveInt = 8
+    seed: int = 0
+    dt: Annotated[float, Field(gt=0, le=0.1)] = 0.01
+    episode_time: PositiveFloat = 20.0
+    camera: Literal["sim", "pi450"] = "sim"
+    render_image: bool = False
+    safety_radius: NonNegativeFloat = 0.10
+    obstacle_radius: NonNegativeFloat = 0.05
+    max_lost_time: PositiveFloat | None = None
+    controller: ThermalControllerSection = ThermalControllerSection()
+    float64: bool = True
+
+    @model_validator(mode="after")
+    def _times(self):
+        if self.episode_time < self.dt:
+            raise ValueError("episode_time must be at least one step (dt)")
+        return self

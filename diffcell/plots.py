@@ -16,6 +16,7 @@ __all__ = [
     "workspace_figure",
     "leg_forces_figure",
     "leg_lengths_figure",
+    "thermal_episode_figure",
 ]
 
 
@@ -196,3 +197,36 @@ def leg_forces_figure(ts, forces, titles):
 def leg_lengths_figure(ts, lengths, titles, leg_range):
     """Leg lengths over time against the actuator range."""
     return _per_leg_panels(ts, lengths, titles, "leg length [m]", 3.5, True, tuple(leg_range))
+
+
+def thermal_episode_figure(t, series, safety_radius, qd_limit_deg, title=""):
+    """Monitoring episode (SPEC §4.4), as the source's figures: task velocities, feature errors,
+    commanded joint velocities and the obstacle distance against time.
+
+    ``series``: ``task_norms`` {name: (T,) rad/s}, ``mean_error_px`` (T,), ``variance_error_px2``
+    (T,), ``qd_deg_s`` (T, 7), ``distance`` (T,) m, ``drilling`` (T,) bool.
+    """
+    fig, ax = plt.subplots(4, 1, figsize=(8, 10), sharex=True)
+    for name, v in series["task_norms"].items():
+        ax[0].plot(t, v, label=name)
+    ax[0].set_ylabel("|task q'| [rad/s]")
+    ax[0].legend(fontsize=7, ncol=4)
+    ax[1].plot(t, series["mean_error_px"], label="|s_m - s_m*| [px]")
+    ax[1].plot(t, np.sqrt(series["variance_error_px2"]), label="sqrt |s_v - s_v*| [px]")
+    ax[1].set_ylabel("feature error")
+    ax[1].legend(fontsize=7)
+    ax[2].plot(t, series["qd_deg_s"])
+    for sgn in (-1, 1):
+        ax[2].axhline(sgn * qd_limit_deg, color="k", ls="--", lw=0.8)
+    ax[2].set_ylabel("commanded q' [deg/s]")
+    ax[3].plot(t, series["distance"], label="distance")
+    ax[3].axhline(safety_radius, color="r", ls="--", lw=0.8, label="safety radius")
+    ax[3].set_ylabel("obstacle distance [m]")
+    ax[3].set_xlabel("t [s]")
+    ax[3].legend(fontsize=7)
+    drill = np.asarray(series["drilling"], bool)
+    for a in ax:
+        a.fill_between(t, 0, 1, where=drill, transform=a.get_xaxis_transform(), color="orange", alpha=0.15, lw=0)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig

@@ -243,11 +243,13 @@ class ThermalMonitoring:
                 - p.w_lost * (1.0 - metrics["in_view"]) - p.w_collision * collided)
 
     # ------------------------------------------------------------------ core API
-    def reset(self, key) -> ThermalState:
+    def reset(self, key, path: ObstaclePath | None = None) -> ThermalState:
+        """Initial state; ``path`` overrides the scenario's obstacle path (one compiled program
+        can then run every case)."""
         p = self.params
         dtype = self.scene.hole.dtype
         k_path, k_q, k_obs, k_next = jax.random.split(key, 4)
-        path = self.obstacle_path(k_path)
+        path = self.obstacle_path(k_path) if path is None else path
         q = self.q_start + p.init_noise * jax.random.normal(k_q, (self.robot.dof,), dtype)
         qd = jnp.zeros_like(q)
         t = jnp.zeros((), dtype)
@@ -284,11 +286,11 @@ class ThermalMonitoring:
         return sv.monitoring_controller(self.robot, self.camera, self.scene,
                                         obstacle_radius=self.params.obstacle_radius, **overrides)
 
-    def rollout(self, policy, key, steps: int | None = None):
-        """``lax.scan`` of ``policy(obs) -> action`` from ``reset(key)``; returns the stacked states
-        (the episode continues past termination: mask with ``terminated``)."""
+    def rollout(self, policy, key, steps: int | None = None, path: ObstaclePath | None = None):
+        """``lax.scan`` of ``policy(obs) -> action`` from ``reset(key, path)``; returns the initial
+        and the stacked states (the episode continues past termination: mask with ``terminated``)."""
         steps = steps or self.params.max_steps
-        s0 = self.reset(key)
+        s0 = self.reset(key, path)
 
         def body(s, _):
             s2 = self.step(s, policy(s.obs))
