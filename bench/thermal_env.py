@@ -20,7 +20,6 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from diffcell.envs.thermal import ThermalMonitoring, ThermalMonitoringEnv, ThermalParams

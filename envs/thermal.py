@@ -40,7 +40,6 @@ autoreset).
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 import gymnasium as gym

@@ -14,7 +14,6 @@ Border handling matches OpenCV's defaults: Sobel reflects without repeating the 
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 __all__ = [
