@@ -7,7 +7,7 @@ The batched rows run ``steps`` env steps of ``jax.vmap(core.step)`` inside one `
 steps ``ThermalMonitoringEnv`` (numpy in and out, one jitted step per call). Also timed: the
 classical controller in closed loop (observation -> action -> step), batched.
 
-    python bench/thermal_env.py                      # GPU: batches up to 1e5 (features), 8192 (images)
+    python bench/thermal_env.py                      # GPU: batches up to 1e5 (features), 2048 (images)
     python bench/thermal_env.py --quick              # CPU smoke run, small batches
     python bench/thermal_env.py --out bench/results/thermal_env_h100.json
 """
@@ -72,7 +72,8 @@ def main():
     ap.add_argument("--out", default=None, help="JSON output (default bench/results/thermal_env_<device>.json)")
     args = ap.parse_args()
     fb = args.feature_batches or ("16,256" if args.quick else "1,1024,16384,100000")
-    ib = args.image_batches or ("4" if args.quick else "1,256,2048,8192")
+    # an image env holds ~0.1 M pixels and their per-pixel intermediates (~20 MB in float32)
+    ib = args.image_batches or ("4" if args.quick else "1,128,512,2048")
     steps = args.steps or (20 if args.quick else 100)
     gym_steps = 100 if args.quick else 2000
     dev = jax.devices()[0]
