@@ -359,7 +359,9 @@ class ThermalEvaluateConfig(StrictModel):
 
     ``cases``: the source's named cases (``link3``: obstacle near link 3, ``link6``: near link 6)
     and/or ``random`` obstacle paths (``random_episodes`` of them). ``max_lost_time`` defaults to
-    the episode length: the source's cases run to the end whatever the view.
+    the episode length: the source's cases run to the end whatever the view. ``float64`` is for
+    the CLI to apply (``jax_enable_x64``) before calling the job, as for the other configs; the job
+    itself never flips global flags.
     """
 
     env: Literal["diffcell/ThermalMonitoring-v0"] = "diffcell/ThermalMonitoring-v0"
