@@ -22,7 +22,20 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from diffcell.envs.thermal import ThermalMonitoring, ThermalMonitoringEnv, ThermalParams
+try:
+    from diffcell.envs.thermal import ThermalMonitoring, ThermalMonitoringEnv, ThermalParams
+except ModuleNotFoundError:
+    # A source checkout on PYTHONPATH, not installed: map the repository's envs/ folder to
+    # diffcell.envs as pyproject.toml's package-dir does.
+    import importlib.util
+    import sys
+
+    _envs = Path(__file__).resolve().parent.parent / "envs"
+    _spec = importlib.util.spec_from_file_location("diffcell.envs", _envs / "__init__.py",
+                                                   submodule_search_locations=[str(_envs)])
+    sys.modules["diffcell.envs"] = importlib.util.module_from_spec(_spec)
+    _spec.loader.exec_module(sys.modules["diffcell.envs"])
+    from diffcell.envs.thermal import ThermalMonitoring, ThermalMonitoringEnv, ThermalParams
 
 
 def _batched_rate(core: ThermalMonitoring, batch: int, steps: int, policy=None):
