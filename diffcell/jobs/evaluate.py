@@ -17,6 +17,7 @@ __all__ = ["EVALUATORS", "resolve"]
 
 EVALUATORS = {
     "diffcell/DrillingForce-v0": "diffcell.jobs.drilling_evaluate:evaluate",
+    "diffcell/ThermalMonitoring-v0": "diffcell.jobs.thermal_evaluate:evaluate",
 }
 
 
