@@ -332,3 +332,223 @@ class HexapodEvaluateConfig(StrictModel):
         if isinstance(self.params, dict):
             return np.array([self.params[n] for n in g.names], float)
         return np.asarray(self.params, float)
+
+
+# --------------------------------------------------------------------------- optimise / sweep
+
+GeometryName = Literal["sg4", "sg8", "oa12", "gd26", "gd26u", "msp6"]
+CaseName = Literal["I", "II", "traj2", "robust"]
+# Methods a sweep or ``diffcell optimize`` can run (see diffcell.optim.minimize).
+OPTIMIZE_METHODS = ("ga", "two_stage_ga", "nsga2", "adam", "lbfgs", "sqp", "multistart",
+                    "global_search", "cma_es", "de", "pso")
+MethodName = Literal["ga", "two_stage_ga", "nsga2", "adam", "lbfgs", "sqp", "multistart",
+                     "global_search", "cma_es", "de", "pso"]
+
+
+def _ga_settings(values: dict, where: str):
+    """Validate a mapping of GA settings by building :class:`diffcell.optim.GASettings`."""
+    import dataclasses as _dc
+
+    from diffcell.optim import GASettings
+
+    valid = [f.name for f in _dc.fields(GASettings)]
+    unknown = sorted(set(values) - set(valid))
+    if unknown:
+        raise ValueError(f"unknown {where} setting(s) {unknown}; valid: {valid}")
+    try:
+        return GASettings(**values)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: {exc}") from None
+
+
+class ModelSection(StrictModel):
+    """How a design is evaluated (SPEC §2.2): evaluator, sampling, workspace slices, limits."""
+
+    evaluator: Literal["analytic", "mjx"] = Field(
+        "analytic", description="analytic models (fast) or MJX forward simulation of the leg forces")
+    dt: Annotated[float, Field(gt=0, le=0.1)] = Field(0.01, description="case-study sample interval (s)")
+    n_slices: Annotated[int, Field(ge=4, le=1024)] = 48
+    leg_length_range: tuple[PositiveFloat, PositiveFloat] = (0.45, 0.70)
+    min_inverse_condition: Annotated[float, Field(gt=0, lt=1)] = 1e-3
+
+    @field_validator("leg_length_range")
+    @classmethod
+    def _legs(cls, v):
+        return _check_range(v, "leg length")
+
+    def options(self, evaluator: str | None = None) -> dict:
+        """Keyword arguments of :func:`diffcell.optim.hexapod.hexapod_model`."""
+        return {"evaluator": evaluator or self.evaluator, "dt": self.dt, "n_slices": self.n_slices,
+                "leg_range": tuple(self.leg_length_range),
+                "min_inverse_condition": self.min_inverse_condition}
+
+
+class TwoStageSection(StrictModel):
+    """The source's GD2+6 two-stage GA: outer GA over the sides, inner GA over the edge points."""
+
+    outer: dict[str, Any] = Field(default_factory=dict, description="GASettings of the outer GA")
+    inner: dict[str, Any] = Field(default_factory=dict,
+                                  description="GASettings of the inner GA (default 10 k, 30 generations)")
+
+    @model_validator(mode="after")
+    def _settings(self):
+        _ga_settings(self.outer, "two_stage.outer")
+        _ga_settings(self.inner, "two_stage.inner")
+        return self
+
+
+def _check_method_options(options: dict[str, dict]) -> None:
+    """Every ``options.<method>`` names a method and only options that method accepts."""
+    import inspect
+
+    from diffcell import optim
+
+    fns = {"sqp": optim.sqp, "multistart": optim.multistart_sqp, "global_search": optim.global_search,
+           "adam": optim.multistart, "lbfgs": optim.multistart, "nsga2": optim.nsga2,
+           "cma_es": optim.evosax_minimize, "de": optim.evosax_minimize, "pso": optim.evosax_minimize}
+    reserved = {"problem", "key", "x0", "settings", "optimizer", "strategy"}
+    for method, opts in options.items():
+        if method in ("ga", "two_stage_ga"):
+            raise ValueError(f"options.{method}: set the GA in the 'ga' / 'two_stage' sections")
+        if method not in fns:
+            raise ValueError(f"options.{method}: unknown method; expected one of {sorted(fns)}")
+        params = inspect.signature(fns[method]).parameters
+        valid = sorted(n for n, p in params.items() if n not in reserved
+                       and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY))
+        unknown = sorted(set(opts) - set(valid))
+        if unknown:
+            raise ValueError(f"options.{method}: unknown option(s) {unknown}; valid: {valid}")
+
+
+class _OptimizerSections(StrictModel):
+    """Shared by ``optimize`` and ``sweep``: model, GA settings, per-method options."""
+
+    model: ModelSection = ModelSection()
+    ga: dict[str, Any] = Field(default_factory=dict,
+                               description="GASettings (population null = 15 x variables)")
+    two_stage: TwoStageSection = TwoStageSection()
+    options: dict[str, dict[str, Any]] = Field(
+        default_factory=dict, description="keyword options per method, e.g. {sqp: {max_evaluations: 3000}}")
+    reevaluate: bool = Field(True, description="re-evaluate the optima with the other evaluator")
+    figures: bool = True
+    float64: bool = True
+
+    @model_validator(mode="after")
+    def _sections(self):
+        _ga_settings(self.ga, "ga")
+        _check_method_options(self.options)
+        return self
+
+
+def _check_method_geometry(method: str, geometry: str, where: str) -> None:
+    if geometry == "gd26" and method != "two_stage_ga":
+        raise ValueError(f"{where}: geometry gd26 has side-dependent bounds; use method two_stage_ga "
+                         f"for it, or geometry gd26u (fixed-bounds reparameterisation) with {method}")
+    if method == "two_stage_ga" and geometry != "gd26":
+        raise ValueError(f"{where}: method two_stage_ga is the GD2+6 scheme (outer GA over the sides); "
+                         f"it needs geometry gd26, got {geometry}")
+
+
+class OptimizeConfig(_OptimizerSections):
+    """``diffcell optimize``: one design problem (family, case, weights) and one method."""
+
+    geometry: GeometryName = "sg4"
+    case: CaseName = "I"
+    k1: NonNegativeFloat = 0.1
+    k2: NonNegativeFloat = 100.0
+    method: MethodName = "ga"
+    seed: int = 0
+
+    @model_validator(mode="after")
+    def _method_fits(self):
+        _check_method_geometry(self.method, self.geometry, "method")
+        return self
+
+
+def _unique(values: list, name: str) -> list:
+    if len(set(values)) != len(values):
+        raise ValueError(f"{name} lists a value twice: {values}")
+    return values
+
+
+class ComparisonSection(StrictModel):
+    """SPEC §2.3's optimiser comparison: SG4, case I, k1 = 0.1, k2 = 100, the same x0, function
+    tolerance 1e-6, GA and SQP capped at 3000 evaluations; F and evaluation counts per method."""
+
+    enabled: bool = True
+    geometry: GeometryName = "sg4"
+    case: CaseName = "I"
+    k1: NonNegativeFloat = 0.1
+    k2: NonNegativeFloat = 100.0
+    methods: list[MethodName] = Field(default_factory=lambda: ["ga", "sqp", "multistart", "global_search"],
+                                      min_length=1)
+    max_evaluations: PositiveInt = Field(3000, description="evaluation cap of the GA and SQP")
+    seed: int = 0
+
+    @model_validator(mode="after")
+    def _methods(self):
+        _unique(self.methods, "comparison.methods")
+        for m in self.methods:
+            _check_method_geometry(m, self.geometry, "comparison.methods")
+        return self
+
+
+class GDComparisonSection(StrictModel):
+    """GD2+6: the source's two-stage GA (gd26) against a single-stage GA on gd26u."""
+
+    enabled: bool = True
+    case: CaseName = "I"
+    k1: NonNegativeFloat = 0.1
+    k2: NonNegativeFloat = 100.0
+    seed: int = 0
+
+
+class ParetoSection(StrictModel):
+    """NSGA-II fronts of (W1, V_W), with the weighted-sum optima of the grid marked on them."""
+
+    enabled: bool = True
+    geometries: list[GeometryName] = Field(default_factory=lambda: ["sg4"])
+    cases: list[CaseName] = Field(default_factory=lambda: ["I"])
+    population: Annotated[int, Field(ge=4)] = 100
+    generations: Annotated[int, Field(ge=0)] = 50
+    seed: int = 0
+
+    @model_validator(mode="after")
+    def _lists(self):
+        _unique(self.geometries, "pareto.geometries")
+        _unique(self.cases, "pareto.cases")
+        for g in self.geometries:
+            _check_method_geometry("nsga2", g, "pareto.geometries")
+        return self
+
+
+class SweepConfig(_OptimizerSections):
+    """``diffcell sweep``: the grid geometry x case x (k1, k2) x method x seed, plus the
+    optimiser comparison, the GD2+6 comparison and Pareto fronts."""
+
+    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")] = "sweep"
+    geometries: list[GeometryName] = Field(min_length=1)
+    cases: list[CaseName] = Field(default_factory=lambda: ["I", "II"], min_length=1)
+    k1: list[NonNegativeFloat] = Field(default_factory=lambda: [0.1], min_length=1)
+    k2: list[NonNegativeFloat] = Field(default_factory=lambda: [100.0, 10.0], min_length=1)
+    methods: list[MethodName] = Field(default_factory=lambda: ["ga"], min_length=1)
+    seeds: list[int] = Field(default_factory=lambda: [0], min_length=1)
+    comparison: ComparisonSection = ComparisonSection(enabled=False)
+    gd_comparison: GDComparisonSection = GDComparisonSection(enabled=False)
+    pareto: ParetoSection = ParetoSection(enabled=False)
+
+    @field_validator("k1", "k2", "seeds", mode="before")
+    @classmethod
+    def _scalar_to_list(cls, v):
+        return [v] if isinstance(v, (int, float)) and not isinstance(v, bool) else v
+
+    @model_validator(mode="after")
+    def _grid(self):
+        for name in ("geometries", "cases", "k1", "k2", "methods", "seeds"):
+            _unique(list(getattr(self, name)), name)
+        for m in self.methods:
+            for g in self.geometries:
+                if m == "nsga2":
+                    raise ValueError("methods: nsga2 is multi-objective; use the pareto section")
+                _check_method_geometry(m, g, f"methods ({m} on {g})")
+        return self

@@ -361,11 +361,16 @@ class _Core(NamedTuple):
     best_aux: Any
 
 
-def _plain_evaluate(cost, constraints):
-    """``evaluate(x, key) -> (f, v, aux, counts)`` for a batched cost and constraints."""
+def _plain_evaluate(cost, constraints, cost_and_constraints=None):
+    """``evaluate(x, key) -> (f, v, aux, counts)`` for a batched cost and constraints, or for
+    one function giving both (``x -> (f (B,), g (B, m))``, one model evaluation per batch)."""
 
     def evaluate(x, key):
         del key
+        if cost_and_constraints is not None:
+            f, g = cost_and_constraints(x)
+            f = sanitize_cost(f)
+            return f, total_violation(g).astype(f.dtype), None, jnp.ones(x.shape[:1], jnp.int32)
         f = sanitize_cost(cost(x))
         if constraints is None:
             v = jnp.zeros_like(f)
@@ -582,7 +587,8 @@ def _ga_core(evaluate, lower, upper, key, x0, settings: GASettings, batch_cost: 
 
 
 def ga_run(cost: Callable, lower, upper, key, x0=None, settings: GASettings = GASettings(),
-           constraints: Callable | None = None) -> GAOutput:
+           constraints: Callable | None = None,
+           cost_and_constraints: Callable | None = None) -> GAOutput:
     """Pure GA run: traceable, ``jit``-able and ``vmap``-able over ``key``, ``x0``, the bounds
     and any parameter the cost closes over.
 
@@ -593,12 +599,16 @@ def ga_run(cost: Callable, lower, upper, key, x0=None, settings: GASettings = GA
       x0: optional (k,) or (n, k) designs placed first in the initial population.
       settings: :class:`GASettings` (static).
       constraints: optional ``x (B, k) -> (B, m)``, feasible where ``<= 0``.
+      cost_and_constraints: optional ``x (B, k) -> (f (B,), g (B, m))`` used instead of
+        ``cost`` and ``constraints`` (one model evaluation per generation; see
+        :meth:`Problem.evaluator`).
 
     Returns:
       :class:`GAOutput` (fields in the order ``best_x, best_f, history, evaluations,
       termination, ...``).
     """
-    return _ga_core(_plain_evaluate(cost, constraints), lower, upper, key, x0, settings).out
+    return _ga_core(_plain_evaluate(cost, constraints, cost_and_constraints), lower, upper,
+                    key, x0, settings).out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -632,6 +642,16 @@ def _run_program(tag, run, static_key, lower, upper, key, x0):
     t1 = time.perf_counter()
     out = jax.block_until_ready(exe(*args))
     return out, t_compile, time.perf_counter() - t1
+
+
+def problem_fused_cost_constraints(problem: Problem) -> Callable | None:
+    """``x -> (f, g)`` from one model evaluation when the problem's ``fused`` function gives
+    both cost and constraints, else ``None`` (the GA then calls them separately)."""
+    if problem.fused is None or problem.constraints is None:
+        return None
+    if not {"cost", "constraints"} <= set(problem._fused_fields):
+        return None
+    return problem.evaluator("cost", "constraints")
 
 
 def as_key(key):
@@ -721,11 +741,12 @@ def ga(
     x0 = problem.x0 if x0 is None else np.asarray(x0, dtype=np.float64)
     t0 = time.perf_counter()
     cost, constraints = problem.cost, problem.constraints
+    fused = problem_fused_cost_constraints(problem)
 
     def run(lower, upper, key, x0):
-        return ga_run(cost, lower, upper, key, x0, settings, constraints)
+        return ga_run(cost, lower, upper, key, x0, settings, constraints, fused)
 
-    out, t_compile, t_run = _run_program("ga", run, (cost, constraints, settings),
+    out, t_compile, t_run = _run_program("ga", run, (cost, constraints, fused, settings),
                                          problem.lower, problem.upper, key, x0)
     gens = int(out.generations)
     feasible = bool(out.best_violation <= settings.constraint_tolerance)
@@ -774,6 +795,7 @@ def two_stage_ga_run(
     inner_settings: GASettings,
     outer_x0=None,
     constraints: Callable | None = None,
+    cost_and_constraints: Callable | None = None,
 ):
     """Pure two-stage GA: an outer GA whose individuals are scored by an inner GA.
 
@@ -787,6 +809,8 @@ def two_stage_ga_run(
       outer_x0: optional (ko,) or (n, ko) outer designs for the initial outer population.
       constraints: optional ``(outer (B, ko), inner (B, ki)) -> (B, m)`` (``<= 0`` feasible),
         handled by the inner GA; the outer GA ranks by the inner best's cost and violation.
+      cost_and_constraints: optional ``(outer, inner) -> (f (B,), g (B, m))`` replacing
+        ``cost`` and ``constraints`` (one model evaluation per inner generation).
 
     Every outer generation runs the inner GAs of all its new individuals with ``jax.vmap``, so
     one generation is one batched program: the cost sees ``(B_outer, P_inner)`` designs per
@@ -814,7 +838,12 @@ def two_stage_ga_run(
                 def cons_i(xi):
                     return constraints(jnp.broadcast_to(xo_i, (xi.shape[0], ko)), xi)
 
-            return _ga_core(_plain_evaluate(cost_i, cons_i), lo_i, hi_i, key_i, None,
+            both_i = None
+            if cost_and_constraints is not None:
+                def both_i(xi):
+                    return cost_and_constraints(jnp.broadcast_to(xo_i, (xi.shape[0], ko)), xi)
+
+            return _ga_core(_plain_evaluate(cost_i, cons_i, both_i), lo_i, hi_i, key_i, None,
                             inner_settings).out
 
         res = jax.vmap(inner)(xo, lo, hi, keys)
@@ -842,6 +871,7 @@ def two_stage_ga(
     inner_settings: GASettings | dict | None = None,
     outer_x0=None,
     constraints: Callable | None = None,
+    cost_and_constraints: Callable | None = None,
 ) -> Result:
     """Two-stage GA (the source's GD2+6 scheme): outer GA over the outer variables, an inner GA
     over the inner variables within ``inner_bounds_fn(outer)`` for each outer individual.
@@ -867,12 +897,13 @@ def two_stage_ga(
 
     def run(lower, upper, key, x0):
         return two_stage_ga_run(cost, lower, upper, inner_bounds_fn, key, outer, inner, x0,
-                                constraints)
+                                constraints, cost_and_constraints)
 
     x0 = None if outer_x0 is None else jnp.asarray(outer_x0)
     args = (jnp.asarray(lo), jnp.asarray(hi), as_key(key), x0)
     exe, t_compile = _compiled("two_stage_ga", run,
-                               (cost, inner_bounds_fn, constraints, outer, inner), args)
+                               (cost, inner_bounds_fn, constraints, cost_and_constraints, outer,
+                                inner), args)
     t1 = time.perf_counter()
     out, inner_x, inner_evals = jax.block_until_ready(exe(*args))
     t_run = time.perf_counter() - t1

@@ -29,7 +29,7 @@ import numpy as np
 
 from .baselines import global_search, multistart_sqp, sqp
 from .evosax_strategies import evosax_minimize
-from .ga import as_key, ga, two_stage_ga
+from .ga import as_key, ga, problem_fused_cost_constraints, two_stage_ga
 from .gradient import multistart
 from .nsga2 import nsga2
 from .problem import Problem
@@ -65,16 +65,17 @@ def _two_stage(problem: Problem, key, n_outer: int | None = None,
         raise ValueError(f"n_outer must be in [1, {problem.dim - 1}], got {n_outer}")
     _check_options(two_stage_ga, options, "two_stage_ga",
                    reserved=("outer_lower", "outer_upper", "inner_bounds_fn", "cost",
-                             "constraints"), extra=("n_outer", "inner_bounds_fn"))
+                             "constraints", "cost_and_constraints"), extra=("n_outer", "inner_bounds_fn"))
     if problem.cost is None:
         raise ValueError("two_stage_ga needs a scalar cost")
-    bounds, joint_cost, joint_cons = _two_stage_functions(problem, inner_bounds_fn, n_outer)
+    bounds, joint_cost, joint_cons, joint_both = _two_stage_functions(problem, inner_bounds_fn,
+                                                                      n_outer)
     x0 = options.pop("outer_x0", None)
     if x0 is None and problem.x0 is not None:
         x0 = np.asarray(problem.x0[:n_outer])
     result = two_stage_ga(problem.lower[:n_outer], problem.upper[:n_outer], bounds,
-                                 joint_cost, key, outer_x0=x0, constraints=joint_cons,
-                                 **options)
+                          joint_cost, key, outer_x0=x0, constraints=joint_cons,
+                          cost_and_constraints=joint_both, **options)
     return result
 
 
@@ -98,7 +99,13 @@ def _two_stage_functions(problem: Problem, inner_bounds_fn: Callable, n_outer: i
         def joint_cons(xo, xi):
             return cons(jnp.concatenate([xo, xi], axis=-1))
 
-    return bounds, joint_cost, joint_cons
+    joint_both = None
+    both = problem_fused_cost_constraints(problem)
+    if both is not None:
+        def joint_both(xo, xi):
+            return both(jnp.concatenate([xo, xi], axis=-1))
+
+    return bounds, joint_cost, joint_cons, joint_both
 
 
 def minimize(problem: Problem, method: str = "ga", key=None, **options) -> Result:

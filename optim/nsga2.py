@@ -267,7 +267,8 @@ def _survivors(F, v, n_keep, tol):
 
 def nsga2_run(objectives: Callable, lower, upper, key, x0=None,
               settings: NSGA2Settings = NSGA2Settings(),
-              constraints: Callable | None = None) -> NSGA2Output:
+              constraints: Callable | None = None,
+              objectives_and_constraints: Callable | None = None) -> NSGA2Output:
     """Pure NSGA-II run (``jit``/``vmap``-able over ``key``).
 
     Args:
@@ -277,6 +278,8 @@ def nsga2_run(objectives: Callable, lower, upper, key, x0=None,
       x0: optional (k,) or (n, k) designs placed first in the initial population.
       settings: :class:`NSGA2Settings` (static).
       constraints: optional ``x (B, k) -> (B, m)``, ``<= 0`` feasible.
+      objectives_and_constraints: optional ``x -> (F (B, n_obj), g (B, m))`` replacing both
+        (one model evaluation per generation).
     """
     lower = jnp.asarray(lower)
     upper = jnp.asarray(upper)
@@ -290,6 +293,10 @@ def nsga2_run(objectives: Callable, lower, upper, key, x0=None,
     pm = 1.0 / k if settings.mutation_probability is None else settings.mutation_probability
 
     def evaluate(x):
+        if objectives_and_constraints is not None:
+            F, g = objectives_and_constraints(x)
+            F = jnp.where(jnp.isnan(F), jnp.inf, F).astype(dtype)
+            return F, total_violation(g).astype(dtype)
         F = objectives(x)
         F = jnp.where(jnp.isnan(F), jnp.inf, F).astype(dtype)
         v = (jnp.zeros(x.shape[0], dtype) if constraints is None
@@ -407,12 +414,15 @@ def nsga2(
         settings = NSGA2Settings(**settings)
     x0 = problem.x0 if x0 is None else np.asarray(x0, dtype=np.float64)
     objectives, constraints = problem.objectives, problem.constraints
+    both = None
+    if constraints is not None and {"objectives", "constraints"} <= set(problem._fused_fields):
+        both = problem.evaluator("objectives", "constraints")
     t0 = time.perf_counter()
 
     def run(lower, upper, key, x0):
-        return nsga2_run(objectives, lower, upper, key, x0, settings, constraints)
+        return nsga2_run(objectives, lower, upper, key, x0, settings, constraints, both)
 
-    out, t_compile, t_run = _run_program("nsga2", run, (objectives, constraints, settings),
+    out, t_compile, t_run = _run_program("nsga2", run, (objectives, constraints, both, settings),
                                          problem.lower, problem.upper, key, x0)
 
     pop = np.asarray(out.population)

@@ -14,6 +14,11 @@ Conventions shared by every optimiser:
   ``g_i <= constraint_tolerance``.
 * a NaN cost or constraint is treated as the worst possible value (+inf), so a model that fails
   on some designs does not poison a population.
+* a model that computes cost, constraints and objectives together (the hexapod evaluator does
+  all three in one pass over the trajectory) gives them as ONE function, ``fused``
+  ``x (B, k) -> {"cost": (B,), "constraints": (B, m), "objectives": (B, n_obj)}``; the
+  population methods (GA, two-stage GA, NSGA-II) then call it once per batch
+  (:meth:`Problem.evaluator`) instead of once per quantity.
 """
 
 from __future__ import annotations
@@ -62,6 +67,15 @@ def as_box(lower, upper, what: str = "bounds") -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+def _project(fused: Callable, field: str) -> Callable:
+    """``x -> fused(x)[field]`` (one quantity of a fused evaluation)."""
+    def fn(x):
+        return fused(x)[field]
+
+    fn.__name__ = f"fused_{field}"
+    return fn
+
+
 def total_violation(g):
     """Total constraint violation ``sum_i max(g_i, 0)``; g (B, m) -> (B,). NaN counts as +inf."""
     g = jnp.where(jnp.isnan(g), jnp.inf, g)
@@ -89,6 +103,11 @@ class Problem:
       x0: optional (k,) initial design (must lie in the box).
       names: optional variable names, one per variable.
       name: a label for reports.
+      fused: optional ``x (B, k) -> dict`` with any of the keys ``"cost"``, ``"constraints"``,
+        ``"objectives"``, computed together from one model evaluation. Each key it returns
+        fills the matching field when that field is ``None`` (``cost = fused(x)["cost"]``), so
+        methods that need one quantity alone still work; :meth:`evaluator` gives several
+        from one call.
     """
 
     cost: Callable | None
@@ -99,8 +118,23 @@ class Problem:
     x0: np.ndarray | None = None
     names: tuple[str, ...] | None = None
     name: str = "problem"
+    fused: Callable | None = None
 
     def __post_init__(self):
+        object.__setattr__(self, "_evaluators", {})
+        object.__setattr__(self, "_fused_fields", ())
+        if self.fused is not None:
+            if not callable(self.fused):
+                raise ValueError(f"Problem.fused must be callable, got {type(self.fused).__name__}")
+            lo = np.asarray(self.lower, dtype=np.float64)
+            probe = jax.eval_shape(self.fused, jax.ShapeDtypeStruct((1, max(lo.size, 1)), jnp.result_type(float)))
+            if not isinstance(probe, dict) or not set(probe) <= {"cost", "constraints", "objectives"}:
+                raise ValueError("Problem.fused must return a dict with keys among 'cost', "
+                                 f"'constraints', 'objectives'; got {probe!r}")
+            object.__setattr__(self, "_fused_fields", tuple(probe))
+            for field in probe:
+                if getattr(self, field) is None:
+                    object.__setattr__(self, field, _project(self.fused, field))
         if self.cost is None and self.objectives is None:
             raise ValueError("Problem needs a cost (single objective) or objectives "
                              "(multi-objective); both are None")
@@ -156,6 +190,32 @@ class Problem:
                    constraints=vm(constraints_one), objectives=vm(objectives_one), **kwargs)
 
     # -- helpers -----------------------------------------------------------------------------
+
+    def evaluator(self, *fields: str) -> Callable:
+        """``x (B, k) -> tuple`` of the requested quantities (``"cost"``, ``"constraints"``,
+        ``"objectives"``), from ONE call of :attr:`fused` when it provides all of them, else
+        from the separate functions. The same function object is returned for the same fields
+        (optimisers cache compiled programs by function identity).
+        """
+        if fields in self._evaluators:
+            return self._evaluators[fields]
+        for f in fields:
+            if f not in ("cost", "constraints", "objectives"):
+                raise ValueError(f"unknown problem quantity {f!r}")
+            if getattr(self, f) is None:
+                raise ValueError(f"Problem {self.name!r} has no {f}")
+        fused = self.fused
+        if fused is not None and set(fields) <= set(self._fused_fields):
+            def fn(x):
+                out = fused(x)
+                return tuple(out[f] for f in fields)
+        else:
+            fns = tuple(getattr(self, f) for f in fields)
+
+            def fn(x):
+                return tuple(g(x) for g in fns)
+        self._evaluators[fields] = fn
+        return fn
 
     @property
     def dim(self) -> int:

@@ -1,0 +1,258 @@
+"""The hexapod design problem (SPEC §2.2) as a :class:`~diffcell.optim.Problem`.
+
+The one small adapter between :mod:`diffcell.hexapod` and the optimisers (ARCHITECTURE:
+"optim/ knows only a Problem"). One call of the evaluator on a batch of designs gives
+everything the optimisers need, through :attr:`Problem.fused`:
+
+* ``cost``: ``F = k1 W1 + k2 W2`` (``W1`` mean leg-force norm, N; ``W2 = -V_W``, m^3);
+* ``constraints`` (B, 3), feasible where ``<= 0``, each scaled to be dimensionless and O(1)
+  so that Deb's rules (which sum violations) weigh them alike:
+
+  ``leg_range``   ``-min_leg_margin / stroke``: some leg leaves ``[l_min, l_max]`` along the
+                  case when positive (stroke ``l_max - l_min``, 0.25 m);
+  ``singularity`` ``(c_min - min_inverse_condition) / c_min``: the Jacobian's inverse condition
+                  number drops below ``c_min`` (default 1e-3, the evaluator's threshold);
+  ``bounds``      the largest bound excess over the variable's fixed range (zero for every
+                  family with a fixed box; GD2+6's side-dependent edge bounds otherwise);
+
+* ``objectives`` (B, 2): ``(W1, -V_W)`` for NSGA-II (minimise leg forces, maximise the
+  workspace).
+
+The evaluator is a choice of the problem: ``"analytic"`` (default: :func:`diffcell.hexapod.
+design.evaluate`, inverse dynamics plus Gosselin's workspace) or ``"mjx"`` (the leg forces from a
+forward simulation of the closed-chain MJX model, as the source's SimMechanics model did; the
+workspace and the kinematic constraints stay analytic, they involve no dynamics).
+:func:`reevaluate` evaluates finished designs with either evaluator on the host, so a sweep can
+report both.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from diffcell.hexapod.bodies import WORKOBJECT, Payload
+from diffcell.hexapod.cases import Case, case_study
+from diffcell.hexapod.design import evaluate
+from diffcell.hexapod.geometry import LEG_LENGTH_RANGE, Geometry, geometry
+from diffcell.hexapod.kinematics import inverse_condition_number, leg_lengths
+from diffcell.hexapod.workspace import workspace_volume
+
+from .problem import Problem
+
+__all__ = [
+    "CONSTRAINT_NAMES",
+    "EVALUATORS",
+    "HexapodModel",
+    "hexapod_model",
+    "hexapod_problem",
+    "gd26_inner_bounds",
+    "reevaluate",
+    "REPORT_FIELDS",
+]
+
+CONSTRAINT_NAMES = ("leg_range", "singularity", "bounds")
+EVALUATORS = ("analytic", "mjx")
+# Per-design numbers reported by :func:`reevaluate` (and by the sweep's result.json).
+REPORT_FIELDS = ("F", "W1", "W2", "V_W", "max_force_positioning", "max_force_manufacturing",
+                 "min_leg_margin", "min_inverse_condition", "feasible")
+
+
+def _as_case(case: str, dt: float, payload: Payload, dtype) -> Case:
+    c = case_study(case, dt, payload)
+    return jax.tree_util.tree_map(
+        lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, c)
+
+
+def _bound_excess(g: Geometry, x):
+    """Largest excess of ``x`` (k,) over its (possibly side-dependent) bounds, in units of
+    the variable's fixed range; <= 0 inside."""
+    lo, hi = g.bounds(x)
+    width = jnp.asarray(g.upper - g.lower, x.dtype)
+    return jnp.max(jnp.maximum(lo - x, x - hi) / width)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class HexapodModel:
+    """Batched hexapod design evaluation of one family along one case (pure JAX).
+
+    ``evaluate(x (B, k), k1, k2) -> dict`` of (B,) arrays: the :data:`REPORT_FIELDS` plus
+    ``constraints`` (B, 3) and ``objectives`` (B, 2). ``k1``, ``k2`` may be traced (a sweep
+    vmaps over them). Build with :func:`hexapod_model`.
+    """
+
+    geometry: Geometry
+    case: Case
+    evaluator: str
+    evaluate: Callable
+    leg_range: tuple[float, float]
+    min_inverse_condition: float
+
+
+def _constraints(g: Geometry, x, margin, inv_cond, leg_range, c_min):
+    stroke = leg_range[1] - leg_range[0]
+    return jnp.stack([-margin / stroke, (c_min - inv_cond) / c_min,
+                      jax.vmap(lambda p: _bound_excess(g, p))(x)], axis=-1)
+
+
+@functools.lru_cache(maxsize=64)
+def hexapod_model(geometry_name: str, case: str = "I", *, evaluator: str = "analytic",
+                  dt: float = 0.01, n_slices: int = 48, leg_range=LEG_LENGTH_RANGE,
+                  min_inverse_condition: float = 1e-3, payload: Payload = WORKOBJECT,
+                  float64: bool | None = None, mjx_options: tuple = ()) -> HexapodModel:
+    """The batched evaluation of family ``geometry_name`` along ``case``.
+
+    Args:
+      geometry_name: ``"sg4"``, ``"sg8"``, ``"oa12"``, ``"gd26"``, ``"gd26u"`` or ``"msp6"``.
+      case: ``"I"``, ``"II"``, ``"traj2"``, ``"robust"`` (sampled every ``dt`` s).
+      evaluator: ``"analytic"`` or ``"mjx"`` (see the module docstring).
+      n_slices: workspace slices (Gosselin's method).
+      leg_range: (l_min, l_max) m. min_inverse_condition: singularity threshold.
+      float64: dtype of the case samples (default: JAX's x64 flag).
+      mjx_options: ``(name, value)`` pairs for the MJCF builder (e.g. ``(("timestep", 0.002),)``)
+        when ``evaluator="mjx"``.
+
+    Cached: the same arguments give the same object, so compiled programs are reused.
+    """
+    if evaluator not in EVALUATORS:
+        raise ValueError(f"unknown evaluator {evaluator!r}: expected one of {EVALUATORS}")
+    g = geometry(geometry_name)
+    x64 = jax.config.jax_enable_x64 if float64 is None else bool(float64)
+    dtype = jnp.float64 if x64 else jnp.float32
+    c = _as_case(case, dt, payload, dtype)
+    leg_range = (float(leg_range[0]), float(leg_range[1]))
+    c_min = float(min_inverse_condition)
+
+    if evaluator == "analytic":
+        def one(p, k1, k2):
+            return evaluate(g, p, c, k1, k2, payload, leg_range, n_slices=n_slices,
+                            min_inverse_condition=c_min)
+
+        def batch(x, k1, k2):
+            ev = jax.vmap(one, in_axes=(0, None, None))(x, k1, k2)
+            out = {f: getattr(ev, f) for f in REPORT_FIELDS}
+            out["constraints"] = _constraints(g, x, ev.min_leg_margin, ev.min_inverse_condition,
+                                              leg_range, c_min)
+            out["objectives"] = jnp.stack([ev.W1, -ev.V_W], axis=-1)
+            return out
+    else:
+        batch = _mjx_batch(g, c, payload, leg_range, c_min, n_slices, dict(mjx_options))
+    return HexapodModel(geometry=g, case=c, evaluator=evaluator, evaluate=batch,
+                        leg_range=leg_range, min_inverse_condition=c_min)
+
+
+def _mjx_batch(g: Geometry, c: Case, payload, leg_range, c_min, n_slices, mjcf_options):
+    """``batch(x, k1, k2)`` with the leg forces from the MJX forward simulation."""
+    from diffcell.mjcf import hexapod as hx
+
+    models0 = hx.batched_models(g.name, np.asarray(g.x0)[None], payload, **mjcf_options)
+    # The unbatched template: the design fields of the first (only) design.
+    template = models0.model.tree_replace(
+        {f: getattr(models0.model, f)[0] for f in hx.DESIGN_FIELDS})
+    home = jnp.asarray(models0.home_pose, template.body_pos.dtype)
+    fields_of = jax.vmap(hx.design_fields, in_axes=(None, 0, 0, None, None))
+    l_min, l_max = leg_range
+    n = c.t.shape[0]
+
+    def batch(x, k1, k2):
+        dt = template.body_pos.dtype
+        A, B = jax.vmap(g.build)(x.astype(dt))
+        models = dataclasses.replace(models0, model=template.tree_replace(
+            fields_of(template, A, B, payload, home)), A=A, B=B)
+        sim = hx.simulate_case(models, c)
+        tau = sim.leg_force.astype(x.dtype)  # (B, T, 6)
+        tau = jnp.nan_to_num(tau, nan=1e6, posinf=1e6, neginf=-1e6)
+        W1 = jnp.sum(jnp.linalg.norm(tau, axis=-1), axis=-1) / n
+        absmax = jnp.max(jnp.abs(tau), axis=-1)
+        max_pos = jnp.max(jnp.where(c.positioning, absmax, 0.0), axis=-1)
+        max_man = jnp.max(jnp.where(c.manufacturing, absmax, 0.0), axis=-1)
+
+        def kinematics(Ai, Bi):
+            lengths = jax.vmap(lambda p: leg_lengths(Ai, Bi, p))(c.pose)
+            margin = jnp.min(jnp.minimum(lengths - l_min, l_max - lengths))
+            inv = jnp.min(jax.vmap(lambda p: inverse_condition_number(Ai, Bi, p))(c.pose[::10]))
+            return margin, inv, workspace_volume(Ai, Bi, l_min, l_max, n_slices=n_slices)
+
+        margin, inv_cond, V = jax.vmap(kinematics)(A.astype(x.dtype), B.astype(x.dtype))
+        cons = _constraints(g, x, margin, inv_cond, leg_range, c_min)
+        return {"F": k1 * W1 - k2 * V, "W1": W1, "W2": -V, "V_W": V,
+                "max_force_positioning": max_pos, "max_force_manufacturing": max_man,
+                "min_leg_margin": margin, "min_inverse_condition": inv_cond,
+                "feasible": jnp.all(cons <= 0, axis=-1),
+                "constraints": cons, "objectives": jnp.stack([W1, -V], axis=-1)}
+
+    return batch
+
+
+def hexapod_problem(geometry_name: str, case: str = "I", k1: float = 0.1, k2: float = 100.0,
+                    **model_options) -> Problem:
+    """The design problem of SPEC §2.2 for one family, case and weighting.
+
+    ``model_options`` go to :func:`hexapod_model` (evaluator, dt, n_slices, ...). The problem's
+    :attr:`~Problem.fused` gives cost, constraints and objectives from one evaluation; bounds
+    and ``x0`` are the family's (for ``gd26`` the fixed box is the loosest one and the
+    side-dependent bounds are the ``bounds`` constraint; prefer ``gd26u`` or the two-stage GA).
+    """
+    model = hexapod_model(geometry_name, case, **model_options)
+    g = model.geometry
+    k1 = float(k1)
+    k2 = float(k2)
+
+    def fused(x):
+        out = model.evaluate(x, k1, k2)
+        return {"cost": out["F"], "constraints": out["constraints"],
+                "objectives": out["objectives"]}
+
+    return Problem(cost=None, lower=g.lower, upper=g.upper, x0=g.x0, names=g.names,
+                   name=f"{g.name}-{model.case.name}-k1={k1:g}-k2={k2:g}-{model.evaluator}",
+                   fused=fused)
+
+
+def gd26_inner_bounds(outer):
+    """GD2+6 edge-point bounds of the sides ``outer = (l_b, l)`` (B, 2) m -> (lower, upper),
+    each (B, 6) m (SPEC §2.1; the inner problem of the source's two-stage GA)."""
+    g = geometry("gd26")
+
+    def one(o):
+        lo, hi = g.bounds(jnp.concatenate([o, jnp.zeros(6, o.dtype)]))
+        return lo[2:], hi[2:]
+
+    return jax.vmap(one)(outer)
+
+
+REEVALUATE_CHUNK = 8  # designs per re-evaluation call
+
+
+@functools.lru_cache(maxsize=64)
+def _jitted(model: HexapodModel):
+    return jax.jit(model.evaluate)
+
+
+def reevaluate(geometry_name: str, X, case, k1, k2, **model_options) -> dict:
+    """Evaluate finished designs ``X`` (N, k) on the host; returns ``{field: (N,) numpy}`` for
+    the :data:`REPORT_FIELDS` (``k1``, ``k2`` scalars or (N,)). One batched call per distinct
+    weighting."""
+    model = hexapod_model(geometry_name, case, **model_options)
+    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    X = jnp.asarray(np.atleast_2d(np.asarray(X, float)), dtype)
+    k1 = np.broadcast_to(np.asarray(k1, float), X.shape[:1])
+    k2 = np.broadcast_to(np.asarray(k2, float), X.shape[:1])
+    fn = _jitted(model)
+    out = {f: np.zeros(X.shape[0], bool if f == "feasible" else float) for f in REPORT_FIELDS}
+    for w in sorted(set(zip(k1.tolist(), k2.tolist()))):
+        rows = np.flatnonzero((k1 == w[0]) & (k2 == w[1]))
+        # Fixed-size chunks (padded with copies): one compiled shape, and a design's numbers do
+        # not depend on how many others are evaluated with it (XLA may vectorise a batch of one
+        # differently, at the last-bit level).
+        for start in range(0, rows.size, REEVALUATE_CHUNK):
+            idx = rows[start:start + REEVALUATE_CHUNK]
+            chunk = jnp.concatenate([X[idx], jnp.repeat(X[idx[-1:]], REEVALUATE_CHUNK - idx.size, 0)])
+            res = fn(chunk, jnp.asarray(w[0], dtype), jnp.asarray(w[1], dtype))
+            for f in REPORT_FIELDS:
+                out[f][idx] = np.asarray(res[f])[:idx.size]
+    return out

@@ -1,0 +1,366 @@
+"""Sweeps over hexapod design problems: a grid of runs, batched, sharded, resumable.
+
+A sweep is a list of :class:`RunSpec` (geometry, case, k1, k2, method, seed and the method's
+options). :func:`run_sweep` runs the specs that are not done yet and yields one finished record
+per run as soon as it exists, so the caller (the CLI, the only writer) can store it at once: a
+kill loses at most the runs in flight, and a rerun that skips the stored runs ends with the same
+results (every run's PRNG key is ``PRNGKey(seed)``; nothing depends on which runs share a batch).
+
+Batching: GA runs that differ only in ``k1``, ``k2`` and ``seed`` have the same shapes; they run
+as ONE compiled program, the GA (:func:`diffcell.optim.ga_run`) vmapped over the runs, and, when
+there are several local devices, sharded over them with :func:`jax.shard_map` (each device runs
+its slice of the runs; the batch is padded to a multiple of the device count with copies of its
+last run, whose results are dropped). Other methods run one after another through
+:func:`diffcell.optim.minimize`.
+
+Timing fields of a record: ``wall_time_s`` is the run's share of its batch program after
+compilation (the batch time divided by the runs in it; a batched run cannot be timed alone),
+``batch_wall_time_s`` the whole batch, ``compile_time_s`` the compilation (0 when cached).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+from typing import Any, Callable, Iterable, Iterator, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .ga import GASettings, TERMINATION_CODES, ga_run
+from .hexapod import REPORT_FIELDS, gd26_inner_bounds, hexapod_model, hexapod_problem, reevaluate
+from .minimize import minimize
+from .result import to_jsonable
+
+__all__ = ["RunSpec", "run_id", "batch_groups", "run_sweep", "run_one", "record_fields",
+           "RESULT_FIELDS", "summary_rows", "comparison_rows", "markdown_table"]
+
+# result.json fields every run writes (issue 4), in this order; more follow them.
+RESULT_FIELDS = ("geometry", "case", "k1", "k2", "method", "seed", "variables", "A", "B", "F", "W1",
+                 "V_W", "max_force_positioning", "max_force_manufacturing", "evaluations",
+                 "wall_time_s", "termination")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """One run of a sweep.
+
+    Attributes:
+      geometry, case: family and case study names. k1, k2: cost weights.
+      method: optimiser (``"ga"``, ``"two_stage_ga"``, ``"nsga2"``, ``"sqp"``, ...).
+      seed: PRNG seed (the run's key is ``PRNGKey(seed)``).
+      options: JSON text of the method's options (GASettings fields for ``ga``; ``outer`` /
+        ``inner`` for ``two_stage_ga``; :func:`minimize` keywords otherwise).
+      model: JSON text of :func:`~diffcell.optim.hexapod.hexapod_model`'s keyword arguments.
+      study: which part of the sweep asked for it (``"grid"``, ``"comparison"``, ...); several
+        studies may share one run.
+    """
+
+    geometry: str
+    case: str
+    k1: float
+    k2: float
+    method: str
+    seed: int
+    options: str = "{}"
+    model: str = "{}"
+    study: str = "grid"
+
+    @property
+    def id(self) -> str:
+        return run_id(self)
+
+    def options_dict(self) -> dict:
+        return json.loads(self.options)
+
+    def model_dict(self) -> dict:
+        d = json.loads(self.model)
+        if "leg_range" in d:
+            d["leg_range"] = tuple(d["leg_range"])
+        return d
+
+
+def canonical(obj) -> str:
+    """Sorted, compact JSON: the text that identifies options and model settings."""
+    return json.dumps(to_jsonable(obj), sort_keys=True, separators=(",", ":"))
+
+
+def run_id(spec: RunSpec) -> str:
+    """Directory name of a run: readable fields plus a hash of everything that shapes its result
+    (options, model settings), so a changed setting never reuses a stale result."""
+    digest = hashlib.sha256(canonical([spec.geometry, spec.case, spec.k1, spec.k2, spec.method,
+                                       spec.seed, spec.options, spec.model]).encode()).hexdigest()[:8]
+    return (f"{spec.geometry}-case{spec.case}-k1_{spec.k1:g}-k2_{spec.k2:g}-{spec.method}"
+            f"-seed{spec.seed}-{digest}")
+
+
+def batch_groups(specs: Sequence[RunSpec]) -> list[list[RunSpec]]:
+    """Group specs that can share one compiled program: GA runs of the same geometry, case,
+    options and model settings (they differ in k1, k2, seed). Every other run is its own group.
+    Order: first appearance."""
+    groups: dict[Any, list[RunSpec]] = {}
+    for s in specs:
+        key = (s.geometry, s.case, s.options, s.model) if s.method == "ga" else (s.id,)
+        groups.setdefault(key, []).append(s)
+    return list(groups.values())
+
+
+# --------------------------------------------------------------------------- running
+
+
+def _ga_settings(spec: RunSpec, k: int) -> GASettings:
+    return GASettings(**spec.options_dict()).resolve(k)
+
+
+_PROGRAMS: dict = {}
+
+
+def _ga_batch_program(specs: Sequence[RunSpec], n_devices: int, batch: int):
+    """Compiled ``(k1 (N,), k2 (N,), keys (N, 2)) -> GA outputs`` for the group's shapes;
+    ``N`` is ``batch`` rounded up to a multiple of ``n_devices``."""
+    s0 = specs[0]
+    model = hexapod_model(s0.geometry, s0.case, **s0.model_dict())
+    g = model.geometry
+    settings = _ga_settings(s0, g.dim)
+    n = -(-max(batch, len(specs)) // n_devices) * n_devices
+    key = (s0.geometry, s0.case, s0.options, s0.model, n, n_devices, jax.config.jax_enable_x64)
+    if key in _PROGRAMS:
+        return _PROGRAMS[key], n, 0.0
+    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    lower, upper, x0 = (jnp.asarray(a, dtype) for a in (g.lower, g.upper, g.x0))
+
+    def one(k1, k2, key):
+        def both(x):
+            out = model.evaluate(x, k1, k2)
+            return out["F"], out["constraints"]
+
+        out = ga_run(None, lower, upper, key, x0, settings, cost_and_constraints=both)
+        return {"x": out.best_x, "f": out.best_f, "violation": out.best_violation,
+                "evaluations": out.evaluations, "termination": out.termination,
+                "generations": out.generations, "best": out.history["best"],
+                "mean": out.history["mean"], "history_evaluations": out.history["evaluations"]}
+
+    batched = jax.vmap(one)
+    if n_devices > 1:
+        from jax.sharding import Mesh, PartitionSpec
+
+        mesh = Mesh(np.asarray(jax.local_devices()[:n_devices]), ("runs",))
+        batched = jax.shard_map(batched, mesh=mesh, in_specs=PartitionSpec("runs"),
+                                out_specs=PartitionSpec("runs"))
+    args = (jax.ShapeDtypeStruct((n,), dtype), jax.ShapeDtypeStruct((n,), dtype),
+            jax.ShapeDtypeStruct((n, 2), jnp.uint32))
+    t0 = time.perf_counter()
+    exe = jax.jit(batched).lower(*args).compile()
+    dt = time.perf_counter() - t0
+    _PROGRAMS[key] = exe
+    return exe, n, dt
+
+
+def _run_ga_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> list[dict]:
+    """Run a group of GA specs as one (sharded) batched program of ``batch`` rows (padded);
+    one raw output per spec."""
+    exe, n, t_compile = _ga_batch_program(specs, n_devices, batch)
+    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    pad = [specs[-1]] * (n - len(specs))
+    k1 = jnp.asarray([s.k1 for s in list(specs) + pad], dtype)
+    k2 = jnp.asarray([s.k2 for s in list(specs) + pad], dtype)
+    keys = jnp.stack([jax.random.PRNGKey(int(s.seed)) for s in list(specs) + pad])
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(exe(k1, k2, keys))
+    t_batch = time.perf_counter() - t0
+    out = jax.tree_util.tree_map(np.asarray, out)
+    raws = []
+    for i, s in enumerate(specs):
+        gens = int(out["generations"][i])
+        settings = _ga_settings(s, len(out["x"][i]))
+        raws.append({
+            "x": out["x"][i], "evaluations": int(out["evaluations"][i]),
+            "termination": TERMINATION_CODES[int(out["termination"][i])],
+            "optimizer_f": float(out["f"][i]),
+            "optimizer_feasible": bool(out["violation"][i] <= settings.constraint_tolerance),
+            "history": {"best": out["best"][i][:gens + 1], "mean": out["mean"][i][:gens + 1],
+                        "evaluations": out["history_evaluations"][i][:gens + 1]},
+            "wall_time_s": t_batch / len(specs), "batch_wall_time_s": t_batch,
+            "compile_time_s": t_compile, "batch_size": len(specs), "devices": n_devices,
+            "extra": {"generations": gens},
+        })
+    return raws
+
+
+def run_one(spec: RunSpec) -> dict:
+    """Run a single spec through :func:`minimize`; its raw output (x, counts, history...)."""
+    opts = spec.options_dict()
+    model_opts = spec.model_dict()
+    if spec.method == "two_stage_ga":
+        problem = hexapod_problem("gd26", spec.case, spec.k1, spec.k2, **model_opts)
+        opts = {"outer_settings": opts.get("outer") or None, "inner_settings": opts.get("inner") or None}
+        res = minimize(problem, "two_stage_ga", key=spec.seed, n_outer=2,
+                       inner_bounds_fn=gd26_inner_bounds, **opts)
+    else:
+        problem = hexapod_problem(spec.geometry, spec.case, spec.k1, spec.k2, **model_opts)
+        if spec.method == "ga":
+            res = minimize(problem, "ga", key=spec.seed, settings=GASettings(**opts))
+        else:
+            res = minimize(problem, spec.method, key=spec.seed, **opts)
+    extra = {k: v for k, v in res.extra.items()
+             if k in ("generations", "outer_evaluations", "outer_x", "inner_x", "selection",
+                      "constraint_evaluations", "message", "local_solves", "n_local")}
+    if spec.method == "nsga2":
+        extra["pareto_x"] = res.extra["pareto_x"]
+        extra["pareto_W1"] = res.extra["pareto_f"][:, 0]
+        extra["pareto_V_W"] = -res.extra["pareto_f"][:, 1]
+    return {
+        "x": res.x, "evaluations": res.evaluations, "termination": res.termination,
+        "optimizer_f": res.f, "optimizer_feasible": res.feasible,
+        "history": {k: res.history[k] for k in ("best", "mean", "evaluations") if k in res.history},
+        "wall_time_s": res.extra.get("run_time_s", res.wall_time_s),
+        "batch_wall_time_s": res.wall_time_s, "compile_time_s": res.extra.get("compile_time_s", 0.0),
+        "batch_size": 1, "devices": 1, "extra": extra,
+    }
+
+
+def record_fields(spec: RunSpec, raw: dict, metrics: dict, other: dict | None) -> dict:
+    """The result.json of a finished run: :data:`RESULT_FIELDS` first (SI units), then
+    feasibility, the other evaluator's numbers, history and timing details."""
+    model = hexapod_model(spec.geometry if spec.method != "two_stage_ga" else "gd26", spec.case,
+                          **spec.model_dict())
+    g = model.geometry
+    x = np.asarray(raw["x"], float)
+    A, B = (np.asarray(a, float) for a in g.build(jnp.asarray(x)))
+    rec = {
+        "geometry": g.name, "case": spec.case, "k1": spec.k1, "k2": spec.k2, "method": spec.method,
+        "seed": spec.seed, "variables": {n: float(v) for n, v in zip(g.names, x)},
+        "A": A.tolist(), "B": B.tolist(),
+        "F": float(metrics["F"]), "W1": float(metrics["W1"]), "V_W": float(metrics["V_W"]),
+        "max_force_positioning": float(metrics["max_force_positioning"]),
+        "max_force_manufacturing": float(metrics["max_force_manufacturing"]),
+        "evaluations": int(raw["evaluations"]), "wall_time_s": float(raw["wall_time_s"]),
+        "termination": raw["termination"],
+        "W2": float(metrics["W2"]), "feasible": bool(metrics["feasible"]),
+        "min_leg_margin": float(metrics["min_leg_margin"]),
+        "min_inverse_condition": float(metrics["min_inverse_condition"]),
+        "evaluator": model.evaluator, "run_id": spec.id, "study": spec.study,
+        "options": spec.options_dict(), "model": spec.model_dict(),
+        "optimizer_f": raw["optimizer_f"], "optimizer_feasible": raw["optimizer_feasible"],
+        "batch_wall_time_s": raw["batch_wall_time_s"], "compile_time_s": raw["compile_time_s"],
+        "batch_size": raw["batch_size"], "devices": raw["devices"],
+        "history": raw["history"], "extra": raw["extra"],
+    }
+    if other is not None:
+        rec["other_evaluator"] = other
+    return to_jsonable(rec)
+
+
+def _metrics(group: Sequence[RunSpec], X, evaluator: str | None = None) -> list[dict]:
+    """:data:`REPORT_FIELDS` of the group's optima ``X`` (N, k) (one batched call per weighting)."""
+    s0 = group[0]
+    opts = s0.model_dict()
+    if evaluator is not None:
+        opts["evaluator"] = evaluator
+    geometry = "gd26" if s0.method == "two_stage_ga" else s0.geometry
+    res = reevaluate(geometry, X, s0.case, [s.k1 for s in group], [s.k2 for s in group], **opts)
+    tag = {} if evaluator is None else {"evaluator": evaluator}
+    return [{**tag, **{f: res[f][i] for f in REPORT_FIELDS}} for i in range(len(group))]
+
+
+def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_other: bool = False,
+              n_devices: int | None = None,
+              progress: Callable[[str, int, int], None] | None = None) -> Iterator[tuple[RunSpec, dict]]:
+    """Run the specs whose id is not in ``done``; yield ``(spec, record)`` per finished run.
+
+    Args:
+      specs: the sweep's runs (ids unique).
+      done: ids already stored (skipped).
+      reevaluate_other: also evaluate each optimum with the other evaluator (analytic <-> MJX);
+        the record's ``other_evaluator`` holds its numbers.
+      n_devices: devices to shard batched GA runs over (default: all local devices).
+      progress: ``progress("runs", finished, total)`` after each run (skipped ones count).
+    """
+    done = set(done)
+    total = len(specs)
+    finished = sum(1 for s in specs if s.id in done)
+    report = (lambda *a: progress(*a)) if progress else (lambda *a: None)
+    report("runs", finished, total)
+    n_dev = len(jax.local_devices()) if n_devices is None else int(n_devices)
+    # A group's batch size is that of the whole group, done runs included: a resumed sweep
+    # runs the same program shapes as an uninterrupted one, so its numbers are the same.
+    full = {tuple(sorted(s.id for s in g)): len(g) for g in batch_groups(specs)}
+    size = {i: n for ids, n in full.items() for i in ids}
+    for group in batch_groups([s for s in specs if s.id not in done]):
+        if group[0].method == "ga":
+            raws = _run_ga_group(group, n_dev, size[group[0].id])
+        else:
+            raws = [run_one(group[0])]
+        X = np.stack([np.asarray(r["x"], float) for r in raws])
+        metrics = _metrics(group, X)
+        others = [None] * len(group)
+        if reevaluate_other:
+            s0 = group[0]
+            current = json.loads(s0.model).get("evaluator", "analytic")
+            others = _metrics(group, X, "mjx" if current == "analytic" else "analytic")
+        for s, raw, m, o in zip(group, raws, metrics, others):
+            finished += 1
+            yield s, record_fields(s, raw, m, o)
+            report("runs", finished, total)
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def summary_rows(records: Sequence[dict]) -> list[dict]:
+    """Rows of the source's results table per run: maximum positioning force, maximum
+    manufacturing force (N), V_W (here in litres for reading, 1 L = 1e-3 m^3), F; and, where
+    re-evaluated, the other evaluator's forces and F."""
+    rows = []
+    for r in records:
+        row = {"geometry": r["geometry"], "case": r["case"], "k1": r["k1"], "k2": r["k2"],
+               "method": r["method"], "seed": r["seed"],
+               "max_force_positioning_N": r["max_force_positioning"],
+               "max_force_manufacturing_N": r["max_force_manufacturing"],
+               "V_W_L": None if r["V_W"] is None else r["V_W"] * 1e3, "F": r["F"], "W1_N": r["W1"],
+               "feasible": r["feasible"], "evaluations": r["evaluations"],
+               "wall_time_s": r["wall_time_s"], "termination": r["termination"]}
+        o = r.get("other_evaluator")
+        if o:
+            tag = o["evaluator"]
+            row.update({f"{tag}_max_force_positioning_N": o["max_force_positioning"],
+                        f"{tag}_max_force_manufacturing_N": o["max_force_manufacturing"],
+                        f"{tag}_F": o["F"]})
+        rows.append(row)
+    return rows
+
+
+def comparison_rows(records: Sequence[dict]) -> list[dict]:
+    """SPEC §2.3's comparison: final F and function-evaluation counts per method."""
+    return [{"method": r["method"], "geometry": r["geometry"], "case": r["case"], "k1": r["k1"],
+             "k2": r["k2"], "F": r["F"], "evaluations": r["evaluations"], "feasible": r["feasible"],
+             "V_W_L": None if r["V_W"] is None else r["V_W"] * 1e3,
+             "max_force_positioning_N": r["max_force_positioning"],
+             "wall_time_s": r["wall_time_s"], "termination": r["termination"]} for r in records]
+
+
+def _cell(v) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        if v != 0 and (abs(v) >= 1e5 or abs(v) < 1e-3):
+            return f"{v:.4g}"
+        return f"{v:.4f}" if abs(v) < 10 else f"{v:.2f}"
+    return str(v)
+
+
+def markdown_table(rows: Sequence[dict], columns: Sequence[str] | None = None) -> str:
+    """A GitHub Markdown table of ``rows`` (dicts), in the order of ``columns`` (default: the
+    first row's keys); missing cells print as an em dash."""
+    if not rows:
+        return "(no runs)\n"
+    columns = list(columns or rows[0].keys())
+    lines = ["| " + " | ".join(columns) + " |", "|" + "|".join("---" for _ in columns) + "|"]
+    for r in rows:
+        lines.append("| " + " | ".join(_cell(r.get(c)) for c in columns) + " |")
+    return "\n".join(lines) + "\n"
