@@ -12,7 +12,8 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from diffcell import __version__
-from diffcell.config import ConfigError, DrillConfig, HexapodEvaluateConfig, dump_config, load_config
+from diffcell.config import (ConfigError, DrillConfig, HexapodEvaluateConfig, OptimizeConfig, SweepConfig,
+                             dump_config, load_config)
 from diffcell.runs import RunDir, RunDirError
 
 app = typer.Typer(
@@ -222,6 +223,185 @@ def hexapod_evaluate(
                   f"manufacturing {result['max_force_manufacturing']:.1f} N", highlight=False)
     out.print(f"results: {run.path}/result.json, leg_forces.csv", highlight=False)
     out.print(f"figures: {', '.join(str(f) for f in figures)}", highlight=False)
+
+
+def _stored_records(run: RunDir, specs, prefix: str) -> dict:
+    """Results already in the run directory: ``{run id: record}`` (unreadable ones are redone)."""
+    import json
+
+    done = {}
+    for s in specs:
+        path = run.path / prefix / s.id / "result.json" if prefix else run.path / "result.json"
+        try:
+            rec = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        if isinstance(rec, dict) and rec.get("run_id") == s.id:
+            done[s.id] = rec
+    return done
+
+
+def _run_figures(run: RunDir, folder: str, records, data) -> list:
+    from diffcell import plots
+    from diffcell.jobs.sweep import FIGURE_CASES, FIGURE_TITLES
+
+    figures = []
+    for rec, arr in zip(records, data):
+        where = f"{folder}/{rec['run_id']}/" if folder else ""
+        label = f"{rec['geometry']} case {rec['case']}, k1 = {rec['k1']:g}, k2 = {rec['k2']:g}, {rec['method']}"
+        figures.append(run.save_figure(where + "attachment_points.png", plots.attachment_points_figure(
+            arr["A0"], arr["B0"], arr["A"], arr["B"], title=f"{label}: initial vs optimised")))
+        figures.append(run.save_figure(where + "workspace.png", plots.workspace_figure(
+            arr["zs"], arr["areas"], arr["sections"], arr["V_W"], arr["V_W_grid"])))
+        figures.append(run.save_figure(where + "leg_forces.png", plots.leg_forces_figure(
+            [arr["t"][c] for c in FIGURE_CASES], [arr["forces"][c] for c in FIGURE_CASES],
+            [FIGURE_TITLES[c] for c in FIGURE_CASES])))
+    return figures
+
+
+def _execute(cfg, specs, run: RunDir, folder: str, stages) -> dict:
+    """Run the specs not stored yet, writing each result.json as soon as it exists."""
+    from diffcell.optim.sweep import run_sweep
+
+    records = _stored_records(run, specs, folder)
+    try:
+        for spec, rec in run_sweep(specs, done=records, reevaluate_other=cfg.reevaluate, progress=stages):
+            run.write_json(f"{folder}/{spec.id}/result.json" if folder else "result.json", rec)
+            records[spec.id] = rec
+    except ValueError as exc:  # an option value an optimiser rejects
+        _fail(str(exc))
+    return records
+
+
+def _tables(run: RunDir, name: str, rows, title: str) -> str:
+    from diffcell.optim.sweep import markdown_table
+
+    run.write_csv(f"{name}.csv", rows)
+    text = f"## {title}\n\n" + markdown_table(rows)
+    run.write_text(f"{name}.md", text)
+    return text
+
+
+@app.command("optimize")
+def optimize(
+    config: Path = typer.Argument(..., help="YAML config, e.g. configs/optimize/sg4_case_I.yaml"),
+    set_: Optional[List[str]] = SetOption,
+    out_dir: Optional[Path] = OutOption,
+    quiet: bool = QuietOption,
+):
+    """Optimise one hexapod design problem (family, case study, weights) with one method."""
+    cfg, run = _start(config, OptimizeConfig, "optimize", set_, out_dir)
+    from diffcell.jobs.sweep import figure_data, optimize_specs
+
+    specs = optimize_specs(cfg)
+    with _Stages(quiet) as stages:
+        records = _execute(cfg, specs, run, "", stages)
+        rec = records[specs[0].id]
+        figures = []
+        if cfg.figures:
+            stages("figures", 0, 1)
+            figures = _run_figures(run, "", [rec], figure_data([rec], cfg.model.options()))
+            stages("figures", 1, 1)
+    run.write_manifest(seed=cfg.seed)
+    if not quiet:
+        flag = "[green]feasible[/]" if rec["feasible"] else "[red]NOT feasible[/]"
+        out.print(f"{rec['geometry']} case {rec['case']} {rec['method']}: {flag}, F = {rec['F']:.4f}, "
+                  f"V_W = {rec['V_W'] * 1e3:.3f} L, max force positioning {rec['max_force_positioning']:.1f} N, "
+                  f"manufacturing {rec['max_force_manufacturing']:.1f} N, {rec['evaluations']} evaluations, "
+                  f"{rec['termination']}", highlight=False)
+    out.print(f"results: {run.path}/result.json", highlight=False)
+    if figures:
+        out.print(f"figures: {', '.join(str(f) for f in figures)}", highlight=False)
+
+
+@app.command("sweep")
+def sweep(
+    config: Path = typer.Argument(..., help="YAML config, e.g. configs/sweeps/thesis.yaml"),
+    set_: Optional[List[str]] = SetOption,
+    out_dir: Optional[Path] = typer.Option(
+        None, "--out", help="Sweep directory (default runs/sweep-<name>); rerunning into it resumes."),
+    quiet: bool = QuietOption,
+):
+    """Run a resumable grid of hexapod design optimisations: geometry x case x weights x method x seed.
+
+    Each run writes runs/<id>/result.json as soon as it finishes; rerunning the same command skips
+    stored runs. Then: summary tables (CSV + Markdown), the optimiser comparison, figures.
+    """
+    import time
+
+    try:
+        cfg = load_config(config, SweepConfig, set_ or [])
+        run = RunDir.resume("sweep", out_dir or Path("runs") / f"sweep-{cfg.name}")
+    except (ConfigError, RunDirError) as exc:
+        _fail(str(exc))
+    _setup_jax(cfg.float64)
+    run.write_text("config.yaml", dump_config(cfg))
+    from diffcell import plots
+    from diffcell.jobs import sweep as job
+    from diffcell.optim.sweep import comparison_rows, summary_rows
+
+    t0 = time.perf_counter()
+    specs = job.sweep_specs(cfg)
+    n_stored = len(_stored_records(run, specs, "runs"))
+    with _Stages(quiet) as stages:
+        records = _execute(cfg, specs, run, "runs", stages)
+        t_runs = time.perf_counter() - t0
+        by_study = job.studies(specs, records)
+        grid = by_study.get("grid", [])
+        model = cfg.model.options()
+        n_fig = 4 + (len(records) if cfg.figures else 0)
+        stages("tables", 0, 4)
+        text = [f"# Sweep {cfg.name}\n"]
+        text.append(_tables(run, "summary", summary_rows(grid), "Optimised designs (source results-table columns)"))
+        if "comparison" in by_study:
+            text.append(_tables(run, "comparison", comparison_rows(by_study["comparison"]),
+                                "Optimiser comparison (SPEC §2.3)"))
+        if "gd_comparison" in by_study:
+            text.append(_tables(run, "gd_comparison", job.gd_comparison_rows(by_study["gd_comparison"]),
+                                "GD2+6: two-stage GA (gd26) vs single-stage GA (gd26u)"))
+        stages("tables", 2, 4)
+        cross = job.cross_case_rows(grid, model) if cfg.off_task else []
+        robust = job.robustness_rows(grid, model) if cfg.off_task else []
+        if cross:
+            text.append(_tables(run, "case_I_on_II", cross, "Designs optimised for case I, evaluated on case II"))
+        if robust:
+            text.append(_tables(run, "robustness", robust, "Robustness: 500 N along -y against +x"))
+        run.write_text("tables.md", "\n".join(text))
+        stages("tables", 4, 4)
+        figures = []
+        if cfg.figures:
+            stages("figures", 0, n_fig)
+            labels = [f"{r['geometry']}-{r['case']}-k2={r['k2']:g}" for r in grid]
+            if cross:
+                figures.append(run.save_figure("case_I_on_II.png", plots.grouped_bars_figure(
+                    [f"{r['geometry']}-k2={r['k2']:g}" for r in cross],
+                    {"case-I optimum on case II": [r["F_caseI_design_on_II"] for r in cross],
+                     "case-II optimum": [r["F_caseII_optimum"] for r in cross]},
+                    "F on case II", "designs optimised for case I, evaluated on case II")))
+            if robust:
+                figures.append(run.save_figure("robustness.png", plots.grouped_bars_figure(
+                    labels, {"+x (case II)": [r["max_force_manufacturing_N_plus_x"] for r in robust],
+                             "-y (robustness)": [r["max_force_manufacturing_N_minus_y"] for r in robust]},
+                    "max leg force while the 500 N force acts [N]", "robustness: -y load")))
+            for p in job.pareto_sets(by_study.get("pareto", []), grid):
+                figures.append(run.save_figure(f"pareto_{p['geometry']}_case{p['case']}.png", plots.pareto_figure(
+                    p["W1"], p["V_W"], p["optima"], f"{p['geometry']} case {p['case']}: Pareto front (NSGA-II)")))
+            if "comparison" in by_study:
+                figures.append(run.save_figure("comparison_convergence.png", plots.convergence_figure(
+                    {r["method"]: r["history"] for r in by_study["comparison"]}, "optimiser comparison")))
+            stages("figures", 4, n_fig)
+            ordered = [records[s.id] for s in specs if s.id in records and s.method != "nsga2"]
+            data = job.figure_data(ordered, model)
+            for i, (rec, arr) in enumerate(zip(ordered, data)):
+                figures += _run_figures(run, "runs", [rec], [arr])
+                stages("figures", 5 + i, n_fig)
+            stages("figures", n_fig, n_fig)
+    run.write_manifest(seed=None, extra={"runs": len(specs), "runs_skipped": n_stored,
+                                         "runs_time_s": t_runs, "total_time_s": time.perf_counter() - t0})
+    if not quiet:
+        out.print(f"{len(specs)} runs ({n_stored} already stored), {time.perf_counter() - t0:.1f} s", highlight=False)
+        out.print(f"tables: {run.path}/tables.md, summary.csv", highlight=False)
+        out.print(f"results: {run.path}/runs/<run id>/result.json; {len(figures)} figures", highlight=False)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -430,6 +430,8 @@ class _OptimizerSections(StrictModel):
     options: dict[str, dict[str, Any]] = Field(
         default_factory=dict, description="keyword options per method, e.g. {sqp: {max_evaluations: 3000}}")
     reevaluate: bool = Field(True, description="re-evaluate the optima with the other evaluator")
+    off_task: bool = Field(True, description="tables of the optima off their task: case-I designs on "
+                           "case II, every design under the -y robustness load")
     figures: bool = True
     float64: bool = True
 

@@ -16,6 +16,9 @@ __all__ = [
     "workspace_figure",
     "leg_forces_figure",
     "leg_lengths_figure",
+    "pareto_figure",
+    "grouped_bars_figure",
+    "convergence_figure",
 ]
 
 
@@ -196,3 +199,59 @@ def leg_forces_figure(ts, forces, titles):
 def leg_lengths_figure(ts, lengths, titles, leg_range):
     """Leg lengths over time against the actuator range."""
     return _per_leg_panels(ts, lengths, titles, "leg length [m]", 3.5, True, tuple(leg_range))
+
+
+def pareto_figure(W1, V_W, optima, title=""):
+    """NSGA-II front, mean leg force W1 (N) against workspace V_W (shown in L), with the
+    weighted-sum optima marked (``optima``: dicts with k2, W1, V_W)."""
+    fig, ax = plt.subplots(figsize=(6.5, 4.8))
+    order = np.argsort(np.asarray(W1))
+    ax.plot(np.asarray(W1)[order], np.asarray(V_W)[order] * 1e3, "o-", ms=3, lw=1, color="0.4",
+            label="NSGA-II front")
+    markers = ["*", "D", "s", "^", "v", "P"]
+    for i, o in enumerate(sorted(optima, key=lambda o: -o["k2"])):
+        ax.scatter([o["W1"]], [o["V_W"] * 1e3], s=140, marker=markers[i % len(markers)], zorder=3,
+                   label=f"{o['method']} optimum, k1 = {o['k1']:g}, k2 = {o['k2']:g}")
+    ax.set_xlabel("W1: mean leg-force norm [N]")
+    ax.set_ylabel("V_W: workspace [L]")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def grouped_bars_figure(labels, series: dict, ylabel: str, title=""):
+    """Bars per label, one colour per series (``{name: values}``); None values are skipped."""
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.55 * len(labels) * max(len(series), 1)), 4.5))
+    x = np.arange(len(labels))
+    width = 0.8 / max(len(series), 1)
+    for j, (name, values) in enumerate(series.items()):
+        vals = np.array([np.nan if v is None else v for v in values], float)
+        ax.bar(x + (j - (len(series) - 1) / 2) * width, vals, width, label=name)
+    ax.set_xticks(x)
+    ax.set_xticklabels(labels, rotation=35, ha="right", fontsize=8)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def convergence_figure(histories: dict, title=""):
+    """Best cost against cumulative evaluations, one line per method (``{name: history}``,
+    each with ``best`` and ``evaluations``)."""
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for name, h in histories.items():
+        best = np.array([np.nan if v is None else v for v in h.get("best", [])], float)
+        ev = np.array([np.nan if v is None else v for v in h.get("evaluations", [])], float)
+        if best.size and ev.size == best.size:
+            ax.plot(ev, best, drawstyle="steps-post", label=name)
+    ax.set_xlabel("function evaluations")
+    ax.set_ylabel("best F")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig

@@ -149,6 +149,32 @@ class RunDir:
             raise RunDirError(f"{path}: cannot create run directory ({exc})") from None
         return cls(path, command)
 
+    @classmethod
+    def resume(cls, command: str, path: str | Path) -> "RunDir":
+        """Open ``path`` to continue a resumable run of ``command`` (a sweep), creating it if
+        needed.
+
+        Raises:
+          RunDirError: ``path`` holds a run of another command, or cannot be created.
+        """
+        path = Path(path)
+        manifest = path / "manifest.json"
+        if manifest.exists():
+            try:
+                previous = json.loads(manifest.read_text(encoding="utf-8")).get("command")
+            except (OSError, ValueError):
+                previous = None
+            if previous != command:
+                raise RunDirError(f"{path}: holds a {previous or 'unknown'} run, not a {command} run; "
+                                  "choose another --out")
+        if path.exists() and not path.is_dir():
+            raise RunDirError(f"{path}: exists and is not a directory")
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RunDirError(f"{path}: cannot create run directory ({exc})") from None
+        return cls(path, command)
+
     def file(self, name: str) -> Path:
         return self.path / name
 

@@ -54,6 +54,8 @@ __all__ = [
     "gd26_inner_bounds",
     "reevaluate",
     "REPORT_FIELDS",
+    "JOINTS",
+    "REEVALUATE_CHUNK",
 ]
 
 CONSTRAINT_NAMES = ("leg_range", "singularity", "bounds")
@@ -61,6 +63,25 @@ EVALUATORS = ("analytic", "mjx")
 # Per-design numbers reported by :func:`reevaluate` (and by the sweep's result.json).
 REPORT_FIELDS = ("F", "W1", "W2", "V_W", "max_force_positioning", "max_force_manufacturing",
                  "min_leg_margin", "min_inverse_condition", "feasible")
+
+
+def _joints_build(p):
+    return p[:18].reshape(6, 3), p[18:].reshape(6, 3)
+
+
+_JOINTS_LO, _JOINTS_HI = -np.full(36, 10.0), np.full(36, 10.0)
+# A pseudo-family whose 36 variables are the joint centres themselves (A then B, row-major, m):
+# every family's designs evaluate through ONE compiled program per case (re-evaluations,
+# cross-case tables and figures), whatever family they come from. Its box is a mere container;
+# each family's own bounds are checked on the family's variables.
+JOINTS = Geometry("joints", tuple(f"{ab}{i + 1}_{c}" for ab in "AB" for i in range(6) for c in "xyz"),
+                  _JOINTS_LO, _JOINTS_HI, np.zeros(36), _joints_build,
+                  lambda p: (jnp.asarray(_JOINTS_LO, jnp.result_type(p, float)),
+                             jnp.asarray(_JOINTS_HI, jnp.result_type(p, float))), False)
+
+
+def _family(name: str) -> Geometry:
+    return JOINTS if name == "joints" else geometry(name)
 
 
 def _as_case(case: str, dt: float, payload: Payload, dtype) -> Case:
@@ -108,7 +129,8 @@ def hexapod_model(geometry_name: str, case: str = "I", *, evaluator: str = "anal
     """The batched evaluation of family ``geometry_name`` along ``case``.
 
     Args:
-      geometry_name: ``"sg4"``, ``"sg8"``, ``"oa12"``, ``"gd26"``, ``"gd26u"`` or ``"msp6"``.
+      geometry_name: ``"sg4"``, ``"sg8"``, ``"oa12"``, ``"gd26"``, ``"gd26u"``, ``"msp6"``, or
+        ``"joints"`` (variables: the joint centres ``A``, ``B`` flattened, (36,) m; any family).
       case: ``"I"``, ``"II"``, ``"traj2"``, ``"robust"`` (sampled every ``dt`` s).
       evaluator: ``"analytic"`` or ``"mjx"`` (see the module docstring).
       n_slices: workspace slices (Gosselin's method).
@@ -121,7 +143,7 @@ def hexapod_model(geometry_name: str, case: str = "I", *, evaluator: str = "anal
     """
     if evaluator not in EVALUATORS:
         raise ValueError(f"unknown evaluator {evaluator!r}: expected one of {EVALUATORS}")
-    g = geometry(geometry_name)
+    g = _family(geometry_name)
     x64 = jax.config.jax_enable_x64 if float64 is None else bool(float64)
     dtype = jnp.float64 if x64 else jnp.float32
     c = _as_case(case, dt, payload, dtype)
@@ -150,7 +172,10 @@ def _mjx_batch(g: Geometry, c: Case, payload, leg_range, c_min, n_slices, mjcf_o
     """``batch(x, k1, k2)`` with the leg forces from the MJX forward simulation."""
     from diffcell.mjcf import hexapod as hx
 
-    models0 = hx.batched_models(g.name, np.asarray(g.x0)[None], payload, **mjcf_options)
+    x0 = np.asarray(g.x0) if g is not JOINTS else np.concatenate(
+        [np.asarray(a).ravel() for a in geometry("sg4").build(jnp.asarray(geometry("sg4").x0))])
+    A0, B0 = (np.asarray(a)[None] for a in g.build(jnp.asarray(x0)))
+    models0 = hx.batched_models_from_joints(A0, B0, payload, **mjcf_options)
     # The unbatched template: the design fields of the first (only) design.
     template = models0.model.tree_replace(
         {f: getattr(models0.model, f)[0] for f in hx.DESIGN_FIELDS})
@@ -189,6 +214,11 @@ def _mjx_batch(g: Geometry, c: Case, payload, leg_range, c_min, n_slices, mjcf_o
     return batch
 
 
+@functools.lru_cache(maxsize=64)
+def _cached_problem(geometry_name: str, case: str, k1: float, k2: float, options: tuple) -> Problem:
+    return _make_problem(geometry_name, case, k1, k2, **dict(options))
+
+
 def hexapod_problem(geometry_name: str, case: str = "I", k1: float = 0.1, k2: float = 100.0,
                     **model_options) -> Problem:
     """The design problem of SPEC §2.2 for one family, case and weighting.
@@ -197,7 +227,15 @@ def hexapod_problem(geometry_name: str, case: str = "I", k1: float = 0.1, k2: fl
     :attr:`~Problem.fused` gives cost, constraints and objectives from one evaluation; bounds
     and ``x0`` are the family's (for ``gd26`` the fixed box is the loosest one and the
     side-dependent bounds are the ``bounds`` constraint; prefer ``gd26u`` or the two-stage GA).
+    Cached: equal arguments give the same :class:`Problem`, so compiled programs (the SQP
+    baselines' gradients, the GA) are reused across runs.
     """
+    return _cached_problem(geometry_name, case, float(k1), float(k2),
+                           tuple(sorted(model_options.items())))
+
+
+def _make_problem(geometry_name: str, case: str = "I", k1: float = 0.1, k2: float = 100.0,
+                  **model_options) -> Problem:
     model = hexapod_model(geometry_name, case, **model_options)
     g = model.geometry
     k1 = float(k1)
@@ -234,25 +272,34 @@ def _jitted(model: HexapodModel):
 
 
 def reevaluate(geometry_name: str, X, case, k1, k2, **model_options) -> dict:
-    """Evaluate finished designs ``X`` (N, k) on the host; returns ``{field: (N,) numpy}`` for
-    the :data:`REPORT_FIELDS` (``k1``, ``k2`` scalars or (N,)). One batched call per distinct
-    weighting."""
-    model = hexapod_model(geometry_name, case, **model_options)
+    """Evaluate finished designs ``X`` (N, k) of family ``geometry_name`` on the host; returns
+    ``{field: (N,) numpy}`` for the :data:`REPORT_FIELDS` (``k1``, ``k2`` scalars or (N,)).
+
+    The designs go through the :data:`JOINTS` pseudo-family (one compiled program per case and
+    evaluator for every family), in fixed-size chunks padded with copies: one compiled shape,
+    and a design's numbers do not depend on how many others are evaluated with it (XLA may
+    vectorise a batch of one differently, at the last-bit level). ``feasible`` also requires
+    the family's own bounds.
+    """
+    g = geometry(geometry_name)
+    model = hexapod_model("joints", case, **model_options)
     dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
-    X = jnp.asarray(np.atleast_2d(np.asarray(X, float)), dtype)
+    X = np.atleast_2d(np.asarray(X, float))
+    A, B = jax.vmap(g.build)(jnp.asarray(X))
+    J = jnp.asarray(np.concatenate([np.asarray(A).reshape(len(X), -1),
+                                    np.asarray(B).reshape(len(X), -1)], axis=1), dtype)
+    in_bounds = np.asarray(g.in_bounds(jnp.asarray(X)))
     k1 = np.broadcast_to(np.asarray(k1, float), X.shape[:1])
     k2 = np.broadcast_to(np.asarray(k2, float), X.shape[:1])
     fn = _jitted(model)
     out = {f: np.zeros(X.shape[0], bool if f == "feasible" else float) for f in REPORT_FIELDS}
     for w in sorted(set(zip(k1.tolist(), k2.tolist()))):
         rows = np.flatnonzero((k1 == w[0]) & (k2 == w[1]))
-        # Fixed-size chunks (padded with copies): one compiled shape, and a design's numbers do
-        # not depend on how many others are evaluated with it (XLA may vectorise a batch of one
-        # differently, at the last-bit level).
         for start in range(0, rows.size, REEVALUATE_CHUNK):
             idx = rows[start:start + REEVALUATE_CHUNK]
-            chunk = jnp.concatenate([X[idx], jnp.repeat(X[idx[-1:]], REEVALUATE_CHUNK - idx.size, 0)])
+            chunk = jnp.concatenate([J[idx], jnp.repeat(J[idx[-1:]], REEVALUATE_CHUNK - idx.size, 0)])
             res = fn(chunk, jnp.asarray(w[0], dtype), jnp.asarray(w[1], dtype))
             for f in REPORT_FIELDS:
                 out[f][idx] = np.asarray(res[f])[:idx.size]
+    out["feasible"] = out["feasible"] & in_bounds
     return out

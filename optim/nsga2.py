@@ -28,6 +28,7 @@ problem has a scalar cost (see :func:`nsga2`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from typing import Callable, NamedTuple
 
@@ -375,6 +376,13 @@ def nsga2_run(objectives: Callable, lower, upper, key, x0=None,
                        history=hist, evaluations=jnp.asarray(n * (G + 1), jnp.int32))
 
 
+@functools.lru_cache(maxsize=32)
+def _jitted_evaluate(problem: Problem):
+    """The problem's cost, jitted once per problem (op-by-op evaluation of a large model is
+    slow)."""
+    return jax.jit(problem.evaluate)
+
+
 def nsga2(
     problem: Problem,
     key=None,
@@ -436,7 +444,7 @@ def nsga2(
     px, pf = pop[front], F[front]
     evaluations = int(out.evaluations)
     if problem.cost is not None:
-        costs = np.asarray(problem.evaluate(jnp.asarray(px)))
+        costs = np.asarray(_jitted_evaluate(problem)(jnp.asarray(px)))
         evaluations += px.shape[0]
         best = int(np.argmin(costs))
         f, selection = float(costs[best]), "min problem.cost over the first front"

@@ -21,6 +21,7 @@ compilation (the batch time divided by the runs in it; a batched run cannot be t
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import time
@@ -31,11 +32,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from .ga import GASettings, TERMINATION_CODES, ga_run
-from .hexapod import REPORT_FIELDS, gd26_inner_bounds, hexapod_model, hexapod_problem, reevaluate
+from .hexapod import (REPORT_FIELDS, HexapodModel, gd26_inner_bounds, hexapod_model, hexapod_problem,
+                      reevaluate)
 from .minimize import minimize
 from .result import to_jsonable
 
-__all__ = ["RunSpec", "run_id", "batch_groups", "run_sweep", "run_one", "record_fields",
+__all__ = ["RunSpec", "run_id", "batch_groups", "batched_ga", "run_sweep", "run_one", "record_fields",
            "RESULT_FIELDS", "summary_rows", "comparison_rows", "markdown_table"]
 
 # result.json fields every run writes (issue 4), in this order; more follow them.
@@ -118,64 +120,87 @@ def _ga_settings(spec: RunSpec, k: int) -> GASettings:
 _PROGRAMS: dict = {}
 
 
-def _ga_batch_program(specs: Sequence[RunSpec], n_devices: int, batch: int):
-    """Compiled ``(k1 (N,), k2 (N,), keys (N, 2)) -> GA outputs`` for the group's shapes;
-    ``N`` is ``batch`` rounded up to a multiple of ``n_devices``."""
-    s0 = specs[0]
-    model = hexapod_model(s0.geometry, s0.case, **s0.model_dict())
-    g = model.geometry
-    settings = _ga_settings(s0, g.dim)
-    n = -(-max(batch, len(specs)) // n_devices) * n_devices
-    key = (s0.geometry, s0.case, s0.options, s0.model, n, n_devices, jax.config.jax_enable_x64)
-    if key in _PROGRAMS:
-        return _PROGRAMS[key], n, 0.0
+def batched_ga(evaluate: Callable, lower, upper, x0, settings: GASettings, k1, k2, seeds,
+               n_devices: int = 1, batch: int | None = None) -> tuple[dict, float, float]:
+    """Run one GA per ``(k1[i], k2[i], seeds[i])`` as ONE compiled program: :func:`ga_run`
+    vmapped over the runs and, with ``n_devices > 1``, sharded over the local devices
+    (:func:`jax.shard_map`; each device runs its slice of the runs independently).
+
+    Args:
+      evaluate: ``(x (B, k), k1 (), k2 ()) -> (f (B,), g (B, m))``, cost and constraints from
+        one model evaluation.
+      lower, upper, x0: (k,) bounds and initial design. settings: :class:`GASettings`.
+      k1, k2, seeds: (N,) weights and integer seeds (the run's key is ``PRNGKey(seed)``).
+      batch: rows of the program (default N); the runs are padded to ``batch`` rounded up to
+        a multiple of ``n_devices`` with copies of the last run, whose results are dropped.
+
+    Returns:
+      ``(outputs, compile_seconds, run_seconds)``: ``outputs`` a dict of (N, ...) NumPy arrays
+      (``x``, ``f``, ``violation``, ``evaluations``, ``termination``, ``generations``,
+      ``best``, ``mean``, ``history_evaluations``).
+    """
+    n_runs = len(seeds)
+    n = -(-max(batch or n_runs, n_runs) // n_devices) * n_devices
     dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
-    lower, upper, x0 = (jnp.asarray(a, dtype) for a in (g.lower, g.upper, g.x0))
+    lower, upper, x0 = (jnp.asarray(a, dtype) for a in (lower, upper, x0))
+    key = (evaluate, settings, n, n_devices, lower.shape, jax.config.jax_enable_x64)
+    t_compile = 0.0
+    if key not in _PROGRAMS:
+        def one(k1, k2, key, lower, upper, x0):
+            out = ga_run(None, lower, upper, key, x0, settings,
+                         cost_and_constraints=lambda x: evaluate(x, k1, k2))
+            return {"x": out.best_x, "f": out.best_f, "violation": out.best_violation,
+                    "evaluations": out.evaluations, "termination": out.termination,
+                    "generations": out.generations, "best": out.history["best"],
+                    "mean": out.history["mean"], "history_evaluations": out.history["evaluations"]}
 
-    def one(k1, k2, key):
-        def both(x):
-            out = model.evaluate(x, k1, k2)
-            return out["F"], out["constraints"]
+        batched = jax.vmap(one, in_axes=(0, 0, 0, None, None, None))
+        if n_devices > 1:
+            from jax.sharding import Mesh, PartitionSpec as P
 
-        out = ga_run(None, lower, upper, key, x0, settings, cost_and_constraints=both)
-        return {"x": out.best_x, "f": out.best_f, "violation": out.best_violation,
-                "evaluations": out.evaluations, "termination": out.termination,
-                "generations": out.generations, "best": out.history["best"],
-                "mean": out.history["mean"], "history_evaluations": out.history["evaluations"]}
-
-    batched = jax.vmap(one)
-    if n_devices > 1:
-        from jax.sharding import Mesh, PartitionSpec
-
-        mesh = Mesh(np.asarray(jax.local_devices()[:n_devices]), ("runs",))
-        batched = jax.shard_map(batched, mesh=mesh, in_specs=PartitionSpec("runs"),
-                                out_specs=PartitionSpec("runs"))
-    args = (jax.ShapeDtypeStruct((n,), dtype), jax.ShapeDtypeStruct((n,), dtype),
-            jax.ShapeDtypeStruct((n, 2), jnp.uint32))
+            mesh = Mesh(np.asarray(jax.local_devices()[:n_devices]), ("runs",))
+            # check_vma off: the GA carries loop state that is device-invariant in one branch of
+            # a cond and varying in the other; every device runs independent rows anyway.
+            batched = jax.shard_map(batched, mesh=mesh, in_specs=(P("runs"), P("runs"), P("runs"),
+                                                                  P(), P(), P()),
+                                    out_specs=P("runs"), check_vma=False)
+        args = (jax.ShapeDtypeStruct((n,), dtype), jax.ShapeDtypeStruct((n,), dtype),
+                jax.ShapeDtypeStruct((n, 2), jnp.uint32), lower, upper, x0)
+        t0 = time.perf_counter()
+        _PROGRAMS[key] = jax.jit(batched).lower(*args).compile()
+        t_compile = time.perf_counter() - t0
+    exe = _PROGRAMS[key]
+    pad = lambda v: list(v) + [v[-1]] * (n - n_runs)  # noqa: E731
+    keys = jnp.stack([jax.random.PRNGKey(int(s)) for s in pad(list(seeds))])
     t0 = time.perf_counter()
-    exe = jax.jit(batched).lower(*args).compile()
-    dt = time.perf_counter() - t0
-    _PROGRAMS[key] = exe
-    return exe, n, dt
+    out = jax.block_until_ready(exe(jnp.asarray(pad(list(k1)), dtype), jnp.asarray(pad(list(k2)), dtype),
+                                    keys, lower, upper, x0))
+    t_run = time.perf_counter() - t0
+    return {k: np.asarray(v)[:n_runs] for k, v in out.items()}, t_compile, t_run
+
+
+@functools.lru_cache(maxsize=64)
+def _cost_and_constraints(model: HexapodModel) -> Callable:
+    def evaluate(x, k1, k2):
+        out = model.evaluate(x, k1, k2)
+        return out["F"], out["constraints"]
+
+    return evaluate
 
 
 def _run_ga_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> list[dict]:
     """Run a group of GA specs as one (sharded) batched program of ``batch`` rows (padded);
     one raw output per spec."""
-    exe, n, t_compile = _ga_batch_program(specs, n_devices, batch)
-    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
-    pad = [specs[-1]] * (n - len(specs))
-    k1 = jnp.asarray([s.k1 for s in list(specs) + pad], dtype)
-    k2 = jnp.asarray([s.k2 for s in list(specs) + pad], dtype)
-    keys = jnp.stack([jax.random.PRNGKey(int(s.seed)) for s in list(specs) + pad])
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(exe(k1, k2, keys))
-    t_batch = time.perf_counter() - t0
-    out = jax.tree_util.tree_map(np.asarray, out)
+    s0 = specs[0]
+    model = hexapod_model(s0.geometry, s0.case, **s0.model_dict())
+    g = model.geometry
+    settings = _ga_settings(s0, g.dim)
+    out, t_compile, t_batch = batched_ga(
+        _cost_and_constraints(model), g.lower, g.upper, g.x0, settings, [s.k1 for s in specs],
+        [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch)
     raws = []
     for i, s in enumerate(specs):
         gens = int(out["generations"][i])
-        settings = _ga_settings(s, len(out["x"][i]))
         raws.append({
             "x": out["x"][i], "evaluations": int(out["evaluations"][i]),
             "termination": TERMINATION_CODES[int(out["termination"][i])],
