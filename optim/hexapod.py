@@ -163,12 +163,13 @@ def hexapod_model(geometry_name: str, case: str = "I", *, evaluator: str = "anal
             out["objectives"] = jnp.stack([ev.W1, -ev.V_W], axis=-1)
             return out
     else:
-        batch = _mjx_batch(g, c, payload, leg_range, c_min, n_slices, dict(mjx_options))
+        batch = _mjx_batch(g, c, float(dt), payload, leg_range, c_min, n_slices, dict(mjx_options))
     return HexapodModel(geometry=g, case=c, evaluator=evaluator, evaluate=batch,
                         leg_range=leg_range, min_inverse_condition=c_min)
 
 
-def _mjx_batch(g: Geometry, c: Case, payload, leg_range, c_min, n_slices, mjcf_options):
+def _mjx_batch(g: Geometry, c: Case, dt_case: float, payload, leg_range, c_min, n_slices,
+               mjcf_options):
     """``batch(x, k1, k2)`` with the leg forces from the MJX forward simulation."""
     from diffcell.mjcf import hexapod as hx
 
@@ -189,7 +190,9 @@ def _mjx_batch(g: Geometry, c: Case, payload, leg_range, c_min, n_slices, mjcf_o
         A, B = jax.vmap(g.build)(x.astype(dt))
         models = dataclasses.replace(models0, model=template.tree_replace(
             fields_of(template, A, B, payload, home)), A=A, B=B)
-        sim = hx.simulate_case(models, c)
+        # simulate_case reads the sample interval from the case's times, which are traced here
+        sim = hx.simulate_leg_forces(models, c.pose, dt=dt_case, forces=c.force,
+                                     force_point=c.force_point, trajectory_rates=c.velocity)
         tau = sim.leg_force.astype(x.dtype)  # (B, T, 6)
         tau = jnp.nan_to_num(tau, nan=1e6, posinf=1e6, neginf=-1e6)
         W1 = jnp.sum(jnp.linalg.norm(tau, axis=-1), axis=-1) / n
