@@ -1,0 +1,126 @@
+"""Sweep core: run identity, batching groups, batched and sharded GA runs equal to single runs."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from diffcell.optim.sweep import RunSpec, batch_groups, canonical, markdown_table, run_id
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _spec(**kw):
+    base = dict(geometry="sg4", case="I", k1=0.1, k2=100.0, method="ga", seed=0,
+                options=canonical({"generations": 5}), model=canonical({"dt": 0.1}))
+    return RunSpec(**{**base, **kw})
+
+
+def test_run_ids_name_everything_that_shapes_a_result():
+    a = _spec()
+    assert run_id(a) == run_id(_spec()) and a.id.startswith("sg4-caseI-k1_0.1-k2_100-ga-seed0-")
+    changed = [_spec(k2=10.0), _spec(seed=1), _spec(options=canonical({"generations": 6})),
+               _spec(model=canonical({"dt": 0.05})), _spec(case="II"), _spec(method="sqp")]
+    assert len({a.id, *(s.id for s in changed)}) == 1 + len(changed)
+    assert _spec(study="comparison").id == a.id  # which study asked for a run does not matter
+
+
+def test_ga_runs_differing_in_weights_and_seeds_share_a_batch():
+    specs = [_spec(k2=100.0), _spec(k2=10.0), _spec(seed=3), _spec(case="II"),
+             _spec(method="sqp"), _spec(method="sqp", seed=1),
+             _spec(options=canonical({"generations": 6}))]
+    groups = batch_groups(specs)
+    assert [len(g) for g in groups] == [3, 1, 1, 1, 1]
+    assert groups[0] == specs[:3]
+
+
+def test_markdown_table_cells():
+    text = markdown_table([{"a": 1.23456, "b": None, "c": True}, {"a": 1e-7, "b": "x", "c": False}])
+    assert text.splitlines()[0] == "| a | b | c |"
+    assert "| 1.2346 | — | yes |" in text and "| 1e-07 | x | no |" in text
+
+
+_SHARDED = textwrap.dedent("""
+    import json, jax, jax.numpy as jnp, numpy as np
+    jax.config.update("jax_enable_x64", True)
+    from diffcell.optim import GASettings
+    from diffcell.optim.sweep import batched_ga
+    assert len(jax.local_devices()) == 4
+
+    def model(x, k1, k2):  # weighted Rastrigin-like cost with one constraint
+        f = k1 * jnp.sum((x - 0.3) ** 2, -1) + k2 * jnp.sum(1 - jnp.cos(6 * x), -1)
+        return f, x[:, :1] - 0.5
+
+    s = GASettings(population=20, generations=12).resolve(3)
+    box = (-np.ones(3), np.ones(3), np.zeros(3))
+    k1, k2, seeds = [1.0, 1.0, 2.0, 0.5, 1.0], [0.1, 0.2, 0.1, 0.0, 0.3], [0, 1, 2, 3, 4]
+    sharded, _, _ = batched_ga(model, *box, s, k1, k2, seeds, n_devices=4)
+    one_device, _, _ = batched_ga(model, *box, s, k1, k2, seeds, n_devices=1)
+    alone, _, _ = batched_ga(model, *box, s, k1[2:3], k2[2:3], seeds[2:3], n_devices=1)
+    same = lambda a, b: bool(np.array_equal(a, b, equal_nan=True))
+    print(json.dumps({"sharded_vs_one": all(same(sharded[k], one_device[k]) for k in sharded),
+                      "batch_vs_alone": all(same(sharded[k][2], alone[k][0]) for k in sharded),
+                      "x": sharded["x"].tolist(), "violation": sharded["violation"].tolist(),
+                      "evaluations": sharded["evaluations"].tolist()}))
+""")
+
+
+def test_sharded_batch_equals_one_device_and_single_runs():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    r = subprocess.run([sys.executable, "-c", _SHARDED], capture_output=True, text=True, env=env,
+                       timeout=600, cwd=REPO)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["sharded_vs_one"] and out["batch_vs_alone"]
+    x = np.asarray(out["x"])
+    assert np.all(np.abs(x) <= 1) and np.all(x[:, 0] <= 0.5 + 1e-9)  # bounds and constraint
+    assert max(out["violation"]) <= 1e-6 and min(out["evaluations"]) >= 20
+
+
+@pytest.mark.parametrize("override, message", [
+    ("geometries=[gd26]", "use method two_stage_ga"),
+    ("methods=[two_stage_ga]", "needs geometry gd26"),
+    ("ga={generatons: 3}", "unknown ga setting(s) ['generatons']"),
+    ("ga={population: 1}", "population must be >= 2"),
+    ("k2=[100, 100]", "k2 lists a value twice"),
+    ("cases=[III]", "cases[0]"),
+    ("options={sqp: {maxiter: 3}}", "options.sqp: unknown option(s) ['maxiter']"),
+    ("options={bfgs: {}}", "options.bfgs: unknown method"),
+    ("model={dt: 0.5}", "model.dt"),
+    ("model={leg_length_range: [0.7, 0.45]}", "inverted"),
+    ("two_stage={inner: {generations: -1}}", "two_stage.inner: GASettings: generations"),
+    ("comparison={methods: [ga, ga]}", "comparison.methods lists a value twice"),
+    ("pareto={geometries: [gd26]}", "use method two_stage_ga"),
+    ("name=a/b", "name"),
+    ("seeds=[]", "seeds"),
+    ("bogus=1", "unknown key"),
+])
+def test_bad_sweep_configs_give_clear_errors(tmp_path, override, message):
+    from diffcell.config import ConfigError, SweepConfig, load_config
+
+    with pytest.raises(ConfigError) as info:
+        load_config(REPO / "configs" / "sweeps" / "smoke.yaml", SweepConfig, [override])
+    text = str(info.value)
+    assert message in text and "smoke.yaml" in text, text
+
+
+def test_shipped_sweep_and_optimize_configs_validate():
+    from diffcell.config import OptimizeConfig, SweepConfig, load_config
+    from diffcell.jobs.sweep import optimize_specs, sweep_specs
+
+    thesis = load_config(REPO / "configs" / "sweeps" / "thesis.yaml", SweepConfig)
+    specs = sweep_specs(thesis)
+    grid = [s for s in specs if s.study == "grid"]
+    assert len(grid) == 5 * 2 * 2 and {s.geometry for s in grid} == {"sg4", "sg8", "oa12", "gd26u", "msp6"}
+    assert {s.k2 for s in grid} == {100.0, 10.0} and {s.k1 for s in grid} == {0.1}
+    methods = {s.method for s in specs if s.study == "comparison"} | {"ga"}
+    assert methods == {"ga", "sqp", "multistart", "global_search"}
+    assert any(s.method == "two_stage_ga" and s.geometry == "gd26" for s in specs)
+    assert len({s.id for s in specs}) == len(specs)
+    one = load_config(REPO / "configs" / "optimize" / "sg4_case_I.yaml", OptimizeConfig)
+    assert len(optimize_specs(one)) == 1
