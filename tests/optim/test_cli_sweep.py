@@ -1,0 +1,109 @@
+"""End to end: ``diffcell sweep`` killed mid-way resumes without losing or changing a run;
+``diffcell optimize`` writes the issue's result.json fields."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from diffcell.optim.sweep import RESULT_FIELDS
+
+REPO = Path(__file__).resolve().parents[2]
+SMOKE = REPO / "configs" / "sweeps" / "smoke.yaml"
+# Two GA programs (two families), no extra studies: the kill lands between them.
+TINY = ["--set", "comparison.enabled=false", "--set", "pareto.enabled=false",
+        "--set", "figures=false", "--set", "off_task=false", "--set", "ga.generations=3",
+        "--set", "k2=[100.0, 10.0]", "--set", "seeds=[0, 1]"]
+# How long a run took and how many runs shared its batch program vary; nothing else may.
+TIMING = ("wall_time_s", "batch_wall_time_s", "compile_time_s", "batch_size")
+
+
+def _cmd(*args):
+    return [sys.executable, "-m", "diffcell.cli", *map(str, args)]
+
+
+def _env(tmp_path):
+    # A persistent compilation cache shared by the test's invocations (as users get by default).
+    return dict(os.environ, DIFFCELL_CACHE_DIR=str(tmp_path / "jax-cache"), JAX_PLATFORMS="cpu")
+
+
+def _results(out: Path) -> dict:
+    return {p.parent.name: json.loads(p.read_text()) for p in sorted(out.glob("runs/*/result.json"))}
+
+
+def _strip(rec):
+    return {k: v for k, v in rec.items() if k not in TIMING}
+
+
+@pytest.mark.slow
+def test_sweep_killed_midway_resumes_and_reproduces(tmp_path):
+    out, env = tmp_path / "sweep", _env(tmp_path)
+    proc = subprocess.Popen(_cmd("sweep", SMOKE, "--out", out, "--quiet", *TINY), env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    deadline = time.time() + 600
+    try:
+        # SIGKILL (no clean-up possible) as soon as the first family's runs are stored
+        while time.time() < deadline and proc.poll() is None and len(_results(out)) < 4:
+            time.sleep(0.2)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    first = _results(out)
+    assert len(first) == 4 and all(r["geometry"] == "sg4" for r in first.values()), sorted(first)
+    assert not (out / "summary.csv").exists()  # killed before the end
+
+    r = subprocess.run(_cmd("sweep", SMOKE, "--out", out, *TINY), env=env, capture_output=True,
+                       text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "8 runs (4 already stored)" in r.stdout
+    done = _results(out)
+    assert len(done) == 8 and {r["geometry"] for r in done.values()} == {"sg4", "msp6"}
+    for name, rec in first.items():  # completed runs are kept, byte for byte
+        assert done[name] == rec
+    for rec in done.values():
+        assert list(rec)[:len(RESULT_FIELDS)] == list(RESULT_FIELDS)
+        assert len(rec["A"]) == 6 and len(rec["B"][0]) == 3 and rec["feasible"]
+        assert rec["evaluations"] > 0 and rec["termination"] in ("stall", "max_generations")
+    summary = (out / "summary.md").read_text()
+    for column in ("max_force_positioning_N", "max_force_manufacturing_N", "V_W_L"):
+        assert column in summary
+    assert (out / "summary.csv").read_text().count("\n") == 9
+
+    # identical seeds give identical results: redo one run from scratch
+    victim = sorted(done)[5]
+    (out / "runs" / victim / "result.json").unlink()
+    r = subprocess.run(_cmd("sweep", SMOKE, "--out", out, "--quiet", *TINY), env=env,
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert _strip(_results(out)[victim]) == _strip(done[victim])
+
+
+@pytest.mark.slow
+def test_optimize_writes_result_and_figures(tmp_path):
+    out = tmp_path / "opt"
+    r = subprocess.run(_cmd("optimize", REPO / "configs" / "optimize" / "sg4_case_I.yaml", "--out", out,
+                            "--set", "model.dt=0.1", "--set", "model.n_slices=16", "--set", "ga.generations=2",
+                            "--set", "ga.population=10", "--set", "reevaluate=false"),
+                       env=_env(tmp_path), capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    rec = json.loads((out / "result.json").read_text())
+    assert list(rec)[:len(RESULT_FIELDS)] == list(RESULT_FIELDS)
+    assert set(rec["variables"]) == {"th_b", "th", "rho_b", "rho"} and rec["method"] == "ga"
+    for name in ("attachment_points.png", "workspace.png", "leg_forces.png", "manifest.json", "config.yaml"):
+        assert (out / name).stat().st_size > 0, name
+
+
+def test_bad_config_and_foreign_directory_give_clear_errors(tmp_path):
+    r = subprocess.run(_cmd("sweep", SMOKE, "--set", "geometries=[gd26]", "--out", tmp_path / "x"),
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "use method two_stage_ga" in r.stderr and "Traceback" not in r.stderr
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "manifest.json").write_text(json.dumps({"command": "drill-config"}))
+    r = subprocess.run(_cmd("sweep", SMOKE, "--out", other), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "not a sweep run" in r.stderr and "Traceback" not in r.stderr
