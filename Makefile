@@ -1,5 +1,6 @@
 # Two commands on a fresh machine (Python >= 3.11 and pip):
-#   make run   -- set up .venv, run the main job on its embedded defaults
+#   make run   -- set up .venv, run the main job: the thesis sweep of hexapod designs
+#                 (resumable: rerunning continues in runs/sweep-thesis/)
 #   make test  -- set up .venv, run the whole test suite
 PYTHON ?= python3
 VENV   ?= .venv
@@ -17,8 +18,10 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# The drilling-configuration job, make run's former target:
+#   $(BIN)/diffcell drill-config configs/cell/drill_pointing.yaml
 run: $(STAMP)
-	$(BIN)/diffcell drill-config configs/cell/drill_pointing.yaml
+	$(BIN)/diffcell sweep configs/sweeps/thesis.yaml
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
