@@ -56,3 +56,16 @@ def test_gd26_two_stage_and_single_stage_ga_are_both_feasible():
     np.testing.assert_allclose([r_two["F"][0], r_one["F"][0]], [two.f, one.f], rtol=1e-9)
     np.testing.assert_allclose(gd26_to_unit(jnp.asarray(two.x))[:2], two.x[:2])
     assert two.evaluations > two.extra["outer_evaluations"]
+
+
+def test_mjx_evaluator_agrees_with_the_analytic_models():
+    """The MJX forward simulation (the source's SimMechanics route) as the problem's evaluator:
+    same workspace and kinematics, leg forces within the MJX model's measured 1e-3 agreement."""
+    g = geometry("sg4")
+    X = np.stack([g.x0, 0.5 * (g.lower + g.upper)])
+    ana = reevaluate("sg4", X, "I", 0.1, 100.0, **FAST)
+    sim = reevaluate("sg4", X, "I", 0.1, 100.0, evaluator="mjx", **FAST)
+    np.testing.assert_array_equal(sim["V_W"], ana["V_W"])
+    np.testing.assert_allclose(sim["W1"], ana["W1"], rtol=3e-3)
+    np.testing.assert_allclose(sim["max_force_positioning"], ana["max_force_positioning"], rtol=1e-2)
+    np.testing.assert_array_equal(sim["feasible"], ana["feasible"])
