@@ -27,9 +27,15 @@ def _cmd(*args):
     return [sys.executable, "-m", "diffcell.cli", *map(str, args)]
 
 
-def _env(tmp_path):
-    # A persistent compilation cache shared by the test's invocations (as users get by default).
-    return dict(os.environ, DIFFCELL_CACHE_DIR=str(tmp_path / "jax-cache"), JAX_PLATFORMS="cpu")
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory):
+    # A persistent compilation cache shared by this module's invocations (as users get by
+    # default): programs compiled by one test (re-evaluation, figures) are reused by the next.
+    return tmp_path_factory.mktemp("jax-cache")
+
+
+def _env(cache):
+    return dict(os.environ, DIFFCELL_CACHE_DIR=str(cache), JAX_PLATFORMS="cpu")
 
 
 def _results(out: Path) -> dict:
@@ -41,8 +47,8 @@ def _strip(rec):
 
 
 @pytest.mark.slow
-def test_sweep_killed_midway_resumes_and_reproduces(tmp_path):
-    out, env = tmp_path / "sweep", _env(tmp_path)
+def test_sweep_killed_midway_resumes_and_reproduces(tmp_path, cache_dir):
+    out, env = tmp_path / "sweep", _env(cache_dir)
     proc = subprocess.Popen(_cmd("sweep", SMOKE, "--out", out, "--quiet", *TINY), env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     deadline = time.time() + 600
@@ -84,12 +90,12 @@ def test_sweep_killed_midway_resumes_and_reproduces(tmp_path):
 
 
 @pytest.mark.slow
-def test_optimize_writes_result_and_figures(tmp_path):
+def test_optimize_writes_result_and_figures(tmp_path, cache_dir):
     out = tmp_path / "opt"
     r = subprocess.run(_cmd("optimize", REPO / "configs" / "optimize" / "sg4_case_I.yaml", "--out", out,
-                            "--set", "model.dt=0.1", "--set", "model.n_slices=16", "--set", "ga.generations=2",
-                            "--set", "ga.population=10", "--set", "reevaluate=false"),
-                       env=_env(tmp_path), capture_output=True, text=True, timeout=900)
+                            "--set", "model.dt=0.1", "--set", "model.n_slices=16", "--set", "ga.generations=3",
+                            "--set", "ga.population=12", "--set", "reevaluate=false"),
+                       env=_env(cache_dir), capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     rec = json.loads((out / "result.json").read_text())
     assert list(rec)[:len(RESULT_FIELDS)] == list(RESULT_FIELDS)
