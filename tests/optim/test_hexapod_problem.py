@@ -62,8 +62,11 @@ def test_mjx_evaluator_agrees_with_the_analytic_models():
     """The MJX forward simulation (the source's SimMechanics route) as the problem's evaluator:
     same workspace and kinematics, leg forces within the MJX model's measured 1e-3 agreement."""
     g = geometry("sg4")
-    X = np.stack([g.x0, 0.5 * (g.lower + g.upper)])
+    # two regular designs (the box centre, th_b = th, is architecturally singular: the analytic
+    # forces are clipped there, the simulation's are not)
+    X = np.stack([g.x0, g.lower + 0.3 * (g.upper - g.lower)])
     ana = reevaluate("sg4", X, "I", 0.1, 100.0, **FAST)
+    assert ana["feasible"].all()
     sim = reevaluate("sg4", X, "I", 0.1, 100.0, evaluator="mjx", **FAST)
     np.testing.assert_array_equal(sim["V_W"], ana["V_W"])
     np.testing.assert_allclose(sim["W1"], ana["W1"], rtol=3e-3)
