@@ -381,7 +381,7 @@ def sweep(
     with _Stages(quiet) as stages:
         records = _execute(cfg, specs, run, "runs", stages)
         t_runs = time.perf_counter() - t0
-        by_study = job.studies(specs, records)
+        by_study = job.studies(cfg, records)
         grid = by_study.get("grid", [])
         model = cfg.model.options()
         n_fig = 4 + (len(records) if cfg.figures else 0)

@@ -59,7 +59,15 @@ def _ga_cap(ga: dict, k: int, cap: int) -> dict:
 
 def sweep_specs(cfg: SweepConfig) -> list[RunSpec]:
     """Every run of the sweep, each once (a run asked for by several studies keeps the first
-    study's name): the grid, the optimiser comparison, the GD2+6 comparison, the Pareto runs."""
+    study's name; :func:`studies` knows them all): the grid, the optimiser comparison, the GD2+6
+    comparison, the Pareto runs."""
+    unique: dict[str, RunSpec] = {}
+    for s in _all_specs(cfg):
+        unique.setdefault(s.id, s)
+    return list(unique.values())
+
+
+def _all_specs(cfg: SweepConfig) -> list[RunSpec]:
     specs: list[RunSpec] = []
     for g in cfg.geometries:
         for case in cfg.cases:
@@ -85,10 +93,7 @@ def sweep_specs(cfg: SweepConfig) -> list[RunSpec]:
             for case in p.cases:
                 specs.append(_spec(cfg, g, case, cfg.k1[0], cfg.k2[0], "nsga2", p.seed, "pareto",
                                    population=p.population, generations=p.generations))
-    unique: dict[str, RunSpec] = {}
-    for s in specs:
-        unique.setdefault(s.id, s)
-    return list(unique.values())
+    return specs
 
 
 def optimize_specs(cfg: OptimizeConfig) -> list[RunSpec]:
@@ -96,11 +101,11 @@ def optimize_specs(cfg: OptimizeConfig) -> list[RunSpec]:
     return [_spec(cfg, cfg.geometry, cfg.case, cfg.k1, cfg.k2, cfg.method, cfg.seed, "optimize")]
 
 
-def studies(specs: Sequence[RunSpec], records: dict[str, dict]) -> dict[str, list[dict]]:
+def studies(cfg: SweepConfig, records: dict[str, dict]) -> dict[str, list[dict]]:
     """Records by study: ``grid``, ``comparison``, ``gd_comparison``, ``pareto`` (a record may
     serve several: the comparison's GA on SG4 is also a grid run when the settings agree)."""
     out: dict[str, list[dict]] = {}
-    for s in specs:
+    for s in _all_specs(cfg):
         if s.id in records:
             out.setdefault(s.study, []).append(records[s.id])
     return out

@@ -118,8 +118,13 @@ def test_shipped_sweep_and_optimize_configs_validate():
     grid = [s for s in specs if s.study == "grid"]
     assert len(grid) == 5 * 2 * 2 and {s.geometry for s in grid} == {"sg4", "sg8", "oa12", "gd26u", "msp6"}
     assert {s.k2 for s in grid} == {100.0, 10.0} and {s.k1 for s in grid} == {0.1}
-    methods = {s.method for s in specs if s.study == "comparison"} | {"ga"}
-    assert methods == {"ga", "sqp", "multistart", "global_search"}
+    # the comparison's GA is the grid's SG4 run (its cap cannot bind): run once, in both tables
+    from diffcell.jobs.sweep import studies
+
+    by_study = studies(thesis, {s.id: {"method": s.method, "geometry": s.geometry} for s in specs})
+    assert [r["method"] for r in by_study["comparison"]] == ["ga", "sqp", "multistart", "global_search"]
+    assert {r["geometry"] for r in by_study["gd_comparison"]} == {"gd26", "gd26u"}
+    assert sum(s.study == "comparison" for s in specs) == 3
     assert any(s.method == "two_stage_ga" and s.geometry == "gd26" for s in specs)
     assert len({s.id for s in specs}) == len(specs)
     one = load_config(REPO / "configs" / "optimize" / "sg4_case_I.yaml", OptimizeConfig)
