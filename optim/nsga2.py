@@ -28,6 +28,7 @@ problem has a scalar cost (see :func:`nsga2`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from typing import Callable, NamedTuple
 
@@ -267,7 +268,8 @@ def _survivors(F, v, n_keep, tol):
 
 def nsga2_run(objectives: Callable, lower, upper, key, x0=None,
               settings: NSGA2Settings = NSGA2Settings(),
-              constraints: Callable | None = None) -> NSGA2Output:
+              constraints: Callable | None = None,
+              objectives_and_constraints: Callable | None = None) -> NSGA2Output:
     """Pure NSGA-II run (``jit``/``vmap``-able over ``key``).
 
     Args:
@@ -277,6 +279,8 @@ def nsga2_run(objectives: Callable, lower, upper, key, x0=None,
       x0: optional (k,) or (n, k) designs placed first in the initial population.
       settings: :class:`NSGA2Settings` (static).
       constraints: optional ``x (B, k) -> (B, m)``, ``<= 0`` feasible.
+      objectives_and_constraints: optional ``x -> (F (B, n_obj), g (B, m))`` replacing both
+        (one model evaluation per generation).
     """
     lower = jnp.asarray(lower)
     upper = jnp.asarray(upper)
@@ -290,6 +294,10 @@ def nsga2_run(objectives: Callable, lower, upper, key, x0=None,
     pm = 1.0 / k if settings.mutation_probability is None else settings.mutation_probability
 
     def evaluate(x):
+        if objectives_and_constraints is not None:
+            F, g = objectives_and_constraints(x)
+            F = jnp.where(jnp.isnan(F), jnp.inf, F).astype(dtype)
+            return F, total_violation(g).astype(dtype)
         F = objectives(x)
         F = jnp.where(jnp.isnan(F), jnp.inf, F).astype(dtype)
         v = (jnp.zeros(x.shape[0], dtype) if constraints is None
@@ -368,6 +376,13 @@ def nsga2_run(objectives: Callable, lower, upper, key, x0=None,
                        history=hist, evaluations=jnp.asarray(n * (G + 1), jnp.int32))
 
 
+@functools.lru_cache(maxsize=32)
+def _jitted_evaluate(problem: Problem):
+    """The problem's cost, jitted once per problem (op-by-op evaluation of a large model is
+    slow)."""
+    return jax.jit(problem.evaluate)
+
+
 def nsga2(
     problem: Problem,
     key=None,
@@ -407,12 +422,15 @@ def nsga2(
         settings = NSGA2Settings(**settings)
     x0 = problem.x0 if x0 is None else np.asarray(x0, dtype=np.float64)
     objectives, constraints = problem.objectives, problem.constraints
+    both = None
+    if constraints is not None and {"objectives", "constraints"} <= set(problem._fused_fields):
+        both = problem.evaluator("objectives", "constraints")
     t0 = time.perf_counter()
 
     def run(lower, upper, key, x0):
-        return nsga2_run(objectives, lower, upper, key, x0, settings, constraints)
+        return nsga2_run(objectives, lower, upper, key, x0, settings, constraints, both)
 
-    out, t_compile, t_run = _run_program("nsga2", run, (objectives, constraints, settings),
+    out, t_compile, t_run = _run_program("nsga2", run, (objectives, constraints, both, settings),
                                          problem.lower, problem.upper, key, x0)
 
     pop = np.asarray(out.population)
@@ -426,7 +444,7 @@ def nsga2(
     px, pf = pop[front], F[front]
     evaluations = int(out.evaluations)
     if problem.cost is not None:
-        costs = np.asarray(problem.evaluate(jnp.asarray(px)))
+        costs = np.asarray(_jitted_evaluate(problem)(jnp.asarray(px)))
         evaluations += px.shape[0]
         best = int(np.argmin(costs))
         f, selection = float(costs[best]), "min problem.cost over the first front"
