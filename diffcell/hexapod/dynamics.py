@@ -122,7 +122,7 @@ def _lagrange_generalized_forces(A, B, bodies, R0, pose, velocity, acceleration,
 
 def inverse_dynamics_at(A, B, bodies: HexapodBodies, R0, pose, velocity, acceleration,
                         force=None, force_point=None, gravity: float = GRAVITY,
-                        method: str = "lagrange"):
+                        method: str = "newton_euler"):
     """Leg forces (6,) N at one sample of a pose trajectory (see :func:`inverse_dynamics`).
 
     ``method="lagrange"`` (reference) differentiates the Lagrangian; ``"kane"`` computes the
@@ -150,7 +150,7 @@ def inverse_dynamics_at(A, B, bodies: HexapodBodies, R0, pose, velocity, acceler
 
 
 def inverse_dynamics(A, B, bodies: HexapodBodies, case: Case, home_pose=None,
-                     gravity: float = GRAVITY, method: str = "lagrange"):
+                     gravity: float = GRAVITY, method: str = "newton_euler"):
     """Leg forces (T, 6) N needed to follow ``case`` (pose, rate, second rate, external force).
 
     Args:

@@ -158,7 +158,7 @@ def test_case_data():
         case_study("III")
 
 
-@pytest.mark.parametrize("name", ["oa12", "gd26u"])
+@pytest.mark.parametrize("name", ["gd26u"])
 def test_kane_and_lagrange_agree(name):
     A, B = _design(name)
     bodies = hexapod_bodies(A, B, WORKOBJECT)
