@@ -118,6 +118,17 @@ def collect_manifest(seed: int | None = None) -> dict[str, Any]:
     }
 
 
+def _make_dir(path: Path) -> Path:
+    """Create the directory ``path`` (and parents); a clear RunDirError when it cannot be one."""
+    if path.exists() and not path.is_dir():
+        raise RunDirError(f"{path}: exists and is not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RunDirError(f"{path}: cannot create run directory ({exc})") from None
+    return path
+
+
 class RunDir:
     """A run directory; create with :meth:`create`."""
 
@@ -141,13 +152,7 @@ class RunDir:
             path = Path(out)
             if (path / "manifest.json").exists():
                 raise RunDirError(f"{path}: already holds a run (manifest.json); choose another --out")
-            if path.exists() and not path.is_dir():
-                raise RunDirError(f"{path}: exists and is not a directory")
-        try:
-            path.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise RunDirError(f"{path}: cannot create run directory ({exc})") from None
-        return cls(path, command)
+        return cls(_make_dir(path), command)
 
     @classmethod
     def resume(cls, command: str, path: str | Path) -> "RunDir":
@@ -167,13 +172,7 @@ class RunDir:
             if previous != command:
                 raise RunDirError(f"{path}: holds a {previous or 'unknown'} run, not a {command} run; "
                                   "choose another --out")
-        if path.exists() and not path.is_dir():
-            raise RunDirError(f"{path}: exists and is not a directory")
-        try:
-            path.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise RunDirError(f"{path}: cannot create run directory ({exc})") from None
-        return cls(path, command)
+        return cls(_make_dir(path), command)
 
     def file(self, name: str) -> Path:
         return self.path / name
