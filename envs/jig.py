@@ -19,7 +19,10 @@ rim (``e`` the lateral offset of the nose from the bush axis):
   thrust acts while it drills.
 
 Contacts are frictionless (the bush is lubricated); the drilling phase's feed and termination are
-those of ``DrillingForce-v0``. Phases and set-points (TCP z force): 0 insertion (``insertion_force``),
+those of ``DrillingForce-v0``. The classical controller of this env is
+:class:`diffcell.control.jig.JigController` (the force/moment scheme behind a free-space sensor
+tare: without it the F/T bias tilts the collet in the bore; also the base of the residual mode).
+Phases and set-points (TCP z force): 0 insertion (``insertion_force``),
 1 drilling (the episode's ``force_setpoint``; the feed starts after ``dwell_s`` once the thrust is
 at least ``thrust_fraction f_d``), 2 extraction (``-extraction_force``: the integrator pulls the
 collet out). Success: the hole is drilled through and the collet is out of the bush.
@@ -85,6 +88,10 @@ class JigInsertionEnv(DrillingEnv):
     def __init__(self, config: JigConfig = JigConfig(), dtype=jnp.float32):
         super().__init__(config, dtype)
         self._entry = self._hole - self._n * config.jig_thickness  # bush axis at the jig face
+        if config.residual:  # the residual corrects the jig's classical controller (sensor tare first)
+            from diffcell.control.jig import JigController
+
+            self._classical = JigController.for_env(config, dtype)
 
     @staticmethod
     def metrics_names() -> tuple[str, ...]:
@@ -95,12 +102,18 @@ class JigInsertionEnv(DrillingEnv):
         k1, k2 = jax.random.split(key)
         r = jax.random.uniform(k1, (), minval=c.offset_mm[0], maxval=c.offset_mm[1]) * 1e-3
         a = jax.random.uniform(k2, (), minval=0.0, maxval=2 * jnp.pi)
+        return self.offset_vector(r, a)
+
+    def offset_vector(self, radius, angle):
+        """Lateral start offset (..., 3) m of the collet from the bush axis: ``radius`` (m) in the
+        direction ``angle`` (rad) of the jig plane (the ``offset`` field of ``reset``'s overrides)."""
         n = self._n
         ref = jnp.array([0.0, 0.0, 1.0], self.dtype)
         u = jnp.cross(ref, n)
         u = u / jnp.linalg.norm(u)
         v = jnp.cross(n, u)
-        return (r * (jnp.cos(a) * u + jnp.sin(a) * v)).astype(self.dtype)
+        radius, angle = jnp.asarray(radius, self.dtype)[..., None], jnp.asarray(angle, self.dtype)[..., None]
+        return (radius * (jnp.cos(angle) * u + jnp.sin(angle) * v)).astype(self.dtype)
 
     def _approach_point(self, params):
         return self._entry + params.offset
@@ -132,18 +145,27 @@ class JigInsertionEnv(DrillingEnv):
         rho = e_norm + c.collet_radius
         return p, z, s, e_norm, e_hat, rho
 
-    @full_matmul_precision
-    def step(self, state: DrillingState, action) -> DrillingState:
-        c = self.config
-        action, invalid, ctrl, q_cmd, delay, q, qd = self._actuate(state, action)
-        T = fk(self.robot, q)
-        params = state.params
-        K = params.stiffness
-        n = self._n
+    def bush_contact(self, T, stiffness, cut_thrust=0.0):
+        """Contact of the collet with the jig and the panel (the model of the module docstring).
+
+        Args:
+          T: (4, 4) TCP pose (the collet nose, drill axis z); stiffness: K (N/m);
+          cut_thrust: () N, the cutting thrust on the panel while drilling.
+
+        Returns:
+          f_e (3,) N, world: force the tool exerts on the jig and panel; m_tip (3,) N·m, world:
+          its moment about the nose; s () m nose depth below the jig face; e_norm () m lateral
+          offset of the nose from the bush axis; f_panel (3,) N the panel's share of f_e;
+          on_panel () bool.
+        """
+        c, n, K = self.config, self._n, stiffness
         p, z, s, e_norm, e_hat, rho = self._bush_coordinates(T)
         Rb, w = c.bush_radius, c.chamfer
         # Jig face, chamfer, bore (nose), bore (entry section), panel under the jig.
-        face = (rho >= Rb + w) & (s > 0)
+        # The face only near the entry (s <= w): a nose deeper than the chamfer is in the bore, and a
+        # radial wall penetration beyond w must not switch to a face force K s (s up to the plate
+        # thickness: a jump of ~1 kN).
+        face = (rho >= Rb + w) & (s > 0) & (s <= w)
         f = jnp.where(face, K * s, 0.0) * n
         d_ch = (s + rho - Rb - w) * SQRT_HALF
         on_ch = (rho > Rb) & (rho < Rb + w) & (s > 0) & (s <= w) & (d_ch > 0)
@@ -158,11 +180,23 @@ class JigInsertionEnv(DrillingEnv):
         rho_e = ee_norm + c.collet_radius
         f_entry = jnp.where((s > w) & (rho_e > Rb), K * (rho_e - Rb), 0.0) * ee / ee_norm
         pen_panel = s - c.jig_thickness
-        cut_thrust = jnp.where(state.cutting & (state.depth < c.panel_thickness), c.cutting_thrust, 0.0)
         on_panel = pen_panel > 0
         f_panel = jnp.where(on_panel, K * pen_panel + cut_thrust, 0.0) * n
         f_e = f + f_entry + f_panel
         m_tip = jnp.cross(pe - p, f_entry)
+        return f_e, m_tip, s, e_norm, f_panel, on_panel
+
+    @full_matmul_precision
+    def step(self, state: DrillingState, action) -> DrillingState:
+        c = self.config
+        action, invalid, ctrl, q_cmd, delay, q, qd = self._actuate(state, action)
+        T = fk(self.robot, q)
+        params = state.params
+        K = params.stiffness
+        n = self._n
+        cut_thrust = jnp.where(state.cutting & (state.depth < c.panel_thickness), c.cutting_thrust, 0.0)
+        f_e, m_tip, s, e_norm, f_panel, on_panel = self.bush_contact(T, K, cut_thrust)
+        z = T[:3, 2]
         key, k_noise = jax.random.split(state.key)
         wrench = self._measure(T, f_e, m_tip, params, k_noise)
         # Phases.

@@ -18,6 +18,7 @@ __all__ = ["EVALUATORS", "resolve"]
 EVALUATORS = {
     "diffcell/DrillingForce-v0": "diffcell.jobs.drilling_evaluate:evaluate",
     "diffcell/ThermalMonitoring-v0": "diffcell.jobs.thermal_evaluate:evaluate",
+    "diffcell/JigInsertion-v0": "diffcell.jobs.jig_evaluate:evaluate",
 }
 
 
