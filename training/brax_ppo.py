@@ -8,9 +8,12 @@ interface (:func:`diffcell.training.envs.brax_env`); brax's own training wrapper
 Run directory: ``checkpoints/latest.msgpack`` (normaliser, policy and value parameters and the
 step count, written at every evaluation), ``tb/``, ``evaluations.jsonl`` (brax's evaluator:
 ``eval/episode_reward`` and ``eval/episode_success`` against wall time) and the policy file
-``<policy name>.msgpack``. ``resume=True`` restarts from the checkpoint's parameters (brax
-re-initialises the optimiser state) for the remaining steps. ``wall_time_s`` stops training at
-the first evaluation past the budget, keeping the parameters of that evaluation.
+``<policy name>.msgpack``. ``resume=True`` restarts from the checkpoint's parameters, observation
+normaliser and optimiser state (Adam's moments and step count, :class:`_OptimizerState`) for the
+remaining steps; the environments and brax's sampling start a fresh key stream (``seed +
+steps done``: brax derives both from ``seed`` inside ``train``), so a resumed run is not
+bit-identical to an uninterrupted one. ``wall_time_s`` stops training at the first evaluation
+past the budget, keeping the parameters of that evaluation.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Callable
@@ -49,6 +53,64 @@ def jax_compat() -> None:
         def fn(x, devices):
             return jax.tree_util.tree_map(lambda a: jnp.stack([jnp.asarray(a)] * len(devices)), x)
     jax.device_put_replicated = fn
+
+
+class _OptimizerState:
+    """Save and restore the optimiser state around brax 0.14.2's ``ppo.train``, which has no
+    argument for it (``restore_params`` / ``restore_checkpoint_path`` replace the parameters and
+    the normaliser of a freshly initialised ``TrainingState``) and passes no ``TrainingState`` to
+    its callbacks.
+
+    * restore: while active, the *first* ``TrainingState`` that ``train`` builds (its
+      initialisation; later ones are traced inside the update step) gets the saved optimiser
+      state, checked against the fresh one's structure and shapes;
+    * save: :meth:`capture`, called from ``policy_params_fn``, reads ``train``'s local
+      ``training_state`` from the caller's frame (CPython) and returns its optimiser state (first
+      device's copy) as a state dict; ``None`` where that is not available.
+    """
+
+    def __init__(self, module, saved: dict | None):
+        self.module, self.saved, self.restored, self._first = module, saved, False, True
+
+    def __enter__(self):
+        self._orig = self.module.TrainingState
+        orig = self._orig
+
+        def factory(*args, **kwargs):
+            state = orig(*args, **kwargs)
+            if self._first:
+                self._first = False
+                if self.saved is not None:
+                    state = state.replace(optimizer_state=self._restore(state.optimizer_state))
+                    self.restored = True
+            return state
+
+        self.module.TrainingState = factory
+        return self
+
+    def __exit__(self, *exc):
+        self.module.TrainingState = self._orig
+        return False
+
+    def _restore(self, template):
+        from flax import serialization
+
+        fresh = jax.tree_util.tree_leaves(template)
+        state = serialization.from_state_dict(template, self.saved)
+        got = jax.tree_util.tree_leaves(state)
+        if len(got) != len(fresh) or any(np.shape(a) != np.shape(b) for a, b in zip(got, fresh)):
+            raise ValueError("the checkpoint's optimiser state does not fit this network (sizes changed?)")
+        return jax.tree_util.tree_map(lambda a, b: jax.numpy.asarray(a, dtype=np.asarray(b).dtype), state, template)
+
+    @staticmethod
+    def capture() -> dict | None:
+        from flax import serialization
+
+        frame = sys._getframe(2)  # capture() <- policy_params_fn <- ppo.train
+        ts = frame.f_locals.get("training_state") if frame is not None else None
+        if ts is None or not hasattr(ts, "optimizer_state"):
+            return None
+        return serialization.to_state_dict(jax.device_get(jax.tree_util.tree_map(lambda x: x[0], ts.optimizer_state)))
 
 
 class _Budget(Exception):
@@ -100,7 +162,7 @@ def _train_brax(cfg, run_dir, resume, progress, echo) -> dict:
             "network": net}
     ckpt = run_dir / "checkpoints" / "latest.msgpack"
     log = TrainLog(run_dir, echo)
-    done_steps, restore = 0, None
+    done_steps, restore, saved_opt = 0, None, None
     if resume:
         if not ckpt.is_file():
             raise FileNotFoundError(f"{run_dir}: no checkpoint to resume from (checkpoints/latest.msgpack)")
@@ -110,6 +172,9 @@ def _train_brax(cfg, run_dir, resume, progress, echo) -> dict:
                    serialization.from_state_dict(pol_t, blob["policy"]),
                    serialization.from_state_dict(val_t, blob["value"]))
         done_steps = int(blob["meta"]["steps"])
+        saved_opt = blob.get("optimizer")
+        if saved_opt is None:
+            echo and echo("the checkpoint has no optimiser state (an older run): the optimiser starts afresh")
         log.wall_offset = float(blob["meta"].get("wall_s", 0.0))
         echo and echo(f"resuming from step {done_steps} ({ckpt})")
     remaining = cfg.total_timesteps - done_steps
@@ -130,11 +195,13 @@ def _train_brax(cfg, run_dir, resume, progress, echo) -> dict:
                 "normalizer": serialization.to_state_dict(jax.device_get(params[0])),
                 "policy": serialization.to_state_dict(jax.device_get(params[1])),
                 "value": serialization.to_state_dict(jax.device_get(params[2]))}
+        if latest.get("optimizer") is not None:
+            blob["optimizer"] = latest["optimizer"]
         atomic_write_bytes(ckpt, serialization.msgpack_serialize(blob))
 
     def policy_params_fn(step, make_policy, params):
         step = done_steps + int(step)
-        latest.update(step=step, params=params)
+        latest.update(step=step, params=params, optimizer=_OptimizerState.capture())
         save_checkpoint(step, params)
 
     t_start = time.perf_counter()
@@ -163,13 +230,16 @@ def _train_brax(cfg, run_dir, resume, progress, echo) -> dict:
     classical = _classical_reference(cfg, evaluator, log, echo)
     t_learn = time.perf_counter()
     stopped = False
+    hook = _OptimizerState(ppo, saved_opt)
     if remaining > 0:
         try:
-            _, params, _ = ppo.train(
+            with hook:
+                _, params, _ = ppo.train(
                 environment=env, num_timesteps=remaining, num_envs=cfg.num_envs, episode_length=task.max_steps,
-                seed=cfg.seed + done_steps, network_factory=factory, progress_fn=progress_fn,
-                policy_params_fn=policy_params_fn, num_evals=num_evals, num_eval_envs=max(cfg.evaluation.episodes, 1),
-                deterministic_eval=True, restore_params=restore, **hyper)
+                    seed=cfg.seed + done_steps, network_factory=factory, progress_fn=progress_fn,
+                    policy_params_fn=policy_params_fn, num_evals=num_evals,
+                    num_eval_envs=max(cfg.evaluation.episodes, 1), deterministic_eval=True, restore_params=restore,
+                    **hyper)
             steps = done_steps + remaining
             latest.update(step=max(steps, latest.get("step", 0)), params=params)
             save_checkpoint(latest["step"], params)
@@ -193,4 +263,5 @@ def _train_brax(cfg, run_dir, resume, progress, echo) -> dict:
             "learn_s_this_session": learn_s, "first_eval_wall_s": first_eval.get("wall_s"),
             "steps_per_s_this_session": (latest["step"] - done_steps) / max(learn_s, 1e-9),
             "training_sps_brax": sps[-1] if sps else None, "stopped_by_wall_time": stopped,
+            "optimizer_restored": hook.restored,
             "final_evaluation": final, "classical": classical, "policy": str(policy_path), "evaluations": history}

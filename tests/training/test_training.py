@@ -105,15 +105,45 @@ def test_sb3_sac_smoke_run_and_reload(tmp_path):
     np.testing.assert_allclose(np.asarray(load_policy(summary["policy"]).act(obs)), ref, atol=1e-5)
 
 
-def test_brax_ppo_smoke_run(tmp_path):
+def _adam_count(run_dir):
+    from diffcell.training.policies import read_brax_blob
+
+    blob = read_brax_blob(run_dir / "checkpoints" / "latest.msgpack")
+    counts = [v for k, v in _flat(blob["optimizer"]) if k.endswith("count")]
+    assert len(counts) == 1
+    return int(counts[0]), int(blob["meta"]["steps"])
+
+
+def _flat(d, prefix=""):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _flat(v, f"{prefix}{k}/")
+        else:
+            yield f"{prefix}{k}", v
+
+
+def test_brax_ppo_smoke_run_and_resume_with_the_optimiser_state(tmp_path):
     from diffcell.jobs.train import run_train
     from diffcell.training.policies import load_policy
 
-    summary = run_train(_cfg("drilling_brax_ppo"), tmp_path)
+    cfg = _cfg("drilling_brax_ppo")
+    summary = run_train(cfg, tmp_path)
     assert summary["steps"] >= 320 and (tmp_path / "checkpoints" / "latest.msgpack").is_file()
     pol = load_policy(summary["policy"], "diffcell/DrillingForce-v0")
     a = np.asarray(pol.act(_obs()))
     assert a.shape == (4, 6) and np.all(np.abs(a) <= 1) and np.isfinite(a).all()
+    # Adam's step count is the number of gradient updates: per PPO training step
+    # (batch_size x unroll_length x num_minibatches env steps) num_minibatches x num_updates_per_batch
+    h = cfg.hyperparameters
+    per_step = h["batch_size"] * h["unroll_length"] * h["num_minibatches"]
+    updates = h["num_minibatches"] * h["num_updates_per_batch"]
+    count, steps = _adam_count(tmp_path)
+    assert steps % per_step == 0 and count == steps // per_step * updates > 0
+    resumed = run_train(_cfg("drilling_brax_ppo", f"total_timesteps={steps + 2 * per_step}"), tmp_path, resume=True)
+    assert resumed["optimizer_restored"]
+    count2, steps2 = _adam_count(tmp_path)
+    assert steps2 == steps + 2 * per_step
+    assert count2 == steps2 // per_step * updates  # continued from the saved state (afresh: 2 x updates)
 
 
 def test_brax_policy_file_round_trip_matches_brax_inference(tmp_path):
