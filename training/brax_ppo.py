@@ -37,22 +37,27 @@ __all__ = ["train_brax", "network_meta"]
 
 
 def jax_compat() -> None:
-    """brax 0.14.2 calls ``jax.device_put_replicated``, removed from JAX's public API in 0.10
-    (still in ``jax._src.api``). Install it again when missing: JAX's own function where it
-    exists, else the equivalent stacked copy (``pmap`` shards the leading axis)."""
+    """brax 0.14.2 calls ``jax.device_put_replicated``, removed from JAX's public API in 0.10.
+    Install it again when missing, as a copy per device made by a ``pmap`` over brax's axis name
+    (``'i'``): its arrays then carry the sharding of brax's own ``pmap`` outputs, so brax's
+    training epoch compiles once (JAX's internal ``device_put_replicated`` names its mesh axis
+    differently, and the epoch compiled a second time on its second call: 15 s of the CPU smoke
+    run, the same again on the GPU)."""
     try:
         jax.device_put_replicated  # noqa: B018
         return
     except AttributeError:
         pass
-    try:
-        from jax._src.api import device_put_replicated as fn
-    except ImportError:
-        import jax.numpy as jnp
+    import jax.numpy as jnp
 
-        def fn(x, devices):
-            return jax.tree_util.tree_map(lambda a: jnp.stack([jnp.asarray(a)] * len(devices)), x)
+    def fn(x, devices):
+        stacked = jax.tree_util.tree_map(lambda a: jnp.stack([jnp.asarray(a)] * len(devices)), x)
+        return jax.pmap(lambda t: t, axis_name=_PMAP_AXIS, devices=list(devices))(stacked)
+
     jax.device_put_replicated = fn
+
+
+_PMAP_AXIS = "i"  # brax.training.agents.ppo.train._PMAP_AXIS_NAME
 
 
 class _OptimizerState:
