@@ -11,7 +11,11 @@ beyond the 2 deg angularity limit. Without bias the same controller completes ev
 source's cell, like any force-controlled insertion, zeroes the sensor in free space before the
 approach: this controller holds the start pose for ``tare_s``, averages the compensated wrench
 (bias + noise; the episode starts off contact) and subtracts that estimate from every later
-reading. The phases and their set-points (insertion, drilling, extraction) come from the
+reading. The window is long because the moment about the TCP sees the force noise through the
+tool's lever arm (0.5 N at the sensor: ~0.2 N·m per sample): on 32 episodes of the jig training
+distribution (``configs/train/jig_sb3_ppo.yaml``: stiffness 0.5-2x, noise, bias, f_d 50-200 N)
+the cycle succeeds in 0/32 without tare, 20/32 with 0.1 s, 30/32 with 0.3 s, 31/32 with 0.5 s
+(the default; the rest end beyond 2 deg while cutting). The phases and their set-points (insertion, drilling, extraction) come from the
 observation, which the environment sequences; the controller follows them (``f_d`` channel).
 
 Same interface as the learned policies and :class:`ClassicalController` (a pytree, ``jit`` /
