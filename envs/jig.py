@@ -9,7 +9,8 @@ chamfer ``chamfer`` wide; the collet (radius ``collet_radius``, its nose = the T
 ``s`` the nose depth below the jig face and ``rho = |e| + r_c`` the radial position of the collet
 rim (``e`` the lateral offset of the nose from the bush axis):
 
-* outside the chamfer (``rho >= R_b + w``): the nose presses the jig face, ``K s`` along the normal;
+* outside the chamfer (``rho >= R_b + w``) and at most ``w`` deep: the nose presses the jig face,
+  ``K s`` along the normal (deeper, the nose is in the bore: the wall springs below);
 * on the chamfer: penetration ``(s + rho - R_b - w) / sqrt 2`` normal to the 45 deg surface, which
   pushes the collet towards the axis -- the lateral force the tangential loops comply with;
 * in the bore (``s > w``): the nose and the collet section at the bore entry each touch the wall

@@ -144,3 +144,11 @@ def test_classical_controller_inserts_drills_and_extracts():
         # centred in the bush while drilling: from 0.5 mm to the clearance plus a few microns of wall
         assert lateral[e][drilling].max() < clearance_mm + 0.06
         assert moment[e][alive].max() < 5.0
+
+
+def test_residual_mode_corrects_the_tared_controller():
+    from diffcell.control.jig import JigControllerState
+
+    env = JigInsertionEnv(JigConfig(residual=True))
+    assert isinstance(env._classical, JigController)
+    assert isinstance(env._classical.init(), JigControllerState)
