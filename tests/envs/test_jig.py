@@ -104,11 +104,11 @@ def test_bore_contact_is_continuous_and_aligns_a_tilted_collet(jig):
 def test_classical_controller_inserts_drills_and_extracts():
     """One compiled batch: (a) no sensor bias, the scheme without tare; (b) a bias, with the tare;
     (c) the same bias without the tare. Offset 0.5 mm and 2 deg: far beyond the 0.05 mm clearance."""
-    steps = 3400
+    steps = 3100
     cfg = JigConfig(misalignment_deg=(2.0, 2.0), offset_mm=(0.5, 0.5), max_steps=steps)
     assert cfg.offset_mm[0] * 1e-3 > cfg.bush_radius - cfg.collet_radius
     env = JigInsertionEnv(cfg)
-    ctrl = JigController.for_env(cfg)
+    ctrl = JigController.for_env(cfg, tare_s=0.1)  # no sensor noise here: a short tare is exact
     bias = jnp.asarray([[0.0] * 6, [0.6, -0.4, 0.5, 0.03, -0.04, 0.0], [0.6, -0.4, 0.5, 0.03, -0.04, 0.0]])
     tare = jnp.asarray([0, ctrl.tare_steps, 0], jnp.int32)
 
