@@ -354,7 +354,9 @@ class DrillingEnvSection(StrictModel):
     foot_radius: PositiveFloat = 0.03
     sensor_noise: tuple[NonNegativeFloat, NonNegativeFloat] = (0.0, 0.0)
     sensor_bias: tuple[NonNegativeFloat, NonNegativeFloat] = (0.0, 0.0)
-    delay_steps: Annotated[int, Field(ge=0, le=50)] = 4
+    delay_steps: Annotated[int, Field(ge=0, le=50)] | tuple[Annotated[int, Field(ge=0, le=50)],
+                                                           Annotated[int, Field(ge=0, le=50)]] = Field(
+        4, description="command delay (samples of 2 ms): a value, or [low, high] drawn per episode")
     approach_gap: NonNegativeFloat = 0.0002
     cut_start_s: NonNegativeFloat = 1.0
     thrust_fraction: Annotated[float, Field(gt=0, le=1)] = 0.8
@@ -366,6 +368,13 @@ class DrillingEnvSection(StrictModel):
     max_cut_angle_deg: PositiveFloat = 2.0
     max_steps: Annotated[int, Field(ge=1)] = 2000
     physics: Literal["reduced", "mjx"] = Field("reduced", description="reduced-order JAX plant or the MJX scene")
+
+    @field_validator("delay_steps")
+    @classmethod
+    def _delay_range(cls, v):
+        if isinstance(v, tuple) and v[0] > v[1]:
+            raise ValueError(f"delay_steps: expected [low, high] with low <= high, got {list(v)}")
+        return v
 
     @field_validator("stiffness", "friction")
     @classmethod

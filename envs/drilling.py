@@ -88,7 +88,11 @@ class DrillingConfig:
         friction: mu; foot_radius: pressure-foot radius (m).
       force_setpoint: thrust set-point f_d (N); misalignment_deg: initial angle between drill axis
         and panel normal (deg).
-      delay_steps: delay line length (samples of dt); dt: sample time (s).
+      delay_steps: command delay (samples of dt): an int, or a range ``(low, high)`` of ints drawn
+        uniformly per episode (both ends included). The delay line has the static length ``high``
+        (one compiled program for every delay; ``vmap`` over envs with different delays) and the
+        episode's delay ``d`` (:attr:`EpisodeParams.delay_steps`) selects which entry reaches the
+        servo: the reference commanded ``d`` samples earlier. dt: sample time (s).
       sensor_noise: std of the F/T noise (force N, moment N·m); sensor_bias: max |bias| per axis
         (force N, moment N·m), drawn uniformly per episode and left in the compensated reading.
       tool_mass, tool_cog: payload (kg, m in flange axes) -- weight in the reading, removed by the
@@ -119,7 +123,7 @@ class DrillingConfig:
     foot_radius: float = 0.03
     force_setpoint: tuple = (100.0, 100.0)
     misalignment_deg: tuple = (0.0, 15.0)
-    delay_steps: int = 4
+    delay_steps: int | tuple = 4
     dt: float = SAMPLE_TIME
     sensor_noise: tuple = (0.0, 0.0)
     sensor_bias: tuple = (0.0, 0.0)
@@ -150,6 +154,16 @@ class DrillingConfig:
     physics: str = "reduced"
 
     def __post_init__(self):
+        d = self.delay_steps
+        if isinstance(d, (list, tuple, np.ndarray)):
+            d = tuple(d)
+            if len(d) != 2 or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in d) \
+                    or not 0 <= d[0] <= d[1]:
+                raise ValueError(f"DrillingConfig.delay_steps: expected an int >= 0 or a range (low, high) of ints "
+                                 f"with 0 <= low <= high, got {self.delay_steps}")
+            object.__setattr__(self, "delay_steps", (int(d[0]), int(d[1])))  # hashable, plain ints
+        elif not isinstance(d, (int, np.integer)) or isinstance(d, bool):
+            raise ValueError(f"DrillingConfig.delay_steps: expected an int >= 0 or a range (low, high) of ints, got {d!r}")
         for name in ("sensor_noise", "sensor_bias"):
             if not all(math.isfinite(v) and v >= 0 for v in getattr(self, name)) or len(getattr(self, name)) != 2:
                 raise ValueError(f"DrillingConfig.{name}: expected (force N, moment N·m) >= 0, got {getattr(self, name)}")
@@ -161,12 +175,23 @@ class DrillingConfig:
             raise ValueError("DrillingConfig: stiffness and force set-point must be positive")
         if not 0 <= self.misalignment_deg[1] < 45:
             raise ValueError("DrillingConfig.misalignment_deg must lie in [0, 45)")
-        if self.delay_steps < 0 or self.max_steps < 1:
+        if self.delay_range[0] < 0 or self.max_steps < 1:
             raise ValueError("DrillingConfig: delay_steps >= 0 and max_steps >= 1 required")
         if self.physics not in ("reduced", "mjx"):
             raise ValueError(f"DrillingConfig.physics: expected 'reduced' or 'mjx', got {self.physics!r}")
         if self.tool not in HOME_Q:
             raise ValueError(f"DrillingConfig.tool: expected 'pointing' or 'hanging', got {self.tool!r}")
+
+    @property
+    def delay_range(self) -> tuple[int, int]:
+        """(low, high) of the per-episode command delay (samples); low == high for a fixed delay."""
+        d = self.delay_steps
+        return (int(d), int(d)) if not isinstance(d, tuple) else d
+
+    @property
+    def max_delay(self) -> int:
+        """Static length of the delay line (samples): the largest delay of the range."""
+        return self.delay_range[1]
 
 
 @jax.tree_util.register_dataclass
@@ -181,6 +206,7 @@ class EpisodeParams:
     misalignment_axis: jax.Array  # rad, direction of the tilt axis in the tool x-y plane
     sensor_bias: jax.Array  # (6,) N, N·m
     offset: jax.Array  # (3,) m, lateral start offset from the hole axis (jig insertion; 0 here)
+    delay_steps: jax.Array  # () int32, command delay of the episode (samples; <= config.max_delay)
 
 
 @jax.tree_util.register_dataclass
@@ -190,7 +216,8 @@ class DrillingState:
 
     Attributes:
       q, qd: (7,) joints (DH, rad/m) and rates; q_cmd: (7,) CLIK joint reference;
-      delay: (delay_steps, 7) joint references in flight (oldest first);
+      delay: (max_delay, 7) joint references in flight (oldest first; ``delay[max_delay - d]`` was
+        commanded ``d`` samples ago);
       T_nom: (4, 4) nominal TCP pose; anchor, anchor0: (3,) stick point and first contact point;
       contact_started: () bool; depth: () m drilled; cutting: () bool;
       wrench: (6,) compensated wrench at the TCP (f_e N, mu N·m, TCP axes);
@@ -308,7 +335,16 @@ class DrillingEnv:
             sensor_bias=(jax.random.uniform(k[5], (6,), minval=-1.0, maxval=1.0)
                          * jnp.asarray([c.sensor_bias[0]] * 3 + [c.sensor_bias[1]] * 3)).astype(self.dtype),
             offset=self._draw_offset(k[6]),
+            delay_steps=self._draw_delay(key),
         )
+
+    def _draw_delay(self, key):
+        """The episode's command delay () int32 (samples). Its own key (``fold_in``), so that the
+        other draws of a seed are those of a fixed-delay config."""
+        lo, hi = self.config.delay_range
+        if lo == hi:
+            return jnp.asarray(lo, jnp.int32)
+        return jax.random.randint(jax.random.fold_in(key, 7), (), lo, hi + 1, jnp.int32)
 
     def _draw_offset(self, key):
         return jnp.zeros(3, self.dtype)
@@ -397,7 +433,13 @@ class DrillingEnv:
         k_par, k_noise, k_next = jax.random.split(key, 3)
         params = self._params(k_par)
         if overrides:
-            params = dataclasses.replace(params, **{k: jnp.asarray(v, self.dtype) for k, v in overrides.items()})
+            unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(EpisodeParams)})
+            if unknown:
+                raise TypeError(f"{type(self).__name__}.reset: unknown override(s) {unknown}")
+            params = dataclasses.replace(params, **{k: jnp.asarray(v, getattr(params, k).dtype)
+                                                    for k, v in overrides.items()})
+        # A delay beyond the line's static length cannot be represented (clipped; under jit no error).
+        params = dataclasses.replace(params, delay_steps=jnp.clip(params.delay_steps, 0, c.max_delay))
         a = params.misalignment_axis
         tilt = rotvec_matrix(params.misalignment * jnp.stack([jnp.cos(a), jnp.sin(a), jnp.zeros_like(a)]))
         R0 = self._T_home[:3, :3] @ tilt
@@ -417,7 +459,7 @@ class DrillingEnv:
         metrics["misalignment_deg"] = jnp.rad2deg(jnp.arccos(jnp.clip(jnp.dot(T[:3, 2], self._n), -1.0, 1.0)))
         ctrl = self._classical.init() if self._classical is not None else jnp.zeros((), self.dtype)
         return DrillingState(
-            q=q, qd=jnp.zeros_like(q), q_cmd=q, delay=jnp.tile(q, (c.delay_steps, 1)), T_nom=T_nom,
+            q=q, qd=jnp.zeros_like(q), q_cmd=q, delay=jnp.tile(q, (c.max_delay, 1)), T_nom=T_nom,
             anchor=zeros3, anchor0=zeros3, contact_started=jnp.asarray(False), depth=jnp.zeros((), self.dtype),
             cutting=jnp.asarray(False), wrench=wrench, prev_action=prev,
             obs=self._observe(T, T_nom, wrench, params.force_setpoint, prev),
@@ -453,11 +495,15 @@ class DrillingEnv:
         dT = jnp.eye(4, dtype=self.dtype).at[:3, :3].set(rotvec_matrix(dx[3:])).at[:3, 3].set(dx[:3])
         T_cmd = state.T_nom @ dT
         q_cmd = pose_clik_step(self.robot, state.q_cmd, T_cmd)
-        if c.delay_steps > 0:
-            q_ref = state.delay[0]
-            delay = jnp.concatenate([state.delay[1:], q_cmd[None]], axis=0)
+        # Delay line: line[max - j] was commanded j samples ago (line[max] = this sample's
+        # q_cmd); the episode's delay d picks line[max - d] -- one static length for all delays.
+        lo, hi = c.delay_range
+        line = jnp.concatenate([state.delay, q_cmd[None]], axis=0)
+        if lo == hi:
+            q_ref = line[0]
         else:
-            q_ref, delay = q_cmd, state.delay
+            q_ref = jax.lax.dynamic_index_in_dim(line, hi - state.params.delay_steps, keepdims=False)
+        delay = line[1:]
         return action, invalid, ctrl, q_cmd, delay, q_ref
 
     @full_matmul_precision

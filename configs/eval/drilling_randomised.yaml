@@ -1,6 +1,6 @@
 # Randomised drilling scenarios (>= 100 episodes) where a fixed compensator degrades: panel
-# stiffness 0.5-2x the design value, friction, sensor noise and bias, a longer delay (10 ms
-# against the 8 ms the compensators were designed for), the source's set-points x misalignments.
+# stiffness 0.5-2x the design value, friction, sensor noise and bias, the command delay drawn per
+# episode from 6-12 ms (the compensators were designed for 8 ms), the source's set-points x misalignments.
 # Every controller runs the same seeded episodes:
 #   diffcell evaluate --env diffcell/DrillingForce-v0 --controller classical,policy:drilling_sb3_ppo \
 #       --config configs/eval/drilling_randomised.yaml
@@ -12,7 +12,7 @@ env:
   foot_radius: 0.03
   sensor_noise: [0.5, 0.02]     # N, N·m (std per sample)
   sensor_bias: [1.0, 0.05]      # N, N·m (max |bias| per axis, drawn per episode)
-  delay_steps: 5                # 10 ms (design: 8 ms); one value per compiled program
+  delay_steps: [3, 6]           # samples of 2 ms, drawn per episode: 6-12 ms (design: 8 ms)
   cut_start_s: 1.0
   feed_rate: 0.002
   cutting_thrust: 30.0

@@ -69,3 +69,72 @@ def test_static_press_reads_the_elastic_force():
     s = jax.lax.fori_loop(0, 300, lambda i, s: env.step(s, a), s)
     np.testing.assert_allclose(float(s.wrench[2]), cfg.stiffness[0] * 1e-3, rtol=2e-3)
     assert np.abs(np.asarray(s.wrench)[[0, 1, 3, 4]]).max() < 1e-2
+
+
+
+def _press_rollout(env, keys, steps=30, start=3):
+    """Batched rollout (vmap over episodes, one scan): zero action until sample ``start``, then a
+    constant 1 mm push along the drill axis (a step in the command). Returns the reset states,
+    final states and the joint trajectories (B, steps, 7)."""
+    a_push = jnp.zeros(6, env.dtype).at[2].set(1e-3 / env.config.action_position)
+
+    def one(key):
+        s0 = env.reset(key)
+
+        def body(s, k):
+            s = env.step(s, jnp.where(k >= start, a_push, 0.0))
+            return s, s.q
+
+        s, q = jax.lax.scan(body, s0, jnp.arange(steps))
+        return s0, s, q
+
+    return jax.jit(jax.vmap(one))(keys)
+
+
+def test_per_episode_delay_reaches_the_servo_exactly_d_samples_later():
+    # One program for delays 0..5 (static line length 5, each episode's delay drawn in reset).
+    # Independent truth: the robot is kinematic against the contact and the CLIK reference does
+    # not depend on the delay (aligned start: the drawn tilt axis does not matter), so the joints
+    # of an episode with delay d follow those of a d = 0 episode shifted by d samples, and first
+    # move d samples after the command steps. The drill presses the panel from the step on.
+    lo, hi, start = 0, 5, 3
+    ranges = dict(misalignment_deg=(0.0, 0.0), stiffness=(5e4, 2e5), friction=(0.3, 0.6), sensor_noise=(0.5, 0.02),
+                  max_steps=100)
+    ranged = DrillingEnv(DrillingConfig(delay_steps=(lo, hi), **ranges), dtype=jnp.float64)
+    keys = jax.random.split(jax.random.PRNGKey(7), 32)
+    s0, final, q = _press_rollout(ranged, keys, start=start)
+    draws, q, q0 = np.asarray(s0.params.delay_steps), np.asarray(q), np.asarray(s0.q)
+    assert set(draws.tolist()) == set(range(lo, hi + 1))  # the draws fill the range
+    assert np.all(np.asarray(final.metrics["thrust_N"])[draws <= 2] > 10.0)  # in contact
+    ref = int(np.argmax(draws == 0))
+    for i, d in enumerate(draws):
+        moved = np.abs(q[i] - q0[i]).max(axis=1) > 1e-9
+        assert not moved[:start + d].any() and moved[start + d]  # sample start + d is the first response
+        np.testing.assert_allclose(q[i, d:], q[ref, :q.shape[1] - d], rtol=0, atol=1e-12)
+    # A fixed delay of 3 is bit-identical to the range form's episodes that drew 3 (every leaf).
+    fixed = DrillingEnv(DrillingConfig(delay_steps=3, **ranges), dtype=jnp.float64)
+    _, final3, q3 = _press_rollout(fixed, keys, start=start)
+    assert final3.delay.shape[1:] == (3, 7) and final.delay.shape[1:] == (hi, 7)
+    rows = np.flatnonzero(draws == 3)
+    for path, a in jax.tree_util.tree_leaves_with_path(final3):
+        name = jax.tree_util.keystr(path)
+        b = np.asarray(_at(final, path))[rows]
+        if name == ".delay":
+            b = b[:, hi - 3:]  # the ranged line also holds older references
+        np.testing.assert_array_equal(np.asarray(a)[rows], b, err_msg=name)
+    np.testing.assert_array_equal(np.asarray(q3)[rows], q[rows])
+
+
+def _at(tree, path):
+    for p in path:
+        tree = getattr(tree, p.name) if hasattr(p, "name") else tree[p.key]
+    return tree
+
+
+def test_delay_config_errors_are_clear():
+    import pytest
+
+    for bad in ((5, 3), (1.0, 2.0), (1, 2, 3), -1, 2.5):
+        with pytest.raises(ValueError, match="delay_steps"):
+            DrillingConfig(delay_steps=bad)
+    assert DrillingConfig(delay_steps=[2, 6]).delay_steps == (2, 6)  # a list (YAML) becomes a hashable tuple
