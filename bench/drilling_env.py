@@ -3,7 +3,8 @@
 Measured in one run, on the default JAX device and (``--cpu``) on the CPU as well:
 
 * ``mjx_physics``: plain MJX physics of the drilling cell (:mod:`diffcell.mjcf.cell`: the COMAU
-  on its track pressing the capsule drill on the box panel, one contact, 2 ms implicitfast steps),
+  on its track pressing the capsule drill on the box panel on its compliant 5-joint mount, one
+  contact, 2 ms implicitfast steps),
   ``vmap`` over states, ``lax.scan`` over ``--steps``;
 * ``env_reduced`` / ``env_mjx``: the full environment step of ``diffcell/DrillingForce-v0`` with
   the classical controller (controller, CLIK, delay line, physics -- reduced-order or MJX --,
@@ -130,9 +131,8 @@ def bench_env(rep: Report, device, physics, batches, steps, repeats):
     from diffcell.control.drilling import ClassicalController
     from diffcell.envs.drilling import DrillingConfig, DrillingEnv, closed_loop
 
-    # MJX has no pressure foot (point contact of the capsule): drill aligned there (docs/drilling.md).
-    mis = (0.0, 15.0) if physics == "reduced" else (0.0, 0.0)
-    cfg = DrillingConfig(misalignment_deg=mis, force_setpoint=(50.0, 200.0), max_steps=10**9, physics=physics)
+    # Both physics drill the SPEC's misalignment range (the MJX scene has the pressure foot: 7 contacts).
+    cfg = DrillingConfig(misalignment_deg=(0.0, 15.0), force_setpoint=(50.0, 200.0), max_steps=10**9, physics=physics)
     with jax.default_device(device):
         env = DrillingEnv(cfg)
         ctrl = ClassicalController.for_env(cfg)

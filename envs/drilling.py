@@ -8,7 +8,8 @@ so that the classical controller and learned policies are compared on the same p
   the DH table. The action is a pose correction ``dx = [dp, dphi]`` (TCP frame, m and rad) of the
   nominal pose ``T_nom``; ``T_nom · [Rot(dphi), dp]`` goes through one CLIK iteration per sample
   (:func:`diffcell.control.clik.pose_clik_step`) to joint references ``q_d``, which reach the
-  joints through the 8 ms delay line (4 samples) and a second-order joint servo
+  joints through the delay line (``delay_steps``: 4 samples = 8 ms by default, or a range drawn per
+  episode) and a second-order joint servo
   (``SERVO_WN``, ``SERVO_ZETA`` of :mod:`diffcell.control.force`, exact zero-order-hold
   discretisation). The position-controlled robot is taken as stiff against the contact forces
   (the identified q_d -> q dynamics do not depend on the load), as in the design model.
@@ -109,7 +110,8 @@ class DrillingConfig:
       nominal_stiffness, nominal_foot_radius: what the classical controller's scaling assumes.
       physics: ``"reduced"`` (default: the reduced-order JAX plant of this module) or ``"mjx"``
         (each step advances the MJX scene of :mod:`diffcell.mjcf.cell`, see
-        :mod:`diffcell.envs.mjx_plant`; the pressure foot is not modelled there).
+        :mod:`diffcell.envs.mjx_plant`: the same panel and pressure foot built from joints and
+        contacts, the servo on heavy joint armatures).
     """
 
     tool: str = "pointing"
@@ -304,7 +306,7 @@ class DrillingEnv:
         if c.physics == "mjx":
             from diffcell.envs.mjx_plant import MjxPlant
 
-            self._plant = MjxPlant.build(c, self.robot, dtype)
+            self._plant = MjxPlant.build(c, self.robot, dtype, foot=True)
             self._payload = self._plant.payload  # the model's tool body (an exact identification)
         if c.residual:
             from diffcell.control.drilling import ClassicalController
@@ -445,8 +447,12 @@ class DrillingEnv:
         R0 = self._T_home[:3, :3] @ tilt
         z0 = R0[:, 2]
         gap = c.approach_gap
-        if self._plant is not None and self._plant.foot:  # the MJX foot's rim clears the panel by the gap
-            gap = gap + c.foot_radius * jnp.sin(params.misalignment)
+        if self._plant is not None and self._plant.foot:  # the MJX foot's lowest sphere clears the panel by the gap
+            from diffcell.mjcf.cell import FOOT_POINTS
+
+            a_i = 2 * jnp.pi * jnp.arange(FOOT_POINTS) / FOOT_POINTS
+            rim = c.foot_radius * jnp.stack([jnp.cos(a_i), jnp.sin(a_i), jnp.zeros_like(a_i)], axis=1).astype(self.dtype)
+            gap = gap + jnp.maximum(0.0, jnp.max(rim @ R0.T @ self._n))
         p0 = self._approach_point(params) - gap * z0 / jnp.dot(z0, self._n)
         T_nom = jnp.eye(4, dtype=self.dtype).at[:3, :3].set(R0).at[:3, 3].set(p0)
         q = jax.lax.fori_loop(0, 30, lambda i, q: pose_clik_step(self.robot, q, T_nom), self._home_q)
@@ -523,12 +529,14 @@ class DrillingEnv:
             wrench = self._measure(T, f_e, m_tip, params, k_noise)
         else:
             action, invalid, ctrl, q_cmd, delay, q_ref = self._command(state, action)
-            physics, q, qd, T, R_s, reading = self._plant.step(
-                state.physics, q_ref, cut_thrust, params.stiffness, None, params.friction)
-            q, qd, T, R_s, reading = (x.astype(self.dtype) for x in (q, qd, T, R_s, reading))
+            physics, q, qd, T, R_s, reading, shift, in_contact = self._plant.step(
+                state.physics, q_ref, cut_thrust, params.stiffness, params.friction)
+            q, qd, T, R_s, reading, shift = (x.astype(self.dtype) for x in (q, qd, T, R_s, reading, shift))
             f_e = R_s @ -compensate_payload(R_s, reading, self._payload, STANDARD_GRAVITY)[:3]  # on the panel, world
-            in_contact = jnp.dot(T[:3, 3] - self._hole, self._n) > 0
-            anchor = T[:3, 3] - jnp.dot(T[:3, 3] - self._hole, self._n) * self._n  # tip on the panel plane
+            # The tip on the panel plane, relative to the panel material (its mount's tangential
+            # displacement removed): skating is slip, not the elastic stick displacement.
+            p_t = T[:3, 3] - jnp.dot(T[:3, 3] - self._hole, self._n) * self._n
+            anchor = p_t - (shift - jnp.dot(shift, self._n) * self._n)
             wrench = self._compensated(R_s, reading + self._sensor_error(params, k_noise))
         first = in_contact & ~state.contact_started
         anchor0 = jnp.where(first, anchor, state.anchor0)

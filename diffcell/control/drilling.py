@@ -32,7 +32,7 @@ from diffcell.control.force import LOOP_NAMES, PLANT_GAINS, CompensatorBank, ban
 from diffcell.precision import full_matmul_precision
 
 __all__ = ["ClassicalController", "ControllerState", "CONTACT_FORCE", "ALIGN_MOMENT", "RAMP_TIME",
-           "MAX_ROTATION_RATE", "FORCE_SCALE", "MOMENT_SCALE", "POSITION_SCALE", "ANGLE_SCALE", "OBS_SIZE",
+           "MAX_ROTATION_RATE", "MJX_CONTACT_FORCE", "FORCE_SCALE", "MOMENT_SCALE", "POSITION_SCALE", "ANGLE_SCALE", "OBS_SIZE",
            "ACTION_SIZE"]
 
 # Observation layout shared with diffcell.envs.drilling: [wrench/scale (6), set-points/scale (6),
@@ -49,6 +49,7 @@ CONTACT_FORCE = 40.0  # N, the approach and first-contact force before the thrus
 ALIGN_MOMENT = 1.0  # N·m, the thrust stops rising while |mu_xy| is at or above this
 RAMP_TIME = 0.15  # s, from 0 to f_d while aligned
 MAX_ROTATION_RATE = 0.6  # rad/s, limit of the orientation correction
+MJX_CONTACT_FORCE = 100.0  # N, contact_force on the MJX physics (rigid pressure foot, see for_env)
 
 
 def _rotvec(R):
@@ -126,7 +127,14 @@ class ClassicalController:
     def for_env(cls, config, dtype=jnp.float32, **contact) -> "ClassicalController":
         """Controller for a :class:`diffcell.envs.drilling.DrillingConfig` (uses its nominal
         stiffness and foot radius, not the per-episode randomised values). ``contact`` overrides
-        ``contact_force``, ``align_moment``, ``ramp_time``, ``max_rotation_rate``."""
+        ``contact_force``, ``align_moment``, ``ramp_time``, ``max_rotation_rate``.
+
+        On the MJX physics (``config.physics == "mjx"``) ``contact_force`` defaults to
+        :data:`MJX_CONTACT_FORCE`: there the pressure foot is rigid, so a tilted tool carries the
+        contact force on its rim, and aligning (a rotation about the tip) lifts the rim; the rim
+        force settles at a fraction of the contact-force set-point, and with 40 N the moment
+        (``r_f f_rim``) is too small to align 10-15 degrees within a second. The compensators are
+        unchanged."""
         K = config.nominal_stiffness
         Kt = config.tangential_ratio * K
         k_rot = K * config.nominal_foot_radius**2 / 4.0
@@ -136,6 +144,8 @@ class ClassicalController:
         unknown = sorted(set(contact) - {"contact_force", "align_moment", "ramp_time", "max_rotation_rate"})
         if unknown:
             raise TypeError(f"ClassicalController.for_env: unknown option(s) {unknown}")
+        if getattr(config, "physics", "reduced") == "mjx":
+            contact.setdefault("contact_force", MJX_CONTACT_FORCE)
         for k, v in contact.items():
             if not v > 0:
                 raise ValueError(f"ClassicalController.for_env: {k} must be > 0, got {v}")

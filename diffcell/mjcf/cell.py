@@ -28,13 +28,23 @@ Model (angles in radians: ``<compiler angle="radian"/>``):
 * **Tool**: a capsule drill (MJX has no cylinder-box collisions) of radius 0.01 m whose tip
   sphere touches the TCP; pointing (along flange z, 350 mm) or hanging (``Ry(pi/2)``, offset
   (325, 0, 25) mm: along flange x). Tool mass 3 kg (*assumed*) plus the spindle body.
-* **Panel**: a box, the only geom the drill collides with, compliant through ``solref = (-k, -b)``
-  and ``friction``. MuJoCo reads direct ``solref`` values per unit of the contact's effective
-  mass: in static contact the penetration is ``r = (1 - d) f / (d k m_eff)`` (impedance ``d`` from
-  ``solimp``, here 0.9), so ``k`` is an acceleration stiffness (1/s^2), not N/m. The reduced-order
-  environment (:mod:`diffcell.envs.drilling`) uses the SPEC's elastic model in N/m directly.
-  The default ``k = 300`` gives about 1e5 N/m at the drilling pose for an effective tip mass of
-  ~40 kg (*assumed*; heavy joint armature makes the tip heavy).
+* **Panel**: a box on a compliant mount, the only body the drill collides with -- the SPEC's
+  elastic environment built from joints, so that its stiffness is in N/m and does not depend on
+  the robot's inertia: the panel body (``panel_mount``, origin at ``panel_point`` on the front
+  face, z along the normal) rides on three slide joints (normal stiffness ``K``, tangential
+  ``tangential_ratio K``) and two hinges about the tangential axes (``k_rot = K r^2 / 4``, the
+  reduced model's pressure-foot spring bed of radius ``r = mount_radius``), all damped with
+  ``damping_ratio x stiffness`` and weight-compensated; its mass (5 kg) and rotational inertia
+  are small, so its own modes (~140 rad/s) sit above the servo. The contact between tool and panel
+  is hard (``solref`` (0.004 s, 1): twice the 2 ms timestep, ``solimp`` 0.99, on every colliding
+  geom so that MuJoCo's mixing changes nothing; ~3e7 N/m, far stiffer than the mount) with
+  friction: stick moves the panel with the tip against its tangential springs (the reduced
+  model's stick anchor), slip beyond ``mu f_n`` is skating.
+* **Robot servo vs contact.** The design model takes the position-controlled robot as stiff
+  against the contact forces (its identified ``q_d -> q`` dynamics do not depend on the load):
+  the joint armatures :data:`ARMATURE` (*assumed*) are large against the links' inertia, so the
+  servo's Cartesian stiffness at the tip (~1e7 N/m) is two orders above the panel's and the
+  joints follow ``wn, zeta`` whatever the contact does.
 * **Jig** (optional): a plate in front of the panel with a square bush hole (four boxes).
 * **Clamping robot** (optional): a second COMAU on its track facing the first from the far side
   of the panel (bodies prefixed ``clamp_``), same servo; it does not collide.
@@ -52,12 +62,24 @@ from diffcell.robots import SerialRobot, comau_smartsix_track, dh_transform
 __all__ = ["CellScene", "cell_mjcf", "cell_model", "LINK_MASSES", "TOOL_MASS", "ARMATURE"]
 
 LINK_MASSES = (60.0, 55.0, 40.0, 25.0, 12.0, 5.0, 1.0)  # kg, assumed (see module docstring)
-ARMATURE = (400.0, 40.0, 40.0, 20.0, 4.0, 4.0, 2.0)  # kg (track) or kg m^2, assumed
+ARMATURE = (40000.0, 4000.0, 4000.0, 2000.0, 400.0, 400.0, 200.0)  # kg (track) or kg m^2, assumed: servo stiff vs contact
 TOOL_MASS = 3.0  # kg, assumed
 LINK_RADIUS = 0.08  # m
 DRILL_RADIUS = 0.01  # m
-FOOT_POINTS = 3  # contact spheres of the optional pressure foot
+FOOT_POINTS = 6  # contact spheres of the optional pressure foot (a tilted foot lands within 13 % of its rim height)
 FOOT_SPHERE = 0.003  # m, their radius
+PANEL_MASS = 5.0  # kg, the moving part of the compliant panel (assumed)
+PANEL_INERTIA = 5.0e-4  # kg m^2 about the tangential axes (assumed: rotational mode above the servo)
+CONTACT = 'solref="0.004 1" solimp="0.99 0.99 0.001"'  # hard tool-panel contact (see the module docstring)
+PANEL_JOINTS = ("panel_t1", "panel_t2", "panel_n", "panel_r1", "panel_r2")
+
+
+def mount_stiffness(stiffness, tangential_ratio: float, mount_radius: float) -> list:
+    """Stiffness of the panel mount joints (5) in :data:`PANEL_JOINTS` order: tangential, tangential,
+    normal (N/m), rotations about the two tangential axes (N·m/rad). ``stiffness`` K (N/m) may be a
+    JAX array (per-episode randomisation)."""
+    k_rot = stiffness * mount_radius**2 / 4.0
+    return [tangential_ratio * stiffness, tangential_ratio * stiffness, stiffness, k_rot, k_rot]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,8 +91,9 @@ class CellScene:
       panel_point: (3,) point on the panel's front face (m).
       panel_normal: (3,) drilling direction, into the panel (unit after normalisation).
       panel_size: (width, height, thickness) m.
-      stiffness, damping: direct ``solref`` stiffness (1/s^2) and damping (1/s), see above; friction: sliding
-        friction coefficient.
+      stiffness: panel mount normal stiffness K (N/m); tangential_ratio: K_t / K; damping_ratio:
+        damping / stiffness of every mount joint (s); mount_radius: r of the rotational stiffness
+        ``K r^2 / 4`` (m); friction: sliding friction coefficient.
       jig: add a jig plate with a bush hole centred on ``panel_point``;
       jig_thickness, jig_hole: plate thickness (m) and bush hole side (m).
       clamp_robot: add the clamping robot on the far side.
@@ -83,8 +106,10 @@ class CellScene:
     panel_point: tuple = (0.4, 1.6, 1.1)
     panel_normal: tuple = (0.0, 1.0, 0.0)
     panel_size: tuple = (1.0, 1.0, 0.010)
-    stiffness: float = 300.0
-    damping: float = 30.0
+    stiffness: float = 1.0e5
+    tangential_ratio: float = 0.5
+    damping_ratio: float = 2.0e-3
+    mount_radius: float = 0.03
     friction: float = 0.3
     jig: bool = False
     jig_thickness: float = 0.010
@@ -157,7 +182,7 @@ def _tool_xml(robot: SerialRobot, prefix: str, with_sensor: bool, foot_radius: f
     end = tip - axis * DRILL_RADIUS
     # friction 0: MuJoCo takes the larger friction of the two geoms, so the panel's value applies.
     drill = (f'<geom name="{prefix}drill" type="capsule" fromto="{_f(start)} {_f(end)}" size="{DRILL_RADIUS}" '
-             f'mass="{TOOL_MASS}" contype="1" conaffinity="0" condim="3" friction="0 0 0" rgba="0.7 0.7 0.8 1"/>')
+             f'mass="{TOOL_MASS}" contype="1" conaffinity="0" condim="3" friction="0 0 0" {CONTACT} rgba="0.7 0.7 0.8 1"/>')
     if foot_radius > 0:
         # Pressure foot: FOOT_POINTS small spheres on a ring of radius foot_radius around the drill
         # axis, their surfaces in the TCP plane (a tilted foot lands on its edge: the restoring
@@ -167,7 +192,7 @@ def _tool_xml(robot: SerialRobot, prefix: str, with_sensor: bool, foot_radius: f
             a = 2 * np.pi * i / FOOT_POINTS
             c = tip + R @ np.array([foot_radius * np.cos(a), foot_radius * np.sin(a), -FOOT_SPHERE])
             drill += (f'<geom name="{prefix}foot{i}" type="sphere" pos="{_f(c)}" size="{FOOT_SPHERE}" mass="0.01" '
-                      f'contype="1" conaffinity="0" condim="3" friction="0 0 0" rgba="0.3 0.3 0.3 1"/>')
+                      f'contype="1" conaffinity="0" condim="3" friction="0 0 0" {CONTACT} rgba="0.3 0.3 0.3 1"/>')
     sites = (f'<site name="{prefix}ft_site" pos="0 0 0" size="0.02"/>'
              f'<site name="{prefix}tcp" pos="{_f(tip)}" quat="{_f(_quat(T[:3, :3]))}" size="0.005"/>')
     return f'<body name="{prefix}tool" pos="0 0 0">{drill}{sites if with_sensor else ""}</body>'
@@ -180,11 +205,17 @@ def cell_mjcf(scene: CellScene = CellScene()) -> str:
     n /= np.linalg.norm(n)
     Rp = _frame_from_normal(n)
     w, h, t = scene.panel_size
-    centre = np.asarray(scene.panel_point, float) + n * t / 2  # the front face passes through the point
-    k, b = scene.stiffness, scene.damping
-    contact = f'solref="{-k!r} {-b!r}" solimp="0.9 0.9 0.001" friction="{scene.friction!r} 0.005 0.0001"'
-    world = [f'<geom name="panel" type="box" pos="{_f(centre)}" quat="{_f(_quat(Rp))}" size="{w / 2!r} {h / 2!r} {t / 2!r}" '
-             f'contype="0" conaffinity="1" condim="3" {contact} rgba="0.8 0.8 0.6 1"/>']
+    contact = f'{CONTACT} friction="{scene.friction!r} 0.005 0.0001"'
+    # The compliant panel (module docstring): a body on 3 slides + 2 hinges with springs in SI units.
+    stiff = mount_stiffness(scene.stiffness, scene.tangential_ratio, scene.mount_radius)
+    axes = ("1 0 0", "0 1 0", "0 0 1", "1 0 0", "0 1 0")
+    joints = "".join(f'<joint name="{nm}" type="{"slide" if i < 3 else "hinge"}" axis="{ax}" stiffness="{k!r}" '
+                     f'damping="{scene.damping_ratio * k!r}"/>' for i, (nm, ax, k) in enumerate(zip(PANEL_JOINTS, axes, stiff)))
+    panel = (f'<body name="panel_mount" pos="{_f(scene.panel_point)}" quat="{_f(_quat(Rp))}" gravcomp="1">{joints}'
+             f'<inertial pos="0 0 0" mass="{PANEL_MASS!r}" diaginertia="{PANEL_INERTIA!r} {PANEL_INERTIA!r} {PANEL_INERTIA!r}"/>'
+             f'<geom name="panel" type="box" pos="0 0 {t / 2!r}" size="{w / 2!r} {h / 2!r} {t / 2!r}" '
+             f'contype="0" conaffinity="1" condim="3" {contact} rgba="0.8 0.8 0.6 1"/></body>')
+    world = []
     if scene.jig:
         s, tj = scene.jig_hole, scene.jig_thickness
         jc = np.asarray(scene.panel_point, float) - n * tj / 2
@@ -197,7 +228,7 @@ def cell_mjcf(scene: CellScene = CellScene()) -> str:
                          f'size="{su!r} {sv!r} {tj / 2!r}" contype="0" conaffinity="1" condim="3" {contact} '
                          f'rgba="0.4 0.6 0.8 1"/>')
     body, acts = _robot_xml(robot, "", np.zeros(3), np.eye(3), _tool_xml(robot, "", True, scene.foot_radius))
-    world.append(body)
+    world.insert(0, body)  # the drilling robot's joints first: qpos[:7] is the DH joint vector
     if scene.clamp_robot:
         # Mirror of the drilling robot through the panel: rotated by pi about the panel's vertical
         # axis through the drilling point, so that it reaches the same point from behind.
@@ -208,8 +239,9 @@ def cell_mjcf(scene: CellScene = CellScene()) -> str:
                                   _tool_xml(comau_smartsix_track("pointing"), "clamp_", False))
         world.append(cbody)
         acts += "\n" + cacts
+    world.append(panel)  # after the robots: its 5 joints come last in qpos
     return f"""<mujoco model="drilling_cell">
-  <compiler angle="radian" inertiafromgeom="true" autolimits="true"/>
+  <compiler angle="radian" inertiafromgeom="auto" autolimits="true"/>
   <option timestep="{scene.timestep!r}" integrator="implicitfast" cone="elliptic" impratio="10"/>
   <worldbody>
 {chr(10).join(world)}

@@ -6,6 +6,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from diffcell.config import DrillingEvaluateConfig
 from diffcell.control.drilling import ClassicalController
@@ -54,17 +55,25 @@ def test_contact_handling_pushes_along_the_current_axis_and_limits_the_rotation_
     np.testing.assert_allclose(move / np.linalg.norm(move), axis, atol=1e-5)
 
 
-def test_classical_controller_meets_the_reported_behaviour():
+GRID = [(f, a) for f in (50.0, 200.0) for a in (5.0, 15.0)]
+
+
+@pytest.fixture(scope="module")
+def corners():
     # The corners of the source's grid, f_d in {50, 200} N x misalignment {5, 15} deg, over 1.2 s
-    # (contact, alignment, settling, start of the cut).
+    # (contact, alignment, settling, start of the cut); one compile shared by the tests below.
     cfg = DrillingEvaluateConfig(steps=600)
     env = DrillingEnv(cfg.env.to_env_config())
-    grid = [(f, a) for f in (50.0, 200.0) for a in (5.0, 15.0)]
-    keys = jax.random.split(jax.random.PRNGKey(0), len(grid))
-    overrides = {"force_setpoint": jnp.asarray([g[0] for g in grid]),
-                 "misalignment": jnp.deg2rad(jnp.asarray([g[1] for g in grid]))}
+    keys = jax.random.split(jax.random.PRNGKey(0), len(GRID))
+    overrides = {"force_setpoint": jnp.asarray([g[0] for g in GRID]),
+                 "misalignment": jnp.deg2rad(jnp.asarray([g[1] for g in GRID]))}
     traj = jax.tree_util.tree_map(np.asarray, rollout(env, "classical", keys, overrides, cfg.steps))
-    for i, (f_d, a) in enumerate(grid):
+    return cfg, env, keys, overrides, traj
+
+
+def test_classical_controller_meets_the_reported_behaviour(corners):
+    cfg, _, _, _, traj = corners
+    for i, (f_d, a) in enumerate(GRID):
         m = episode_metrics(traj, i, f_d, cfg)
         assert m["max_moment_Nm"] < 5.0
         assert m["max_tangential_N"] < 12.0
@@ -78,22 +87,12 @@ def test_classical_controller_meets_the_reported_behaviour():
         np.testing.assert_allclose(traj["thrust_N"][i][sel], f_d, rtol=0.02)
 
 
-def test_residual_mode_with_zero_action_is_the_classical_controller():
-    cfg = DrillingConfig(force_setpoint=(100.0, 100.0), misalignment_deg=(8.0, 8.0))
-    plain, residual = DrillingEnv(cfg), DrillingEnv(dataclasses.replace(cfg, residual=True))
-    ctrl = ClassicalController.for_env(cfg)
-    key = jax.random.PRNGKey(3)
-
-    def classical(_):
-        s, c = plain.reset(key), ctrl.init()
-        body = lambda carry, _: (lambda a, c: ((plain.step(carry[0], a), c), None))(*ctrl(carry[1], carry[0].obs))
-        return jax.lax.scan(body, (s, c), None, length=150)[0][0]
-
-    def zero_residual(_):
-        s = residual.reset(key)
-        return jax.lax.scan(lambda s, _: (residual.step(s, jnp.zeros(6)), None), s, None, length=150)[0]
-
-    a, b = jax.jit(classical)(0), jax.jit(zero_residual)(0)
-    np.testing.assert_allclose(np.asarray(b.q), np.asarray(a.q), atol=1e-6)
-    np.testing.assert_allclose(np.asarray(b.wrench), np.asarray(a.wrench), atol=1e-3)
-    assert float(a.metrics["thrust_N"]) > 10.0  # in contact: the comparison is not trivial
+def test_residual_mode_with_zero_action_is_the_classical_controller(corners):
+    # The residual env with a zero action (controller "none") runs the same episodes as the
+    # classical controller on the plain env (the fixture): same wrench over the first 0.3 s.
+    cfg, env, keys, overrides, traj = corners
+    residual = DrillingEnv(dataclasses.replace(env.config, residual=True))
+    res = jax.tree_util.tree_map(np.asarray, rollout(residual, "none", keys, overrides, 150))
+    np.testing.assert_allclose(res["wrench"], traj["wrench"][:, :150], atol=1e-3)
+    np.testing.assert_allclose(res["misalignment_deg"], traj["misalignment_deg"][:, :150], atol=1e-4)
+    assert res["thrust_N"][:, -1].min() > 10.0  # in contact: the comparison is not trivial

@@ -59,20 +59,7 @@ def test_home_configurations_put_the_drill_on_the_hole_along_the_normal():
         np.testing.assert_allclose(T[:3, 2], [0, 1, 0], atol=1e-5)
 
 
-def test_static_press_reads_the_elastic_force():
-    # Aligned drill pushed 1 mm past the surface and held there (constant action): f_z = K * 1 mm
-    # in steady state, no tangential force, no moment (SPEC's elastic environment).
-    cfg = DrillingConfig(misalignment_deg=(0, 0), cut_start_s=100.0, max_steps=400, approach_gap=0.0)
-    env = DrillingEnv(cfg, dtype=jnp.float64)
-    a = jnp.zeros(6, jnp.float64).at[2].set(1e-3 / cfg.action_position)
-    s = env.reset(jax.random.PRNGKey(0))
-    s = jax.lax.fori_loop(0, 300, lambda i, s: env.step(s, a), s)
-    np.testing.assert_allclose(float(s.wrench[2]), cfg.stiffness[0] * 1e-3, rtol=2e-3)
-    assert np.abs(np.asarray(s.wrench)[[0, 1, 3, 4]]).max() < 1e-2
-
-
-
-def _press_rollout(env, keys, steps=30, start=3):
+def _press_rollout(env, keys, steps=300, start=3):
     """Batched rollout (vmap over episodes, one scan): zero action until sample ``start``, then a
     constant 1 mm push along the drill axis (a step in the command). Returns the reset states,
     final states and the joint trajectories (B, steps, 7)."""
@@ -96,16 +83,20 @@ def test_per_episode_delay_reaches_the_servo_exactly_d_samples_later():
     # Independent truth: the robot is kinematic against the contact and the CLIK reference does
     # not depend on the delay (aligned start: the drawn tilt axis does not matter), so the joints
     # of an episode with delay d follow those of a d = 0 episode shifted by d samples, and first
-    # move d samples after the command steps. The drill presses the panel from the step on.
+    # move d samples after the command steps. The drill is pushed 1 mm past the panel face and
+    # held there: in steady state f_z = K * 1 mm for each episode's K, no tangential force, no moment
+    # (SPEC's elastic environment).
     lo, hi, start = 0, 5, 3
-    ranges = dict(misalignment_deg=(0.0, 0.0), stiffness=(5e4, 2e5), friction=(0.3, 0.6), sensor_noise=(0.5, 0.02),
-                  max_steps=100)
+    ranges = dict(misalignment_deg=(0.0, 0.0), stiffness=(5e4, 2e5), friction=(0.3, 0.6), cut_start_s=100.0,
+                  approach_gap=0.0, max_steps=400)
     ranged = DrillingEnv(DrillingConfig(delay_steps=(lo, hi), **ranges), dtype=jnp.float64)
     keys = jax.random.split(jax.random.PRNGKey(7), 32)
     s0, final, q = _press_rollout(ranged, keys, start=start)
     draws, q, q0 = np.asarray(s0.params.delay_steps), np.asarray(q), np.asarray(s0.q)
     assert set(draws.tolist()) == set(range(lo, hi + 1))  # the draws fill the range
-    assert np.all(np.asarray(final.metrics["thrust_N"])[draws <= 2] > 10.0)  # in contact
+    w = np.asarray(final.wrench)
+    np.testing.assert_allclose(w[:, 2], np.asarray(s0.params.stiffness) * 1e-3, rtol=2e-3)
+    assert np.abs(w[:, [0, 1, 3, 4]]).max() < 1e-2
     ref = int(np.argmax(draws == 0))
     for i, d in enumerate(draws):
         moved = np.abs(q[i] - q0[i]).max(axis=1) > 1e-9

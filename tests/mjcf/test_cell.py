@@ -5,7 +5,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from diffcell.mjcf.cell import CellScene, cell_model
+from diffcell.mjcf.cell import FOOT_POINTS, CellScene, cell_model
 from diffcell.robots import comau_smartsix_track, fk
 
 # Drilling configurations of `diffcell drill-config configs/cell/drill_{pointing,hanging}.yaml`.
@@ -73,14 +73,14 @@ def test_drill_tip_is_the_tcp():
                 assert d.ncon == 0
             else:
                 np.testing.assert_allclose(dist, -depth, atol=2e-6)
-    # With the optional pressure foot its spheres touch in the TCP plane too (aligned: 1 + 3 contacts).
+    # With the optional pressure foot its spheres touch in the TCP plane too (aligned: 1 + FOOT_POINTS contacts).
     m = cell_model(CellScene(panel_point=tuple(np.asarray(fk(comau_smartsix_track("pointing"), Q_POINTING))[:3, 3]
                                                - 5e-4 * NORMAL), foot_radius=0.03))
     d = mujoco.MjData(m)
     d.qpos[:7] = Q_POINTING
     mujoco.mj_forward(m, d)
-    assert d.ncon == 4
-    np.testing.assert_allclose([d.contact[i].dist for i in range(4)], -5e-4, atol=2e-6)
+    assert d.ncon == 1 + FOOT_POINTS
+    np.testing.assert_allclose([d.contact[i].dist for i in range(d.ncon)], -5e-4, atol=2e-6)
     # MuJoCo takes the larger friction of two geoms: the tool's are 0, so the panel's applies.
     assert np.all(m.geom_friction[[m.geom("drill").id, m.geom("foot0").id], 0] == 0)
 
@@ -109,4 +109,26 @@ def test_optional_parts_compile_and_the_scene_goes_to_mjx():
     # put_model rejects features MJX does not support; stepping it is bench/drilling_env.py's job
     # (an MJX compile costs ~30 s of CPU, too much for the test suite).
     mx = mjx.put_model(cell_model(CellScene()))
-    assert mx.nq == 7 and mx.nu == 7
+    assert mx.nq == 7 + 5 and mx.nu == 7  # the robot, then the panel mount's 5 joints
+
+
+def test_panel_mount_is_the_elastic_panel_and_the_robot_stays_stiff():
+    # Aligned press 1 mm past the face (SPEC's elastic panel): Hooke's law on the mount's normal
+    # joint, the hard contact and the stiff servo leave the panel displacement within 2 % of the
+    # commanded 1 mm, i.e. the contact force is K * 1 mm regardless of the robot's inertia.
+    K, depth = 1.0e5, 1e-3
+    T = np.asarray(fk(comau_smartsix_track("pointing"), Q_POINTING))
+    m = cell_model(CellScene(panel_point=tuple(T[:3, 3] - depth * NORMAL), stiffness=K))
+    d = mujoco.MjData(m)
+    d.qpos[:7] = d.ctrl[:7] = Q_POINTING
+    for _ in range(1000):  # 2 s
+        mujoco.mj_step(m, d)
+    x_n = d.qpos[m.joint("panel_n").qposadr[0]]
+    f_n = 0.0
+    for i in range(d.ncon):
+        f6 = np.zeros(6)
+        mujoco.mj_contactForce(m, d, i, f6)
+        f_n += f6[0]
+    np.testing.assert_allclose(f_n, K * x_n, rtol=1e-3)  # the spring carries the contact force
+    np.testing.assert_allclose(x_n, depth, rtol=0.02)  # stiff robot, hard contact
+    assert np.abs(d.site_xpos[m.site("tcp").id] - T[:3, 3]).max() < 0.02 * depth
