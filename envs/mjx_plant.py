@@ -61,10 +61,13 @@ class MjxPlant:
 
     Attributes:
       mj_model: the compiled ``mujoco.MjModel``; model: its ``mjx.Model``.
-      stiffness_per_k: static normal stiffness (N/m) per unit of direct ``solref`` stiffness.
-      panel_geom, tool_body, ft_site, tcp_site: ids; payload: the tool body's mass and centre of
-      mass in flange (sensor) axes; n_force: ``sensordata`` address of the force sensor (the
-      torque sensor's three values follow).
+      panel_body, panel_geom, tool_body, ft_site, tcp_site: ids; panel_dofs: (5,) dof addresses
+      of the mount joints (:data:`diffcell.mjcf.cell.PANEL_JOINTS` order); payload: the tool
+      body's mass and centre of mass in flange (sensor) axes; n_force: ``sensordata`` address of
+      the force sensor (the torque sensor's three values follow); tangential_ratio,
+      mount_radius, damping_ratio: the mount's stiffness law (:func:`diffcell.mjcf.cell.mount_stiffness`);
+      foot: the pressure foot is in the scene; inertia_compensation: the reading leaves out the
+      tool's inertial wrench (see the module docstring).
     """
 
     mj_model: object
@@ -127,7 +130,7 @@ class MjxPlant:
 
         m = self.model
         k = jnp.stack(mount_stiffness(stiffness, self.tangential_ratio, self.mount_radius)).astype(m.jnt_stiffness.dtype)
-        jnt = np.array([m_j for m_j in range(self.mj_model.njnt) if self.mj_model.jnt_dofadr[m_j] in self.panel_dofs])
+        jnt = np.array([int(np.flatnonzero(self.mj_model.jnt_dofadr == d)[0]) for d in self.panel_dofs])  # same order
         fr = m.geom_friction.at[self.panel_geom, 0].set(jnp.asarray(friction, m.geom_friction.dtype))
         return m.replace(jnt_stiffness=m.jnt_stiffness.at[jnt].set(k),
                          dof_damping=m.dof_damping.at[self.panel_dofs].set(self.damping_ratio * k), geom_friction=fr)
