@@ -88,7 +88,8 @@ def test_bad_cli_argument_is_a_usage_error():
 
 def test_evaluate_drilling_writes_metrics_and_figures(tmp_path):
     cfg = tmp_path / "eval.yaml"
-    cfg.write_text("grid: {force_setpoints: [100], misalignments_deg: [5]}\nsteps: 150\n")
+    cfg.write_text("grid: {force_setpoints: [100], misalignments_deg: [5]}\nsteps: 150\n"
+                   "env: {stiffness: [6.0e+4, 6.0e+4], friction: [0.4, 0.4], delay_steps: [5, 5]}\n")
     out = tmp_path / "run"
     r = _cli("evaluate", "--env", "diffcell/DrillingForce-v0", "--controller", "classical", "--config", cfg,
              "--out", out, "--quiet")
@@ -99,6 +100,9 @@ def test_evaluate_drilling_writes_metrics_and_figures(tmp_path):
                 "tangential_settle_s", "final_misalignment_deg", "skating_mm", "success"):
         assert key in rec, key
     assert rec["force_setpoint_N"] == 100 and rec["misalignment0_deg"] == 5
+    # the episode's drawn plant is recorded (degenerate ranges: the draw is the value; 5 x 2 ms)
+    assert rec["stiffness_N_per_m"] == 6.0e4 and abs(rec["friction"] - 0.4) < 1e-6
+    assert abs(rec["delay_ms"] - 10.0) < 1e-6
     for name in ("forces.png", "moments.png", "misalignment.png", "bode.png", "nichols.png", "step_responses.png"):
         assert (out / name).stat().st_size > 0, name
     r = _cli("evaluate", "--env", "diffcell/Nope-v0", "--config", cfg, "--out", tmp_path / "x")

@@ -29,7 +29,7 @@ __all__ = ["evaluate_controllers", "statistics", "comparison_figure", "split_con
 
 # Scenario descriptors in the records, not metrics.
 _DESCRIPTORS = {"controller", "case", "episode", "seed", "force_setpoint_N", "misalignment0_deg", "safety_radius_m",
-                "dt_s", "steps", "offset0_mm"}
+                "dt_s", "steps", "offset0_mm", "stiffness_N_per_m", "friction", "delay_ms"}
 
 
 def split_controllers(value: str) -> list[str]:

@@ -64,7 +64,9 @@ def _env_overrides(name: str) -> dict:
 
 
 def rollout(env, controller: str, keys, overrides: dict, steps: int):
-    """Run a batch of episodes; returns per-step arrays (E, T) of the metrics, plus wrench (E, T, 6).
+    """Run a batch of episodes; returns per-step arrays (E, T) of the metrics, plus wrench (E, T, 6)
+    and the episode's plant: ``episode_stiffness`` (E,) N/m, ``episode_friction`` (E,),
+    ``episode_delay_s`` (E,) s.
 
     Args:
       env: a :class:`diffcell.envs.drilling.DrillingEnv`; keys: (E, 2) PRNG keys;
@@ -73,7 +75,7 @@ def rollout(env, controller: str, keys, overrides: dict, steps: int):
     init, apply = _policy(env, controller)
 
     def one(key, ov):
-        s = env.reset(key, ov)
+        s0 = env.reset(key, ov)
         c = init()
 
         def body(carry, _):
@@ -82,7 +84,11 @@ def rollout(env, controller: str, keys, overrides: dict, steps: int):
             s = env.step(s, a)
             return (s, c), {**s.metrics, "wrench": s.wrench, "done": s.done}
 
-        return jax.lax.scan(body, (s, c), None, length=steps)[1]
+        traj = jax.lax.scan(body, (s0, c), None, length=steps)[1]
+        # The episode's randomised plant, so that records can be read against it.
+        p = s0.params
+        return {**traj, "episode_stiffness": p.stiffness, "episode_friction": p.friction,
+                "episode_delay_s": p.delay_steps * env.config.dt}
 
     return jax.jit(jax.vmap(one))(keys, overrides)
 
@@ -151,7 +157,11 @@ def evaluate(config_path_or_model, controller: str = "classical",
     report("episodes", 1, 1)
     records = []
     for i, (f_d, a) in enumerate(grid):
-        records.append({"force_setpoint_N": float(f_d), "misalignment0_deg": float(a), **episode_metrics(traj, i, f_d, cfg)})
+        records.append({"force_setpoint_N": float(f_d), "misalignment0_deg": float(a),
+                        "stiffness_N_per_m": float(traj["episode_stiffness"][i]),
+                        "friction": float(traj["episode_friction"][i]),
+                        "delay_ms": 1e3 * float(traj["episode_delay_s"][i]),
+                        **episode_metrics(traj, i, f_d, cfg)})
 
     report("design", 0, 1)
     design = fc.design_report()
