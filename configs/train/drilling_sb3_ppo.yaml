@@ -10,7 +10,6 @@ env_kwargs:                     # DrillingConfig fields (SI); [low, high] drawn 
   misalignment_deg: [0.0, 15.0]
   sensor_noise: [0.5, 0.02]     # N, N·m (std)
   sensor_bias: [1.0, 0.05]      # N, N·m (max |bias| per axis)
-  delay_steps: [3, 6]           # samples of 2 ms, drawn per episode: 6-12 ms (design 8 ms)
   max_steps: 2000               # 4 s at 2 ms
 residual: 0.05                  # pose correction = (classical + 0.05 a) x bounds
 algorithm: sb3_ppo
