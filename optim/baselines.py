@@ -89,7 +89,9 @@ def local_functions(problem: Problem) -> LocalFunctions:
             return problem.constraints(x[None])[0]
 
         g = jax.jit(g1)
-        gj = jax.jit(jax.jacrev(g1))
+        # Forward mode for a few variables (the hexapod families have 4-12): k tangents
+        # through the constraints compile and run faster than a reverse pass.
+        gj = jax.jit((jax.jacfwd if problem.dim <= 16 else jax.jacrev)(g1))
 
     fused = problem_fused_cost_constraints(problem)
     if fused is not None:

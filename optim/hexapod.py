@@ -115,6 +115,13 @@ class HexapodModel:
     ``case_args`` holds this model's own case in that form (``evaluate`` is
     ``evaluate_case(..., case_args)``). The same function object is shared by every case of a
     family and settings, so compiled programs keyed on it are shared too.
+
+    ``constraints_case(x (B, k), case_args) -> (B, 3)`` (analytic evaluator only): the
+    ``constraints`` alone, from the kinematics (leg lengths along the case, the Jacobian's
+    conditioning, the bounds) without the leg forces and the workspace, which they do not
+    depend on -- the same operations as ``evaluate_case``'s, so the same numbers. The SQP
+    baselines differentiate it (a Jacobian of the whole evaluation was the sweep's slowest
+    compile).
     """
 
     geometry: Geometry
@@ -125,6 +132,7 @@ class HexapodModel:
     min_inverse_condition: float
     evaluate_case: Callable | None = None
     case_args: Any = None
+    constraints_case: Callable | None = None
 
 
 def _pad_case(case: Case, n: int) -> Case:
@@ -216,7 +224,8 @@ def hexapod_model(geometry_name: str, case: str = "I", *, evaluator: str = "anal
 
         return HexapodModel(geometry=g, case=c, evaluator=evaluator, evaluate=batch,
                             leg_range=leg_range, min_inverse_condition=c_min,
-                            evaluate_case=batch_case, case_args=args)
+                            evaluate_case=batch_case, case_args=args,
+                            constraints_case=_analytic_constraints(geometry_name, leg_range, c_min))
     batch_case = _mjx_batch(geometry_name, float(dt), payload, leg_range, c_min, n_slices,
                             tuple(mjx_options))
     args = _mjx_case_arguments(case, float(dt), payload, x64)
@@ -268,6 +277,71 @@ def _analytic_batch(geometry_name: str, n_slices: int, leg_range: tuple, c_min: 
         return out
 
     return batch_case
+
+
+@jax.custom_jvp
+def _min_inverse_condition(A, B, poses):
+    """Smallest ``sigma_min / sigma_max`` () of the geometric Jacobian over ``poses`` (S, 6):
+    the evaluator's number (:func:`~diffcell.hexapod.newton_euler.inverse_condition_numbers`,
+    Jacobi rotations), with the derivative from the SVD, ``d sigma_i = u_i^T dJ v_i``.
+
+    Why: differentiating through the unrolled Jacobi sweeps compiled for ~40 CPU-seconds
+    (forward mode; ~60 s reverse); the SVD route is a LAPACK call and a few products.
+    """
+    from diffcell.hexapod import newton_euler as ne
+
+    return jnp.min(ne.inverse_condition_numbers(A, B, poses))
+
+
+@_min_inverse_condition.defjvp
+def _min_inverse_condition_jvp(primals, tangents):
+    from diffcell.hexapod.kinematics import jacobian
+
+    A, B, poses = primals
+    value = _min_inverse_condition(A, B, poses)
+    J, dJ = jax.jvp(lambda A, B, P: jax.vmap(lambda p: jacobian(A, B, p))(P), primals, tangents)
+    U, s, Vt = jnp.linalg.svd(J)  # (S, 6, 6), s descending
+    ds = jnp.einsum("sji,sjk,sik->si", U, dJ, Vt)  # u_i^T dJ v_i, (S, 6)
+    ratio = s[:, -1] / s[:, 0]
+    d_ratio = (ds[:, -1] * s[:, 0] - s[:, -1] * ds[:, 0]) / s[:, 0] ** 2
+    return value, d_ratio[jnp.argmin(ratio)]
+
+
+@functools.lru_cache(maxsize=64)
+def _analytic_constraints(geometry_name: str, leg_range: tuple, c_min: float) -> Callable:
+    """``constraints_case(x (B, k), case_args) -> (B, 3)``: :func:`_analytic_batch`'s
+    ``constraints`` from the kinematics alone.
+
+    The leg lengths are computed by the operations of
+    :func:`~diffcell.hexapod.newton_euler.leg_forces_and_lengths` (which the evaluation uses),
+    the smallest margin over the samples of positive weight as in
+    :func:`~diffcell.hexapod.design.evaluate`, the conditioning by the same
+    :func:`~diffcell.hexapod.newton_euler.inverse_condition_numbers` at the same poses.
+    """
+    from diffcell.hexapod import newton_euler as ne
+
+    g = _family(geometry_name)
+    l_min, l_max = leg_range
+
+    def one(p, case, cond):
+        A, B = g.build(p)
+        motion = ne.platform_motion(case.pose, case.velocity, case.acceleration)
+        col = lambda v: v[:, None]  # noqa: E731  (S,) -> (S, 1), against the legs (6,)
+        Rc = tuple(tuple(col(e) for e in row) for row in ne._rows(motion["R"]))
+        r = ne._matvec(Rc, ne._split(B))
+        d = ne._sub(ne._add(tuple(col(e) for e in ne._split(motion["p"])), r), ne._split(A))
+        lengths = jnp.sqrt(ne._dot(d, d))  # (S, 6)
+        m = jnp.min(jnp.minimum(lengths - l_min, l_max - lengths), axis=-1)
+        margin = jnp.minimum(jnp.asarray(jnp.inf, A.dtype),
+                             jnp.min(jnp.where(case.weight > 0, m, jnp.inf)))
+        return margin, _min_inverse_condition(A, B, cond)
+
+    def constraints_case(x, case_args):
+        case, cond = case_args
+        margin, inv_cond = jax.vmap(one, in_axes=(0, None, None))(x, case, cond)
+        return _constraints(g, x, margin, inv_cond, leg_range, c_min)
+
+    return constraints_case
 
 
 @functools.lru_cache(maxsize=64)
@@ -355,9 +429,17 @@ def _make_problem(geometry_name: str, case: str = "I", k1: float = 0.1, k2: floa
         return {"cost": out["F"], "constraints": out["constraints"],
                 "objectives": out["objectives"]}
 
+    constraints = None
+    if model.constraints_case is not None:
+        # the constraints alone (kinematics only) for methods that need them without the cost
+        # (the SQP baselines' constraint values and Jacobian); ``fused`` still gives them with
+        # the cost in one evaluation to the GA and NSGA-II.
+        def constraints(x):
+            return model.constraints_case(x, model.case_args)
+
     return Problem(cost=None, lower=g.lower, upper=g.upper, x0=g.x0, names=g.names,
                    name=f"{g.name}-{model.case.name}-k1={k1:g}-k2={k2:g}-{model.evaluator}",
-                   fused=fused)
+                   constraints=constraints, fused=fused)
 
 
 def gd26_inner_bounds(outer):

@@ -453,6 +453,14 @@ def nsga2(
     out, t_compile, t_run = _run_program("nsga2", run, (objectives, constraints, both, settings),
                                          problem.lower, problem.upper, key, x0)
 
+    return nsga2_result(out, settings, problem, t_compile, t_run, time.perf_counter() - t0)
+
+
+def nsga2_result(out, settings: NSGA2Settings, problem: Problem, compile_time_s: float = 0.0,
+                 run_time_s: float = 0.0, wall_time_s: float = 0.0) -> Result:
+    """The :class:`Result` of one finished NSGA-II run ``out`` (an :class:`NSGA2Output` of
+    NumPy or JAX arrays, unbatched): the first front, its representative design (see
+    :func:`nsga2`) and the history. Shared by :func:`nsga2` and the sweep's batched runs."""
     pop = np.asarray(out.population)
     F = np.asarray(out.objectives)
     v = np.asarray(out.violation)
@@ -480,7 +488,7 @@ def nsga2(
         selection = "nearest to the ideal point (objectives scaled to [0, 1] over the front)"
     return Result(
         x=px[best], f=f, history={k: np.asarray(a) for k, a in out.history.items()},
-        evaluations=evaluations, wall_time_s=time.perf_counter() - t0,
+        evaluations=evaluations, wall_time_s=wall_time_s,
         termination="max_generations", method="nsga2",
         feasible=bool(v[front][best] <= settings.constraint_tolerance),
         extra={
@@ -493,7 +501,7 @@ def nsga2(
             "rank": rank,
             "crowding": np.asarray(out.crowding),
             "settings": dataclasses.asdict(settings),
-            "compile_time_s": t_compile,
-            "run_time_s": t_run,
+            "compile_time_s": compile_time_s,
+            "run_time_s": run_time_s,
         },
     )

@@ -36,6 +36,7 @@ from .ga import GASettings, TERMINATION_CODES, ga_run
 from .hexapod import (REPORT_FIELDS, HexapodModel, gd26_inner_bounds, hexapod_model, hexapod_problem,
                       reevaluate)
 from .minimize import minimize
+from .nsga2 import NSGA2Output, NSGA2Settings, nsga2_result, nsga2_run
 from .result import to_jsonable
 
 __all__ = ["RunSpec", "run_id", "batch_groups", "batched_ga", "run_sweep", "run_one", "record_fields",
@@ -100,13 +101,16 @@ def run_id(spec: RunSpec) -> str:
             f"-seed{spec.seed}-{digest}")
 
 
+BATCHED = ("ga", "nsga2")  # methods whose runs of one family share one compiled program
+
+
 def batch_groups(specs: Sequence[RunSpec]) -> list[list[RunSpec]]:
-    """Group specs that can share one compiled program: GA runs of the same geometry, options
-    and model settings (they differ in case, k1, k2, seed). Every other run is its own group.
-    Order: first appearance."""
+    """Group specs that can share one compiled program: GA runs, or NSGA-II runs, of the same
+    geometry, options and model settings (they differ in case, k1, k2, seed). Every other run
+    is its own group. Order: first appearance."""
     groups: dict[Any, list[RunSpec]] = {}
     for s in specs:
-        key = (s.geometry, s.options, s.model) if s.method == "ga" else (s.id,)
+        key = (s.method, s.geometry, s.options, s.model) if s.method in BATCHED else (s.id,)
         groups.setdefault(key, []).append(s)
     return list(groups.values())
 
@@ -143,6 +147,38 @@ def batched_ga(evaluate: Callable, lower, upper, x0, settings: GASettings, k1, k
       (``x``, ``f``, ``violation``, ``evaluations``, ``termination``, ``generations``,
       ``best``, ``mean``, ``history_evaluations``).
     """
+    def row(evaluate_run, key, lower, upper, x0):
+        out = ga_run(None, lower, upper, key, x0, settings, cost_and_constraints=evaluate_run)
+        return {"x": out.best_x, "f": out.best_f, "violation": out.best_violation,
+                "evaluations": out.evaluations, "termination": out.termination,
+                "generations": out.generations, "best": out.history["best"],
+                "mean": out.history["mean"], "history_evaluations": out.history["evaluations"]}
+
+    return _batched_runs(("ga", settings), row, evaluate, lower, upper, x0, k1, k2, seeds,
+                         n_devices, batch, case_args)
+
+
+def batched_nsga2(evaluate: Callable, lower, upper, x0, settings: NSGA2Settings, k1, k2, seeds,
+                  n_devices: int = 1, batch: int | None = None,
+                  case_args=None) -> tuple[NSGA2Output, float, float]:
+    """Run one NSGA-II per ``(k1[i], k2[i], seeds[i])`` (and case, ``case_args``) as ONE
+    compiled program, like :func:`batched_ga`; ``evaluate(x, k1, k2[, case_args_i]) ->
+    (objectives (B, 2), constraints (B, m), cost (B,))``. Returns ``(NSGA2Output with a leading
+    axis N (NumPy), compile_seconds, run_seconds)``."""
+    def row(evaluate_run, key, lower, upper, x0):
+        return nsga2_run(None, lower, upper, key, x0, settings,
+                         objectives_and_constraints=evaluate_run)._asdict()
+
+    out, t_compile, t_run = _batched_runs(("nsga2", settings), row, evaluate, lower, upper, x0,
+                                          k1, k2, seeds, n_devices, batch, case_args)
+    return NSGA2Output(**out), t_compile, t_run
+
+
+def _batched_runs(tag, row: Callable, evaluate: Callable, lower, upper, x0, k1, k2, seeds,
+                  n_devices: int, batch: int | None, case_args) -> tuple[dict, float, float]:
+    """The shared machinery of :func:`batched_ga` and :func:`batched_nsga2`: ``row(evaluate_run,
+    key, lower, upper, x0) -> dict`` (one run, ``evaluate_run(x)`` its model) vmapped over the
+    runs, sharded over ``n_devices``, compiled once per ``tag``, function and shapes."""
     n_runs = len(seeds)
     n = -(-max(batch or n_runs, n_runs) // n_devices) * n_devices
     dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
@@ -155,18 +191,13 @@ def batched_ga(evaluate: Callable, lower, upper, x0, settings: GASettings, k1, k
             lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], n - n_runs, axis=0)]), case_args)
         evaluate_with = evaluate
     data_shapes = jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), data)
-    key = (evaluate, case_args is None, settings, n, n_devices, lower.shape,
+    key = (tag, evaluate, case_args is None, n, n_devices, lower.shape,
            jax.tree_util.tree_structure(data_shapes), tuple(jax.tree_util.tree_leaves(data_shapes)),
            jax.config.jax_enable_x64)
     t_compile = 0.0
     if key not in _PROGRAMS:
         def one(k1, k2, key, data, lower, upper, x0):
-            out = ga_run(None, lower, upper, key, x0, settings,
-                         cost_and_constraints=lambda x: evaluate_with(x, k1, k2, data))
-            return {"x": out.best_x, "f": out.best_f, "violation": out.best_violation,
-                    "evaluations": out.evaluations, "termination": out.termination,
-                    "generations": out.generations, "best": out.history["best"],
-                    "mean": out.history["mean"], "history_evaluations": out.history["evaluations"]}
+            return row(lambda x: evaluate_with(x, k1, k2, data), key, lower, upper, x0)
 
         batched = jax.vmap(one, in_axes=(0, 0, 0, 0, None, None, None))
         if n_devices > 1:
@@ -189,7 +220,8 @@ def batched_ga(evaluate: Callable, lower, upper, x0, settings: GASettings, k1, k
     out = jax.block_until_ready(exe(jnp.asarray(pad(list(k1)), dtype), jnp.asarray(pad(list(k2)), dtype),
                                     keys, data, lower, upper, x0))
     t_run = time.perf_counter() - t0
-    return {k: np.asarray(v)[:n_runs] for k, v in out.items()}, t_compile, t_run
+    return ({k: None if v is None else jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_runs], v)
+             for k, v in out.items()}, t_compile, t_run)
 
 
 @functools.lru_cache(maxsize=64)
@@ -208,6 +240,52 @@ def _cost_and_constraints_case(evaluate_case: Callable) -> Callable:
         return out["F"], out["constraints"]
 
     return evaluate
+
+
+@functools.lru_cache(maxsize=64)
+def _objectives_constraints_cost_case(evaluate_case: Callable) -> Callable:
+    def evaluate(x, k1, k2, case_args):
+        out = evaluate_case(x, k1, k2, case_args)
+        return out["objectives"], out["constraints"], out["F"]
+
+    return evaluate
+
+
+@functools.lru_cache(maxsize=64)
+def _objectives_constraints_cost(model: HexapodModel) -> Callable:
+    def evaluate(x, k1, k2):
+        out = model.evaluate(x, k1, k2)
+        return out["objectives"], out["constraints"], out["F"]
+
+    return evaluate
+
+
+def _run_nsga2_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> list[dict]:
+    """Run a group of NSGA-II specs (one family, options and model settings; any cases,
+    weights, seeds) as one batched program (:func:`batched_nsga2`); one raw output per spec,
+    as :func:`run_one` gives for a single run."""
+    s0 = specs[0]
+    model = hexapod_model(s0.geometry, s0.case, **s0.model_dict())
+    g = model.geometry
+    settings = NSGA2Settings(**s0.options_dict())
+    if model.evaluate_case is not None:
+        evaluate = _objectives_constraints_cost_case(model.evaluate_case)
+        per_run = [hexapod_model(s.geometry, s.case, **s.model_dict()).case_args for s in specs]
+        case_args = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *per_run)
+    else:
+        evaluate, case_args = _objectives_constraints_cost(model), None
+    out, t_compile, t_batch = batched_nsga2(
+        evaluate, g.lower, g.upper, g.x0, settings, [s.k1 for s in specs],
+        [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch, case_args)
+    raws = []
+    for i, s in enumerate(specs):
+        one = jax.tree_util.tree_map(lambda a: a[i], out)
+        problem = hexapod_problem(s.geometry, s.case, s.k1, s.k2, **s.model_dict())
+        res = nsga2_result(one, settings, problem, t_compile, t_batch / len(specs), t_batch)
+        raw = _raw_from_result(s, res)
+        raw.update(batch_wall_time_s=t_batch, batch_size=len(specs), devices=n_devices)
+        raws.append(raw)
+    return raws
 
 
 def _run_ga_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> list[dict]:
@@ -258,6 +336,11 @@ def run_one(spec: RunSpec) -> dict:
             res = minimize(problem, "ga", key=spec.seed, settings=GASettings(**opts))
         else:
             res = minimize(problem, spec.method, key=spec.seed, **opts)
+    return _raw_from_result(spec, res)
+
+
+def _raw_from_result(spec: RunSpec, res) -> dict:
+    """A run's raw output (x, counts, history, timing, extra) from its :class:`Result`."""
     extra = {k: v for k, v in res.extra.items()
              if k in ("generations", "outer_evaluations", "outer_x", "inner_x", "selection",
                       "constraint_evaluations", "message", "local_solves", "n_local")}
@@ -352,6 +435,8 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
     for group in batch_groups([s for s in specs if s.id not in done]):
         if group[0].method == "ga":
             raws = _run_ga_group(group, n_dev, size[group[0].id])
+        elif group[0].method == "nsga2":
+            raws = _run_nsga2_group(group, n_dev, size[group[0].id])
         else:
             raws = [run_one(group[0])]
         X = np.stack([np.asarray(r["x"], float) for r in raws])
