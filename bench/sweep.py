@@ -15,6 +15,7 @@ turns them on).
 
     python -u bench/sweep.py                 # configs/sweeps/thesis.yaml (GPU)
     python -u bench/sweep.py --quick         # configs/sweeps/smoke.yaml (CPU check)
+    python -u bench/sweep.py --log-compiles  # also: XLA compile count, seconds, slowest programs
 
 Progress (runs stored so far, elapsed time) goes to stdout every ``--progress-every`` seconds,
 flushed; the JSON result is rewritten after each of the two sweeps. ``--max-seconds`` bounds the
@@ -29,6 +30,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import resource
 import signal
 import subprocess
@@ -49,9 +51,25 @@ def _stored(out: Path) -> int:
     return len(list(out.glob("runs/*/result.json")))
 
 
+_COMPILE_LINE = re.compile(r"Finished XLA compilation of (\S+) in ([0-9.eE+-]+) sec")
+
+
+def compile_summary(stderr_text: str, top: int = 12) -> dict:
+    """XLA compilations logged by a ``JAX_LOG_COMPILES=1`` process: count, seconds, the
+    slowest programs (name, seconds) in the order they were compiled."""
+    found = [(m.group(1), float(m.group(2))) for m in _COMPILE_LINE.finditer(stderr_text)]
+    slow = sorted(range(len(found)), key=lambda i: -found[i][1])[:top]
+    return {"xla_compiles": len(found), "xla_compile_s": sum(t for _, t in found),
+            "xla_compiles_over_1s": sum(1 for _, t in found if t > 1.0),
+            "xla_compile_s_under_1s": sum(t for _, t in found if t <= 1.0),
+            "slowest": [{"program": found[i][0], "s": round(found[i][1], 3)} for i in sorted(slow)]}
+
+
 def _sweep(label: str, config: Path, out: Path, cache: Path, overrides: list[str], budget: float,
-           progress_every: float) -> dict:
+           progress_every: float, log_compiles: bool = False) -> dict:
     env = dict(os.environ, DIFFCELL_CACHE_DIR=str(cache))
+    if log_compiles:
+        env["JAX_LOG_COMPILES"] = "1"
     cmd = [sys.executable, "-m", "diffcell.cli", "sweep", str(config), "--out", str(out), "--quiet"]
     for o in overrides:
         cmd += ["--set", o]
@@ -78,7 +96,9 @@ def _sweep(label: str, config: Path, out: Path, cache: Path, overrides: list[str
     cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
     if timed_out:
         log(f"{label}: budget spent after {wall:.0f} s, killed with {_stored(out)} runs stored")
-        return {"wall_s": wall, "timed_out": True, "runs_stored": _stored(out)}
+        compiles = compile_summary((out.parent / f"{label}.stderr").read_text()) if log_compiles else None
+        return {"wall_s": wall, "cpu_s": cpu, "timed_out": True, "runs_stored": _stored(out),
+                "compiles": compiles}
     if proc.returncode != 0:
         tail = (out.parent / f"{label}.stderr").read_text()[-4000:]
         raise SystemExit(f"sweep failed ({proc.returncode}):\n{tail}")
@@ -94,7 +114,8 @@ def _sweep(label: str, config: Path, out: Path, cache: Path, overrides: list[str
                rec["batch_wall_time_s"])
         batches[key] = rec["batch_wall_time_s"]
         compiles[key] = rec["compile_time_s"]
-    return {"wall_s": wall, "cpu_s": cpu, "timed_out": False,
+    compiles = compile_summary((out.parent / f"{label}.stderr").read_text()) if log_compiles else None
+    return {"wall_s": wall, "cpu_s": cpu, "timed_out": False, "compiles": compiles,
             "runs_time_s": manifest["runs_time_s"], "total_time_s": manifest["total_time_s"],
             "programs_run_s": sum(batches.values()), "optimiser_compile_s": sum(compiles.values()),
             "runs": runs, "batches": len(batches), "evaluations": evaluations,
@@ -112,6 +133,9 @@ def main(argv=None):
     ap.add_argument("--max-seconds", type=float, default=1800.0, help="budget for both sweeps")
     ap.add_argument("--progress-every", type=float, default=15.0, help="seconds between progress lines")
     ap.add_argument("--cold-only", action="store_true", help="skip the warm-cache run")
+    ap.add_argument("--log-compiles", action="store_true",
+                    help="JAX_LOG_COMPILES=1 in the sweeps; the JSON gets each sweep's XLA compile "
+                         "count, seconds and slowest programs")
     ap.add_argument("--cache", type=Path, default=None,
                     help="persistent compilation cache directory (default: a fresh temporary one; "
                          "give one to measure a warm run in a later invocation)")
@@ -149,11 +173,11 @@ def main(argv=None):
         cache = args.cache or tmp / "cache"
         res["cache"] = str(cache)
         res["cold_cache"] = cold = _sweep("cold", config, tmp / "cold", cache, overrides, left(),
-                                          args.progress_every)
+                                          args.progress_every, args.log_compiles)
         save()
         if not cold["timed_out"] and not args.cold_only and left() > 10:
             res["warm_cache"] = warm = _sweep("warm", config, tmp / "warm", cache, overrides,
-                                              left(), args.progress_every)
+                                              left(), args.progress_every, args.log_compiles)
             if not warm["timed_out"]:
                 res["compile_estimate_s"] = cold["wall_s"] - warm["wall_s"]
                 res["goals"] = {"after_compilation_under_10_s": warm["programs_run_s"] < 10.0,

@@ -454,7 +454,7 @@ def gd26_inner_bounds(outer):
     return jax.vmap(one)(outer)
 
 
-REEVALUATE_CHUNK = 8  # designs per re-evaluation call
+REEVALUATE_CHUNK = 4  # designs per re-evaluation call (a sweep group: a family's 2 cases x 2 weightings)
 
 
 @functools.lru_cache(maxsize=64)
@@ -462,39 +462,83 @@ def _jitted(fn: Callable):
     return jax.jit(fn)
 
 
+@functools.lru_cache(maxsize=64)
+def _row_program(evaluate_case: Callable):
+    """``evaluate_case`` with every row its own weights and case: ``(x (B, k), k1 (B,),
+    k2 (B,), case_args with leading axis B) -> dict of (B,)``, jitted."""
+    def row(x, k1, k2, case_args):
+        out = evaluate_case(x[None], k1, k2, case_args)
+        return {f: out[f][0] for f in REPORT_FIELDS}
+
+    return jax.jit(jax.vmap(row))
+
+
+@functools.lru_cache(maxsize=64)
+def host_build(geometry_name: str) -> Callable:
+    """``X (N, k) -> (A (N, 6, 3), B (N, 6, 3), in_bounds (N,))`` for family
+    ``geometry_name``, jitted: one compiled program per family and shape instead of the dozens
+    of single-operation programs an eager call compiles (the sweep's host-side bookkeeping)."""
+    g = _family(geometry_name)
+
+    @jax.jit
+    def build(X):
+        A, B = jax.vmap(g.build)(X)
+        return A, B, g.in_bounds(X)
+
+    return build
+
+
 def reevaluate(geometry_name: str, X, case, k1, k2, **model_options) -> dict:
     """Evaluate finished designs ``X`` (N, k) of family ``geometry_name`` on the host; returns
-    ``{field: (N,) numpy}`` for the :data:`REPORT_FIELDS` (``k1``, ``k2`` scalars or (N,)).
+    ``{field: (N,) numpy}`` for the :data:`REPORT_FIELDS` (``k1``, ``k2`` scalars or (N,);
+    ``case`` one case name or (N,) names, one per design).
 
     The designs go through the :data:`JOINTS` pseudo-family (one compiled program per evaluator
-    for every family and, with the analytic evaluator, every case), in fixed-size chunks padded with copies: one compiled shape,
-    and a design's numbers do not depend on how many others are evaluated with it (XLA may
+    for every family and every case: the case is an argument), in fixed-size chunks padded with
+    copies, each row with its own case and weights: one compiled shape, few calls (a sweep
+    re-evaluates a family's optima of every case and weighting in one call), and a design's
+    numbers do not depend on how many others, or which, are evaluated with it (XLA may
     vectorise a batch of one differently, at the last-bit level). ``feasible`` also requires
     the family's own bounds.
     """
     g = geometry(geometry_name)
-    model = hexapod_model("joints", case, **model_options)
-    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
     X = np.atleast_2d(np.asarray(X, float))
-    A, B = jax.vmap(g.build)(jnp.asarray(X))
-    J = jnp.asarray(np.concatenate([np.asarray(A).reshape(len(X), -1),
-                                    np.asarray(B).reshape(len(X), -1)], axis=1), dtype)
-    in_bounds = np.asarray(g.in_bounds(jnp.asarray(X)))
+    n = X.shape[0]
+    cases = [case] * n if isinstance(case, str) else [str(c) for c in case]
+    if len(cases) != n:
+        raise ValueError(f"reevaluate: {len(cases)} case names for {n} designs")
+    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    A, B, in_bounds = host_build(geometry_name)(jnp.asarray(X))
+    J = np.concatenate([np.asarray(A).reshape(n, -1), np.asarray(B).reshape(n, -1)], axis=1)
+    in_bounds = np.asarray(in_bounds)
     k1 = np.broadcast_to(np.asarray(k1, float), X.shape[:1])
     k2 = np.broadcast_to(np.asarray(k2, float), X.shape[:1])
-    if model.evaluate_case is not None:  # one program for every case (the case is an argument)
-        program = _jitted(model.evaluate_case)
-        fn = lambda x, k1, k2: program(x, k1, k2, model.case_args)  # noqa: E731
-    else:
-        fn = _jitted(model.evaluate)
-    out = {f: np.zeros(X.shape[0], bool if f == "feasible" else float) for f in REPORT_FIELDS}
-    for w in sorted(set(zip(k1.tolist(), k2.tolist()))):
-        rows = np.flatnonzero((k1 == w[0]) & (k2 == w[1]))
-        for start in range(0, rows.size, REEVALUATE_CHUNK):
-            idx = rows[start:start + REEVALUATE_CHUNK]
-            chunk = jnp.concatenate([J[idx], jnp.repeat(J[idx[-1:]], REEVALUATE_CHUNK - idx.size, 0)])
-            res = fn(chunk, jnp.asarray(w[0], dtype), jnp.asarray(w[1], dtype))
+    models = {c: hexapod_model("joints", c, **model_options) for c in dict.fromkeys(cases)}
+    out = {f: np.zeros(n, bool if f == "feasible" else float) for f in REPORT_FIELDS}
+    if all(m.evaluate_case is not None for m in models.values()):
+        program = _row_program(next(iter(models.values())).evaluate_case)
+        for start in range(0, n, REEVALUATE_CHUNK):
+            idx = np.arange(start, min(start + REEVALUATE_CHUNK, n))
+            rows = np.concatenate([idx, np.repeat(idx[-1:], REEVALUATE_CHUNK - idx.size)])
+            case_args = jax.tree_util.tree_map(  # stacked on the host: no per-shape programs
+                lambda *a: jnp.asarray(np.stack([np.asarray(v) for v in a])),
+                *[models[cases[i]].case_args for i in rows])
+            res = program(jnp.asarray(J[rows], dtype), jnp.asarray(k1[rows], dtype),
+                          jnp.asarray(k2[rows], dtype), case_args)
             for f in REPORT_FIELDS:
                 out[f][idx] = np.asarray(res[f])[:idx.size]
+    else:  # a model without a case argument: one call per case and weighting
+        for c, model in models.items():
+            fn = _jitted(model.evaluate)
+            of_case = np.asarray([ci == c for ci in cases])
+            for w in sorted(set(zip(k1[of_case].tolist(), k2[of_case].tolist()))):
+                rows_w = np.flatnonzero(of_case & (k1 == w[0]) & (k2 == w[1]))
+                for start in range(0, rows_w.size, REEVALUATE_CHUNK):
+                    idx = rows_w[start:start + REEVALUATE_CHUNK]
+                    chunk = jnp.asarray(np.concatenate(
+                        [J[idx], np.repeat(J[idx[-1:]], REEVALUATE_CHUNK - idx.size, 0)]), dtype)
+                    res = fn(chunk, jnp.asarray(w[0], dtype), jnp.asarray(w[1], dtype))
+                    for f in REPORT_FIELDS:
+                        out[f][idx] = np.asarray(res[f])[:idx.size]
     out["feasible"] = out["feasible"] & in_bounds
     return out

@@ -34,7 +34,7 @@ import numpy as np
 
 from .ga import GASettings, TERMINATION_CODES, ga_run
 from .hexapod import (REPORT_FIELDS, HexapodModel, gd26_inner_bounds, hexapod_model, hexapod_problem,
-                      reevaluate)
+                      host_build, reevaluate)
 from .minimize import minimize
 from .nsga2 import NSGA2Output, NSGA2Settings, nsga2_result, nsga2_run
 from .result import to_jsonable
@@ -365,7 +365,7 @@ def record_fields(spec: RunSpec, raw: dict, metrics: dict, other: dict | None) -
                           **spec.model_dict())
     g = model.geometry
     x = np.asarray(raw["x"], float)
-    A, B = (np.asarray(a, float) for a in g.build(jnp.asarray(x)))
+    A, B, _ = (np.asarray(a, float)[0] for a in host_build(g.name)(jnp.asarray(x[None])))
     rec = {
         "geometry": g.name, "case": spec.case, "k1": spec.k1, "k2": spec.k2, "method": spec.method,
         "seed": spec.seed, "variables": {n: float(v) for n, v in zip(g.names, x)},
@@ -391,22 +391,17 @@ def record_fields(spec: RunSpec, raw: dict, metrics: dict, other: dict | None) -
 
 
 def _metrics(group: Sequence[RunSpec], X, evaluator: str | None = None) -> list[dict]:
-    """:data:`REPORT_FIELDS` of the group's optima ``X`` (N, k) (one batched call per case and
-    weighting)."""
+    """:data:`REPORT_FIELDS` of the group's optima ``X`` (N, k), every case and weighting in
+    one batched call (per :data:`~diffcell.optim.hexapod.REEVALUATE_CHUNK` designs)."""
     s0 = group[0]
     opts = s0.model_dict()
     if evaluator is not None:
         opts["evaluator"] = evaluator
     geometry = "gd26" if s0.method == "two_stage_ga" else s0.geometry
     tag = {} if evaluator is None else {"evaluator": evaluator}
-    out: list[dict | None] = [None] * len(group)
-    for case in dict.fromkeys(s.case for s in group):
-        idx = [i for i, s in enumerate(group) if s.case == case]
-        res = reevaluate(geometry, np.asarray(X)[idx], case, [group[i].k1 for i in idx],
-                         [group[i].k2 for i in idx], **opts)
-        for j, i in enumerate(idx):
-            out[i] = {**tag, **{f: res[f][j] for f in REPORT_FIELDS}}
-    return out
+    res = reevaluate(geometry, np.asarray(X), [s.case for s in group], [s.k1 for s in group],
+                     [s.k2 for s in group], **opts)
+    return [{**tag, **{f: res[f][i] for f in REPORT_FIELDS}} for i in range(len(group))]
 
 
 def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_other: bool = False,

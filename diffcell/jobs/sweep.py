@@ -20,7 +20,7 @@ from diffcell.hexapod.bodies import WORKOBJECT, hexapod_bodies
 from diffcell.hexapod.cases import case_study
 from diffcell.hexapod.dynamics import inverse_dynamics
 from diffcell.hexapod.geometry import geometry
-from diffcell.optim.hexapod import REEVALUATE_CHUNK, reevaluate
+from diffcell.optim.hexapod import REEVALUATE_CHUNK, host_build, reevaluate
 from diffcell.optim.sweep import RunSpec, canonical
 
 __all__ = ["sweep_specs", "optimize_specs", "figure_data", "cross_case_rows", "robustness_rows",
@@ -261,7 +261,7 @@ def figure_data(records: Sequence[dict], model_options: dict) -> list[dict[str, 
         times[c] = t
     l_min, l_max = model_options.get("leg_range", (0.45, 0.70))
     g0 = geometry("sg4")
-    A0, B0 = (np.asarray(x) for x in g0.build(jnp.asarray(g0.x0)))
+    A0, B0, _ = (np.asarray(x)[0] for x in host_build("sg4")(jnp.asarray(g0.x0)[None]))
     out = []
     for i, r in enumerate(records):
         zs, areas, levels, xy, masks, vg = (np.asarray(v) for v in _workspace_data(

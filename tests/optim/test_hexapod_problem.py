@@ -72,3 +72,22 @@ def test_mjx_evaluator_agrees_with_the_analytic_models():
     np.testing.assert_allclose(sim["W1"], ana["W1"], rtol=3e-3)
     np.testing.assert_allclose(sim["max_force_positioning"], ana["max_force_positioning"], rtol=1e-2)
     np.testing.assert_array_equal(sim["feasible"], ana["feasible"])
+
+
+def test_sqp_constraints_from_the_kinematics_equal_the_fused_ones_and_their_jacobian_is_exact():
+    """The SQP baselines take the constraints from the kinematics alone (no leg forces, no
+    workspace): same numbers as the one-pass evaluation, Jacobian equal to central differences."""
+    from diffcell.optim.baselines import local_functions
+
+    p = hexapod_problem("sg4", "I", 0.1, 100.0, **FAST)
+    g = geometry("sg4")
+    X = jnp.asarray(np.stack([g.x0, g.lower + 0.3 * (g.upper - g.lower)]))
+    np.testing.assert_array_equal(jax.jit(p.constraints)(X), jax.jit(p.fused)(X)["constraints"])
+    fns = local_functions(p)
+    x = np.asarray(X[1])
+    J = np.asarray(fns.constraints_jac(jnp.asarray(x)))
+    h = 1e-6 * (g.upper - g.lower)
+    fd = np.stack([(np.asarray(fns.constraints(jnp.asarray(x + h[i] * e)))
+                    - np.asarray(fns.constraints(jnp.asarray(x - h[i] * e)))) / (2 * h[i])
+                   for i, e in enumerate(np.eye(g.dim))], axis=1)
+    np.testing.assert_allclose(J[:2], fd[:2], rtol=1e-5, atol=1e-6 * np.abs(fd[:2]).max())

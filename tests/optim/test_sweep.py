@@ -41,6 +41,35 @@ def test_ga_runs_differing_in_weights_seeds_and_cases_share_a_batch():
     assert groups[0] == specs[:4]
 
 
+def test_nsga2_runs_of_a_family_share_a_batch_equal_to_single_runs():
+    import jax.numpy as jnp
+
+    from diffcell.optim import Problem, minimize
+    from diffcell.optim.nsga2 import NSGA2Settings
+    from diffcell.optim.sweep import batched_nsga2
+
+    pareto = [_spec(method="nsga2", case=c) for c in ("I", "II")]
+    assert [len(g) for g in batch_groups(pareto + [_spec()])] == [2, 1]
+
+    def model(x, k1, k2):  # two objectives, one constraint (x_0 <= 0.5), a weighted cost
+        F = jnp.stack([jnp.sum((x - 1) ** 2, -1), jnp.sum((x + 1) ** 2, -1)], -1)
+        return F, x[:, :1] - 0.5, k1 * F[:, 0] + k2 * F[:, 1]
+
+    s = NSGA2Settings(population=12, generations=8)
+    box = (-np.ones(3), np.ones(3), np.zeros(3))
+    out, _, _ = batched_nsga2(model, *box, s, [1.0, 2.0], [0.1, 0.5], [0, 1])
+    for i, (k1, k2, seed) in enumerate([(1.0, 0.1, 0), (2.0, 0.5, 1)]):
+        def fused(x, k1=k1, k2=k2):
+            F, g, c = model(x, k1, k2)
+            return {"objectives": F, "constraints": g, "cost": c}
+
+        alone = minimize(Problem(None, *box[:2], x0=box[2], fused=fused), "nsga2", seed,
+                         settings=s)
+        np.testing.assert_allclose(out.population[i], alone.extra["population"], rtol=1e-12)
+        np.testing.assert_allclose(out.objectives[i], alone.extra["population_objectives"],
+                                   rtol=1e-12)
+
+
 def test_markdown_table_cells():
     text = markdown_table([{"a": 1.23456, "b": None, "c": True}, {"a": 1e-7, "b": "x", "c": False}])
     assert text.splitlines()[0] == "| a | b | c |"
