@@ -25,6 +25,7 @@ would start after the budget is spent are skipped (and listed in the JSON).
 
     python -u bench/optim_ga.py                    # thesis settings (GPU)
     python -u bench/optim_ga.py --quick            # small sizes (CPU check)
+    python -u bench/optim_ga.py --sweep            # + the thesis sweep's batched grid GAs vs the loop
 
 Precision follows JAX's default (float32 unless JAX_ENABLE_X64=1).
 """
@@ -54,6 +55,12 @@ def main(argv=None):
     ap.add_argument("--max-seconds", type=float, default=300.0, help="budget for the whole script")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None, help="JSON output (default bench/results/optim_ga_<device>.json)")
+    ap.add_argument("--sweep", action="store_true",
+                    help="also the thesis sweep's grid GAs (5 families x cases I, II x k2 100, 10; one "
+                         "program per family, its 4 runs vmapped, as diffcell sweep runs them) against the "
+                         "same GAs with a Python loop of single-design evaluations")
+    ap.add_argument("--only-sweep", action="store_true", help="only the --sweep row")
+    ap.add_argument("--families", default="sg4,sg8,oa12,gd26u,msp6", help="families of --sweep")
     args = ap.parse_args(argv)
 
     import jax
@@ -84,7 +91,8 @@ def main(argv=None):
         "benchmark": "optim_ga", "quick": args.quick, "complete": False,
         "device": str(dev.device_kind), "platform": dev.platform,
         "host": platform.node(), "jax": jax.__version__, "dtype": str(jnp.dtype(dtype)),
-        "command": "python -u bench/optim_ga.py" + (" --quick" if args.quick else ""),
+        "command": "python -u bench/optim_ga.py" + (" --quick" if args.quick else "")
+                   + (" --sweep" if args.sweep else ""),
         "problem": {"geometry": "sg4", "case": "I", "k1": 0.1, "k2": 100.0, "dt": dt,
                     "n_slices": n_slices, "samples": int(model.case.t.shape[0])},
         "settings": {"population": settings.population, "generations": settings.generations,
@@ -127,6 +135,16 @@ def main(argv=None):
                 "termination": TERMINATION_CODES[int(out.termination)], "best_f": float(out.best_f),
                 "evaluations_per_s": ev / t, "seconds_per_evaluation": t / ev}
 
+    res["goals"] = {}
+    if args.only_sweep:
+        sweep_row(args, res, save, left, dt, n_slices, generations)
+        res["complete"] = True
+        res["total_s"] = time.perf_counter() - T_START
+        save()
+        print(json.dumps(res, indent=2), flush=True)
+        log(f"wrote {out_path}")
+        return
+
     # ---- vectorised: compile, warm-up, best of --repeats
     log("compiling the vectorised GA (whole run in one program) ...")
     vec, t_compile_vec = program(batched, settings)
@@ -140,7 +158,7 @@ def main(argv=None):
         log(f"  vectorised run {i + 1}: {times[-1] * 1e3:.2f} ms, {int(out_vec.evaluations)} evaluations")
     t_vec = min(times)
     res["vectorised"] = {**summary(out_vec, t_vec), "compile_s": t_compile_vec, "runs_s": times}
-    res["goals"] = {"vectorised_under_0.1_s": t_vec < 0.1}
+    res["goals"]["vectorised_under_0.1_s"] = t_vec < 0.1
     save()
 
     # ---- Python loop
@@ -189,11 +207,114 @@ def main(argv=None):
         log(f"  Python loop: {row['seconds_per_evaluation'] * 1e3:.3f} ms per evaluation; "
             f"vectorised {res['vectorised']['seconds_per_evaluation'] * 1e6:.2f} us; "
             f"speed-up per evaluation {res['speedup_per_evaluation']:.0f}x")
+    if args.sweep or args.only_sweep:
+        sweep_row(args, res, save, left, dt, n_slices, generations)
     res["complete"] = True
     res["total_s"] = time.perf_counter() - T_START
     save()
     print(json.dumps(res, indent=2), flush=True)
     log(f"wrote {out_path}")
+
+
+def sweep_row(args, res, save, left, dt, n_slices, generations):
+    """The sweep row: per family, the grid's 4 GA runs (cases I, II x k2 100, 10) as ONE program
+    (:func:`diffcell.optim.sweep.batched_ga`, the sweep's own path) timed after compilation, and
+    the SAME GA (``ga_run``, the same settings) of one of those runs (case I, k2 = 100) whose
+    generations evaluate each design by a jitted single-design call in a Python loop, timed over
+    ``--loop-generations`` generations (stall test off). Speed-up per evaluation: the loop's
+    seconds per evaluation (over all families) / the batched programs' seconds per evaluation
+    (over all families; the batch computes every row until its slowest run stops, only counted
+    evaluations enter the rate)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from diffcell.optim import GASettings, ga_run
+    from diffcell.optim.hexapod import hexapod_model
+    from diffcell.optim.sweep import _cost_and_constraints_case, batched_ga
+
+    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    # the thesis sweep's sampling (configs/sweeps/thesis.yaml: dt 0.02 s) unless --dt or --quick
+    dt = args.dt if args.dt is not None else (dt if args.quick else 0.02)
+    runs = [("I", 100.0), ("I", 10.0), ("II", 100.0), ("II", 10.0)]
+    row = {"families": {}, "runs_per_program": len(runs), "dt": dt, "n_slices": n_slices,
+           "generations": generations, "loop_generations": args.loop_generations}
+    res["sweep"] = row
+    for name in [f.strip() for f in args.families.split(",") if f.strip()]:
+        if left() < 60:
+            res["skipped"].append(f"sweep {name} (budget spent)")
+            log(f"budget spent: sweep family {name} skipped")
+            continue
+        models = [hexapod_model(name, c, dt=dt, n_slices=n_slices) for c, _ in runs]
+        g = models[0].geometry
+        settings = GASettings(generations=generations, tolerance=1e-6, stall_generations=2).resolve(g.dim)
+        evaluate = _cost_and_constraints_case(models[0].evaluate_case)
+        case_args = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[m.case_args for m in models])
+        k1s, k2s, seeds = [0.1] * len(runs), [k2 for _, k2 in runs], [0] * len(runs)
+        log(f"sweep {name}: compiling the batched GA ({len(runs)} runs, population {settings.population}) ...")
+        out, t_compile, _ = batched_ga(evaluate, g.lower, g.upper, g.x0, settings, k1s, k2s, seeds,
+                                       case_args=case_args)
+        times = []
+        for _ in range(max(args.repeats, 1)):
+            out, _, t_run = batched_ga(evaluate, g.lower, g.upper, g.x0, settings, k1s, k2s, seeds,
+                                       case_args=case_args)
+            times.append(t_run)
+        ev = int(np.sum(out["evaluations"]))
+        fam = {"population": settings.population, "variables": g.dim, "compile_s": t_compile,
+               "batched_s": min(times), "batched_runs_s": times, "evaluations": ev,
+               "generations": out["generations"].tolist(), "best_f": out["f"].tolist()}
+        row["families"][name] = fam
+        save()
+        log(f"  batched: {min(times) * 1e3:.1f} ms, {ev} evaluations (compile {t_compile:.1f} s)")
+        if args.loop_generations <= 0 or left() < 45:
+            continue
+        # the same GA (case I, k2 = 100), each design evaluated alone, one launch each
+        m = models[0]
+        k1, k2 = jnp.asarray(0.1, dtype), jnp.asarray(100.0, dtype)
+
+        def batched(x, m=m):
+            o = m.evaluate(x, k1, k2)
+            return o["F"], o["constraints"]
+
+        one = jax.jit(lambda x, b=batched: b(x[None]))
+
+        def looped(x, one=one, batched=batched):
+            def host(xs):
+                rows = [one(jnp.asarray(r)) for r in np.asarray(xs)]
+                return (np.stack([np.asarray(f)[0] for f, _ in rows]).astype(xs.dtype),
+                        np.stack([np.asarray(c)[0] for _, c in rows]).astype(xs.dtype))
+            return jax.pure_callback(host, jax.eval_shape(batched, x), x)
+
+        s_loop = GASettings(population=settings.population, generations=args.loop_generations,
+                            tolerance=0.0, stall_generations=args.loop_generations).resolve(g.dim)
+        lower, upper, x0 = (jnp.asarray(a, dtype) for a in (g.lower, g.upper, g.x0))
+        t0 = time.perf_counter()
+        jax.block_until_ready(one(x0))
+        loop = jax.jit(lambda key: ga_run(None, lower, upper, key, x0, s_loop,
+                                          cost_and_constraints=looped)).lower(jax.random.PRNGKey(0)).compile()
+        t_compile_loop = time.perf_counter() - t0
+        jax.block_until_ready(loop(jax.random.PRNGKey(0)))  # warm-up
+        t0 = time.perf_counter()
+        out_loop = jax.block_until_ready(loop(jax.random.PRNGKey(0)))
+        t_loop = time.perf_counter() - t0
+        fam["python_loop"] = {"seconds": t_loop, "evaluations": int(out_loop.evaluations),
+                              "seconds_per_evaluation": t_loop / int(out_loop.evaluations),
+                              "generations_timed": args.loop_generations, "compile_s": t_compile_loop}
+        save()
+        log(f"  Python loop: {fam['python_loop']['seconds_per_evaluation'] * 1e3:.3f} ms per evaluation")
+    fams = [f for f in row["families"].values() if "python_loop" in f]
+    if fams:
+        vec = sum(f["batched_s"] for f in fams) / sum(f["evaluations"] for f in fams)
+        loop = (sum(f["python_loop"]["seconds"] for f in fams)
+                / sum(f["python_loop"]["evaluations"] for f in fams))
+        row["batched_seconds_per_evaluation"] = vec
+        row["loop_seconds_per_evaluation"] = loop
+        row["speedup_per_evaluation"] = loop / vec
+        row["families_compared"] = [n for n, f in row["families"].items() if "python_loop" in f]
+        res["goals"]["sweep_speedup_at_least_1000x"] = loop / vec >= 1000
+        log(f"sweep GAs: batched {vec * 1e6:.2f} us per evaluation, loop {loop * 1e3:.3f} ms: "
+            f"{loop / vec:.0f}x per evaluation")
+    save()
 
 
 if __name__ == "__main__":

@@ -356,6 +356,9 @@ def _mutate(u, parents, step, gen, lower, upper, settings: GASettings):
 # ---------------------------------------------------------------------------------------------
 
 
+_UNKNOWN = object()
+
+
 class _Core(NamedTuple):
     out: GAOutput
     best_aux: Any
@@ -378,6 +381,7 @@ def _plain_evaluate(cost, constraints, cost_and_constraints=None):
             v = total_violation(constraints(x)).astype(f.dtype)
         return f, v, None, jnp.ones(x.shape[:1], jnp.int32)
 
+    evaluate.aux_shape = None  # known: no aux (spares _ga_core a trace of the model)
     return evaluate
 
 
@@ -425,9 +429,12 @@ def _ga_core(evaluate, lower, upper, key, x0, settings: GASettings, batch_cost: 
     padded0 = jnp.concatenate([pop0, jnp.broadcast_to(pop0[:1], (n_chunks * n_children - p, k))])
     real0 = jnp.arange(n_chunks * n_children) < p
 
-    # shapes of evaluate's outputs, to allocate the carried buffers
-    shapes = jax.eval_shape(evaluate, jax.ShapeDtypeStruct((n_children, k), dtype), key)
-    aux_shape = shapes[2]
+    # shapes of evaluate's aux output, to allocate the carried buffers: given by the evaluate
+    # function when known (``evaluate.aux_shape``, leading axis any length), else traced -- a
+    # whole extra trace of the model (or, for the two-stage GA, of the inner GA)
+    aux_shape = getattr(evaluate, "aux_shape", _UNKNOWN)
+    if aux_shape is _UNKNOWN:
+        aux_shape = jax.eval_shape(evaluate, jax.ShapeDtypeStruct((n_children, k), dtype), key)[2]
 
     def zeros_like_rows(rows):
         return jax.tree_util.tree_map(
@@ -850,8 +857,14 @@ def two_stage_ga_run(
         aux = {"inner_x": res.best_x, "inner_evaluations": res.evaluations}
         return res.best_f, res.best_violation, aux, res.evaluations
 
-    ki = jax.eval_shape(inner_bounds_fn, jax.ShapeDtypeStruct((1, ko), outer_lower.dtype))[0]
-    ki = ki.shape[-1]
+    # the aux shapes without tracing the inner GA (as _ga_core would): the inner GA's best
+    # design has its bounds' dtype (promoted to a float), its evaluation count is int32
+    outer_dtype = jnp.result_type(outer_lower.dtype, jnp.asarray(outer_upper).dtype, float)
+    inner_lo, inner_hi = jax.eval_shape(inner_bounds_fn, jax.ShapeDtypeStruct((1, ko), outer_dtype))
+    ki = inner_lo.shape[-1]
+    evaluate.aux_shape = {
+        "inner_x": jax.ShapeDtypeStruct((1, ki), jnp.result_type(inner_lo.dtype, inner_hi.dtype, float)),
+        "inner_evaluations": jax.ShapeDtypeStruct((1,), jnp.int32)}
     per_inner = inner_settings.max_run_evaluations(ki)
     _, n_elite, _, _ = outer_settings.counts(ko)
     batch_cost = (outer_settings.population - n_elite) * per_inner

@@ -456,11 +456,14 @@ def nsga2(
     return nsga2_result(out, settings, problem, t_compile, t_run, time.perf_counter() - t0)
 
 
-def nsga2_result(out, settings: NSGA2Settings, problem: Problem, compile_time_s: float = 0.0,
-                 run_time_s: float = 0.0, wall_time_s: float = 0.0) -> Result:
+def nsga2_result(out, settings: NSGA2Settings, problem: Problem | None = None,
+                 compile_time_s: float = 0.0, run_time_s: float = 0.0,
+                 wall_time_s: float = 0.0) -> Result:
     """The :class:`Result` of one finished NSGA-II run ``out`` (an :class:`NSGA2Output` of
     NumPy or JAX arrays, unbatched): the first front, its representative design (see
-    :func:`nsga2`) and the history. Shared by :func:`nsga2` and the sweep's batched runs."""
+    :func:`nsga2`) and the history. Shared by :func:`nsga2` and the sweep's batched runs.
+    ``problem`` is needed only when the run has no costs (``out.cost`` None) but the problem
+    has a scalar cost (the front is then evaluated)."""
     pop = np.asarray(out.population)
     F = np.asarray(out.objectives)
     v = np.asarray(out.violation)
@@ -471,7 +474,7 @@ def nsga2_result(out, settings: NSGA2Settings, problem: Problem, compile_time_s:
         front = feasible_front
     px, pf = pop[front], F[front]
     evaluations = int(out.evaluations)
-    if problem.cost is not None:
+    if out.cost is not None or (problem is not None and problem.cost is not None):
         if out.cost is not None:  # evaluated with the objectives: not counted again
             costs = np.asarray(out.cost)[front]
         else:

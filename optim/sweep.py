@@ -279,9 +279,8 @@ def _run_nsga2_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> li
         [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch, case_args)
     raws = []
     for i, s in enumerate(specs):
-        one = jax.tree_util.tree_map(lambda a: a[i], out)
-        problem = hexapod_problem(s.geometry, s.case, s.k1, s.k2, **s.model_dict())
-        res = nsga2_result(one, settings, problem, t_compile, t_batch / len(specs), t_batch)
+        one = jax.tree_util.tree_map(lambda a: a[i], out)  # with its costs: no problem needed
+        res = nsga2_result(one, settings, None, t_compile, t_batch / len(specs), t_batch)
         raw = _raw_from_result(s, res)
         raw.update(batch_wall_time_s=t_batch, batch_size=len(specs), devices=n_devices)
         raws.append(raw)

@@ -47,8 +47,8 @@ def test_ga_and_nsga2_call_the_fused_model_once_per_batch():
     settings = GASettings(population=10, generations=7)
     jaxpr = jax.make_jaxpr(lambda k: ga_run(None, p.lower, p.upper, k, None, settings,
                                             cost_and_constraints=both))(jax.random.PRNGKey(0))
-    # eval_shape to size the buffers + the single call site inside the loop; none per quantity
-    assert len(calls) == 2 and set(calls) == {(9, 2)}
+    # the single call site inside the loop (no output-shape pass); none per quantity
+    assert len(calls) == 1 and set(calls) == {(9, 2)}
     assert [e.primitive.name for e in jaxpr.jaxpr.eqns].count("while") == 1
     calls.clear()
     objs = p.evaluator("objectives", "constraints")

@@ -139,7 +139,7 @@ def test_vmap_over_keys_equals_separate_runs_and_over_a_cost_parameter():
 
 
 def test_whole_run_is_one_compiled_program():
-    """The cost is traced a fixed number of times whatever the number of generations (no
+    """The cost is traced once whatever the number of generations (no
     Python loop over generations), and the program has a single while loop at top level
     holding the only call site of the cost."""
     traces = []
@@ -158,8 +158,8 @@ def test_whole_run_is_one_compiled_program():
         counts.append(len(traces))
         top = [eqn.primitive.name for eqn in jaxpr.jaxpr.eqns]
         assert top.count("while") == 1
-    # once for the output shapes (jax.eval_shape), once inside the loop body
-    assert counts == [2, 2]
+    # once, inside the loop body (no output-shape pass: a plain cost has no aux output)
+    assert counts == [1, 1]
     assert all(shape == (19, 2) for shape in traces)  # always the children's batch
 
 

@@ -44,9 +44,9 @@ def test_minimize_two_stage_dispatch_and_errors():
 
 
 def test_two_stage_is_one_program():
-    """The inner GA runs vmapped inside the outer loop: the cost is traced a fixed number of
-    times (output-shape passes plus the single call site), whatever the generation counts,
-    and always on the inner population (one batched call per inner generation)."""
+    """The inner GA runs vmapped inside the outer loop: the cost is traced once (its single
+    call site; no output-shape passes), whatever the generation counts, and always on the
+    inner population (one batched call per inner generation)."""
     import jax
 
     from diffcell.optim import GASettings, two_stage_ga_run
@@ -66,5 +66,5 @@ def test_two_stage_is_one_program():
             GASettings(population=10, generations=generations)))(jax.random.PRNGKey(0))
         counts.append(len(traces))
         assert [e.primitive.name for e in jaxpr.jaxpr.eqns].count("while") == 1
-    assert counts[0] == counts[1] == 4
+    assert counts[0] == counts[1] == 1
     assert set(traces) == {((9, 1), (9, 1))}  # 10 inner designs - 1 elite, per outer design
