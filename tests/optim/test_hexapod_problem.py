@@ -79,7 +79,8 @@ def test_sqp_constraints_from_the_kinematics_equal_the_fused_ones_and_their_jaco
     workspace): same numbers as the one-pass evaluation, Jacobian equal to central differences."""
     from diffcell.optim.baselines import local_functions
 
-    p = hexapod_problem("sg4", "I", 0.1, 100.0, **FAST)
+    # the first test's problem and batch shape: its compiled evaluation is reused
+    p = hexapod_problem("sg4", "I", 0.1, 100.0, leg_range=(0.45, 0.60), **FAST)
     g = geometry("sg4")
     X = jnp.asarray(np.stack([g.x0, g.lower + 0.3 * (g.upper - g.lower)]))
     np.testing.assert_array_equal(jax.jit(p.constraints)(X), jax.jit(p.fused)(X)["constraints"])
