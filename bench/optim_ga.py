@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -91,8 +92,7 @@ def main(argv=None):
         "benchmark": "optim_ga", "quick": args.quick, "complete": False,
         "device": str(dev.device_kind), "platform": dev.platform,
         "host": platform.node(), "jax": jax.__version__, "dtype": str(jnp.dtype(dtype)),
-        "command": "python -u bench/optim_ga.py" + (" --quick" if args.quick else "")
-                   + (" --sweep" if args.sweep else ""),
+        "command": " ".join(["python -u bench/optim_ga.py", *(argv if argv is not None else sys.argv[1:])]),
         "problem": {"geometry": "sg4", "case": "I", "k1": 0.1, "k2": 100.0, "dt": dt,
                     "n_slices": n_slices, "samples": int(model.case.t.shape[0])},
         "settings": {"population": settings.population, "generations": settings.generations,
