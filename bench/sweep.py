@@ -114,8 +114,8 @@ def _sweep(label: str, config: Path, out: Path, cache: Path, overrides: list[str
                rec["batch_wall_time_s"])
         batches[key] = rec["batch_wall_time_s"]
         compiles[key] = rec["compile_time_s"]
-    compiles = compile_summary((out.parent / f"{label}.stderr").read_text()) if log_compiles else None
-    return {"wall_s": wall, "cpu_s": cpu, "timed_out": False, "compiles": compiles,
+    xla = compile_summary((out.parent / f"{label}.stderr").read_text()) if log_compiles else None
+    return {"wall_s": wall, "cpu_s": cpu, "timed_out": False, "compiles": xla,
             "runs_time_s": manifest["runs_time_s"], "total_time_s": manifest["total_time_s"],
             "programs_run_s": sum(batches.values()), "optimiser_compile_s": sum(compiles.values()),
             "runs": runs, "batches": len(batches), "evaluations": evaluations,
