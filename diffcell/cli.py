@@ -51,6 +51,9 @@ def _setup_jax(float64: bool) -> None:
     try:
         Path(cache).mkdir(parents=True, exist_ok=True)
         jax.config.update("jax_compilation_cache_dir", cache)
+        # JAX caches only programs that took >= 1 s to compile by default; a sweep has hundreds of
+        # 0.05-1 s ones (10-12 s in all on the 2-core CPU) that would be recompiled every run.
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     except OSError:
         pass  # read-only home: run without the persistent cache
 
