@@ -63,16 +63,19 @@ def _env_overrides(name: str) -> dict:
     return drilling_controller(load_policy(name, "diffcell/DrillingForce-v0"))[0]
 
 
-def rollout(env, controller: str, keys, overrides: dict, steps: int):
+def rollout(env, controller, keys, overrides: dict, steps: int, record: tuple[str, ...] = ()):
     """Run a batch of episodes; returns per-step arrays (E, T) of the metrics, plus wrench (E, T, 6)
     and the episode's plant: ``episode_stiffness`` (E,) N/m, ``episode_friction`` (E,),
     ``episode_delay_s`` (E,) s.
 
     Args:
-      env: a :class:`diffcell.envs.drilling.DrillingEnv`; keys: (E, 2) PRNG keys;
-      overrides: dict of (E,) :class:`EpisodeParams` fields (SI); steps: horizon T.
+      env: a :class:`diffcell.envs.drilling.DrillingEnv` (or a subclass: the jig);
+      controller: a name (:data:`CONTROLLERS`, a policy file or ``policy:NAME``) or an
+        ``(init, apply)`` pair; keys: (E, 2) PRNG keys;
+      overrides: dict of (E,) :class:`EpisodeParams` fields (SI); steps: horizon T;
+      record: further :class:`DrillingState` fields returned per step (E, T, ...).
     """
-    init, apply = _policy(env, controller)
+    init, apply = _policy(env, controller) if isinstance(controller, str) else controller
 
     def one(key, ov):
         s0 = env.reset(key, ov)
@@ -82,7 +85,7 @@ def rollout(env, controller: str, keys, overrides: dict, steps: int):
             s, c = carry
             a, c = apply(c, s.obs)
             s = env.step(s, a)
-            return (s, c), {**s.metrics, "wrench": s.wrench, "done": s.done}
+            return (s, c), {**s.metrics, "wrench": s.wrench, "done": s.done, **{f: getattr(s, f) for f in record}}
 
         traj = jax.lax.scan(body, (s0, c), None, length=steps)[1]
         # The episode's randomised plant, so that records can be read against it.

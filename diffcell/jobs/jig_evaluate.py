@@ -30,6 +30,7 @@ import numpy as np
 from pydantic import Field, NonNegativeFloat, PositiveFloat, PositiveInt, model_validator
 
 from diffcell.config import DrillingEnvSection, StrictModel, load_config
+from diffcell.jobs.drilling_evaluate import rollout as drilling_rollout
 
 __all__ = ["CONFIG_MODEL", "CONTROLLERS", "ENV_ID", "JigEnvSection", "JigGridSection", "JigEvaluateConfig",
            "evaluate", "rollout", "episode_metrics"]
@@ -141,27 +142,14 @@ def _env_overrides(name: str) -> dict:
 
 
 def rollout(env, init, apply, keys, overrides: dict, steps: int):
-    """Run a batch of episodes under ``(init, apply)``; returns per-step arrays (E, T) of the env
-    metrics plus ``wrench`` (E, T, 6) and ``done`` (E, T).
+    """Run a batch of episodes under ``(init, apply)``: :func:`diffcell.jobs.drilling_evaluate.rollout`
+    with the ``cutting`` flag recorded too (per-step arrays (E, T), ``wrench`` (E, T, 6)).
 
     Args:
       env: a :class:`diffcell.envs.jig.JigInsertionEnv`; keys: (E, 2) PRNG keys;
       overrides: dict of (E, ...) :class:`EpisodeParams` fields (SI); steps: horizon T.
     """
-
-    def one(key, ov):
-        s = env.reset(key, ov)
-        c = init()
-
-        def body(carry, _):
-            s, c = carry
-            a, c = apply(c, s.obs)
-            s = env.step(s, a)
-            return (s, c), {**s.metrics, "wrench": s.wrench, "done": s.done, "cutting": s.cutting}
-
-        return jax.lax.scan(body, (s, c), None, length=steps)[1]
-
-    return jax.jit(jax.vmap(one))(keys, overrides)
+    return drilling_rollout(env, (init, apply), keys, overrides, steps, record=("cutting",))
 
 
 def _max(x, mask):
