@@ -136,13 +136,16 @@ def main(argv=None):
                 "evaluations_per_s": ev / t, "seconds_per_evaluation": t / ev}
 
     res["goals"] = {}
-    if args.only_sweep:
-        sweep_row(args, res, save, left, dt, n_slices, generations)
+    def finish():
         res["complete"] = True
         res["total_s"] = time.perf_counter() - T_START
         save()
         print(json.dumps(res, indent=2), flush=True)
         log(f"wrote {out_path}")
+
+    if args.only_sweep:
+        sweep_row(args, res, save, left, dt, n_slices, generations)
+        finish()
         return
 
     # ---- vectorised: compile, warm-up, best of --repeats
@@ -209,11 +212,7 @@ def main(argv=None):
             f"speed-up per evaluation {res['speedup_per_evaluation']:.0f}x")
     if args.sweep or args.only_sweep:
         sweep_row(args, res, save, left, dt, n_slices, generations)
-    res["complete"] = True
-    res["total_s"] = time.perf_counter() - T_START
-    save()
-    print(json.dumps(res, indent=2), flush=True)
-    log(f"wrote {out_path}")
+    finish()
 
 
 def sweep_row(args, res, save, left, dt, n_slices, generations):

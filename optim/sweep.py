@@ -260,6 +260,16 @@ def _objectives_constraints_cost(model: HexapodModel) -> Callable:
     return evaluate
 
 
+def _group_evaluator(specs: Sequence[RunSpec], model, with_case, without_case):
+    """(evaluate, case_args) of a group: with a traced case study every run gets its own case
+    arguments (stacked, one program: ``with_case(model.evaluate_case)``); otherwise
+    ``without_case(model)`` and no case arguments."""
+    if model.evaluate_case is None:
+        return without_case(model), None
+    per_run = [hexapod_model(s.geometry, s.case, **s.model_dict()).case_args for s in specs]
+    return with_case(model.evaluate_case), jax.tree_util.tree_map(lambda *a: jnp.stack(a), *per_run)
+
+
 def _run_nsga2_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> list[dict]:
     """Run a group of NSGA-II specs (one family, options and model settings; any cases,
     weights, seeds) as one batched program (:func:`batched_nsga2`); one raw output per spec,
@@ -268,12 +278,8 @@ def _run_nsga2_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> li
     model = hexapod_model(s0.geometry, s0.case, **s0.model_dict())
     g = model.geometry
     settings = NSGA2Settings(**s0.options_dict())
-    if model.evaluate_case is not None:
-        evaluate = _objectives_constraints_cost_case(model.evaluate_case)
-        per_run = [hexapod_model(s.geometry, s.case, **s.model_dict()).case_args for s in specs]
-        case_args = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *per_run)
-    else:
-        evaluate, case_args = _objectives_constraints_cost(model), None
+    evaluate, case_args = _group_evaluator(specs, model, _objectives_constraints_cost_case,
+                                           _objectives_constraints_cost)
     out, t_compile, t_batch = batched_nsga2(
         evaluate, g.lower, g.upper, g.x0, settings, [s.k1 for s in specs],
         [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch, case_args)
@@ -294,12 +300,7 @@ def _run_ga_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> list[
     model = hexapod_model(s0.geometry, s0.case, **s0.model_dict())
     g = model.geometry
     settings = _ga_settings(s0, g.dim)
-    if model.evaluate_case is not None:  # every run its own case, one program
-        evaluate = _cost_and_constraints_case(model.evaluate_case)
-        per_run = [hexapod_model(s.geometry, s.case, **s.model_dict()).case_args for s in specs]
-        case_args = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *per_run)
-    else:
-        evaluate, case_args = _cost_and_constraints(model), None
+    evaluate, case_args = _group_evaluator(specs, model, _cost_and_constraints_case, _cost_and_constraints)
     out, t_compile, t_batch = batched_ga(
         evaluate, g.lower, g.upper, g.x0, settings, [s.k1 for s in specs],
         [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch, case_args)
