@@ -29,6 +29,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -115,7 +117,16 @@ def run_brax(args) -> None:
             continue
         classical = summary["classical"]["return_mean"] if summary["classical"] else float("nan")
         curve = summary["evaluations"]
-        reached = [h for h in curve if h["return_mean"] is not None and h["return_mean"] >= classical]
+        # Time to the classical score: on the classical reference's own episodes where the config
+        # scores them at every evaluation (evaluation.fixed_episodes), after training started (a
+        # residual policy starts at the classical controller); else brax's evaluations (new
+        # random episodes each time: noisy).
+        same = [h for h in curve if h.get("evaluator") == "diffcell"]
+        scored = [h for h in (same or curve) if h["return_mean"] is not None and np.isfinite(h["return_mean"])]
+        reached = [h for h in scored if h["step"] > 0 and h["return_mean"] >= classical]
+        best = max(scored, key=lambda h: h["return_mean"]) if scored else None
+        row.update(score_episodes="fixed (the classical reference's)" if same else "brax's (new each evaluation)",
+                   best_evaluation=best)
         row.update(status="done", steps=summary["steps"], wall_s=summary["wall_s"],
                    steps_per_s=summary["steps_per_s_this_session"], training_sps_brax=summary["training_sps_brax"],
                    first_eval_wall_s=summary["first_eval_wall_s"], classical=summary["classical"],
@@ -124,6 +135,8 @@ def run_brax(args) -> None:
                    steps_to_classical_score=reached[0]["step"] if reached else None,
                    stopped_by_wall_time=summary["stopped_by_wall_time"])
         shutil.copy(summary["policy"], out / f"{name}.msgpack")
+        if summary.get("best_policy"):  # the best on the fixed episodes (evaluation.fixed_episodes)
+            shutil.copy(summary["best_policy"], out / f"{name}_best.msgpack")
         _write(out / "train_brax.json", result)
         shutil.rmtree(run_dir, ignore_errors=True)
         final = row["final_evaluation"]["return_mean"] if row["final_evaluation"] else float("nan")

@@ -123,10 +123,15 @@ class _Budget(Exception):
 
 
 def network_meta(cfg: TrainConfig) -> dict:
-    return {"policy_hidden_layer_sizes": list(cfg.network.policy_hidden),
+    """The network config a policy file records (rebuilt by :func:`diffcell.training.policies.brax_networks`)."""
+    meta = {"policy_hidden_layer_sizes": list(cfg.network.policy_hidden),
             "value_hidden_layer_sizes": list(cfg.network.value_hidden),
             "activation": cfg.network.activation or "swish",
             "normalize_observations": bool(cfg.hyperparameters.get("normalize_observations", True))}
+    if cfg.network.distribution is not None:
+        meta.update(distribution=cfg.network.distribution, init_noise_std=cfg.network.init_noise_std,
+                    mean_init_scale=cfg.network.mean_init_scale)
+    return meta
 
 
 def _to_float(v):
@@ -149,12 +154,12 @@ def train_brax(cfg: TrainConfig, run_dir: Path, resume: bool = False,
 
 
 def _train_brax(cfg, run_dir, resume, progress, echo) -> dict:
-    import flax.linen as nn
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo
     from flax import serialization
 
-    from diffcell.training.policies import brax_templates, read_brax_blob, save_brax
+    from diffcell.training.policies import (brax_network_kwargs, brax_networks, brax_templates, read_brax_blob,
+                                            save_brax)
 
     jax_compat()
     run_dir = Path(run_dir)
@@ -185,10 +190,7 @@ def _train_brax(cfg, run_dir, resume, progress, echo) -> dict:
     remaining = cfg.total_timesteps - done_steps
     hyper = dict(cfg.hyperparameters)
     hyper.setdefault("normalize_observations", True)
-    factory = functools.partial(ppo_networks.make_ppo_networks,
-                                policy_hidden_layer_sizes=tuple(net["policy_hidden_layer_sizes"]),
-                                value_hidden_layer_sizes=tuple(net["value_hidden_layer_sizes"]),
-                                activation=getattr(nn, net["activation"]))
+    factory = functools.partial(ppo_networks.make_ppo_networks, **brax_network_kwargs(net))
     num_evals = max(2, math.ceil(remaining / cfg.evaluation.every_steps) + 1)
     latest: dict = {}
     history: list[dict] = []
@@ -204,10 +206,20 @@ def _train_brax(cfg, run_dir, resume, progress, echo) -> dict:
             blob["optimizer"] = latest["optimizer"]
         atomic_write_bytes(ckpt, serialization.msgpack_serialize(blob))
 
+    fixed: dict = {}  # the deterministic actor, built once (one compiled evaluation program)
+    best: dict = {}
+
     def policy_params_fn(step, make_policy, params):
         step = done_steps + int(step)
         latest.update(step=step, params=params, optimizer=_OptimizerState.capture())
         save_checkpoint(step, params)
+        if fixed:
+            res = evaluator(fixed["apply"], (params[0], params[1]))
+            fixed["last"] = (step, res)
+            history.append(log.evaluation(step, res, evaluator="diffcell"))
+            if res["return_mean"] > best.get("return_mean", -np.inf):  # the best policy on the fixed episodes
+                best.update(res, step=step)
+                save_brax(params, run_dir / f"{cfg.stem}_best.msgpack", {**meta, "steps": step})
 
     t_start = time.perf_counter()
     first_eval: dict = {}
@@ -225,14 +237,31 @@ def _train_brax(cfg, run_dir, resume, progress, echo) -> dict:
                                       training_sps=sps))
         log.scalars(step, {k: _to_float(v) for k, v in metrics.items() if _to_float(v) is not None})
         progress and progress("train", min(step, cfg.total_timesteps), cfg.total_timesteps)
-        if cfg.wall_time_s is not None and log.wall() >= cfg.wall_time_s and step < cfg.total_timesteps:
+        # Not at brax's initial evaluation: it comes before the first policy_params_fn (no
+        # parameters to save yet), so the run always trains at least one evaluation interval.
+        if (cfg.wall_time_s is not None and log.wall() >= cfg.wall_time_s and done_steps < step < cfg.total_timesteps
+                and "params" in latest):
             echo and echo(f"wall-time budget {cfg.wall_time_s:g} s reached at step {step}: stopping")
             raise _Budget
 
     from diffcell.training.sb3 import _classical_reference
 
     evaluator = Evaluator(task, max(cfg.evaluation.episodes, 1), cfg.evaluation.seed)
-    classical = _classical_reference(cfg, evaluator, log, echo)
+    if cfg.evaluation.fixed_episodes and cfg.evaluation.episodes > 0:
+        # One compiled evaluation program for the classical reference, every evaluation and the
+        # final one: the deterministic actor with zeroed policy parameters acts 0 (both heads:
+        # tanh(0), a zero mean), i.e. exactly the classical controller of the residual task.
+        infer = ppo_networks.make_inference_fn(brax_networks(meta))
+        key = jax.random.PRNGKey(0)
+        fixed["apply"] = lambda p, obs: infer(p, deterministic=True)(obs, key)[0]
+    if fixed and cfg.residual is not None and cfg.evaluation.classical_reference:
+        _, norm_t, pol_t, _ = brax_templates(meta)
+        classical = evaluator(fixed["apply"], (norm_t, jax.tree_util.tree_map(jax.numpy.zeros_like, pol_t)))
+        log.scalars(0, classical, "classical/")
+        echo and echo(f"classical controller on the evaluation episodes: return {classical['return_mean']:.3f}, "
+                      f"success {classical['success_rate']:.2f}")
+    else:
+        classical = _classical_reference(cfg, evaluator, log, echo)
     t_learn = time.perf_counter()
     stopped = False
     hook = _OptimizerState(ppo, saved_opt)
@@ -259,7 +288,9 @@ def _train_brax(cfg, run_dir, resume, progress, echo) -> dict:
 
     pol = load_policy(str(policy_path))
     final = None
-    if cfg.evaluation.episodes > 0:
+    if fixed.get("last") and fixed["last"][0] == latest["step"]:
+        final = fixed["last"][1]  # these parameters were scored on the same episodes already
+    elif cfg.evaluation.episodes > 0:
         final = evaluator(pol.apply, pol.params)
         log.evaluation(latest["step"], final, evaluator="diffcell")
     log.close()
@@ -269,4 +300,6 @@ def _train_brax(cfg, run_dir, resume, progress, echo) -> dict:
             "steps_per_s_this_session": (latest["step"] - done_steps) / max(learn_s, 1e-9),
             "training_sps_brax": sps[-1] if sps else None, "stopped_by_wall_time": stopped,
             "optimizer_restored": hook.restored,
-            "final_evaluation": final, "classical": classical, "policy": str(policy_path), "evaluations": history}
+            "final_evaluation": final, "best_evaluation": dict(best) or None,
+            "best_policy": str(run_dir / f"{cfg.stem}_best.msgpack") if best else None,
+            "classical": classical, "policy": str(policy_path), "evaluations": history}

@@ -41,6 +41,25 @@ class NetworkSection(StrictModel):
     activation: Literal["tanh", "relu", "elu", "silu", "swish"] | None = Field(
         None, description="null: the algorithm's default (PPO tanh, SAC relu, Brax swish)")
     log_std_init: float | None = Field(None, description="SB3: initial log std of the Gaussian policy")
+    # Brax policy head (brax's make_ppo_networks). Its default, a tanh-squashed Gaussian whose
+    # mean and std both come out of a randomly initialised last layer, starts a residual policy
+    # with a mean of order 1 (the whole residual range) and std ~0.7: the deterministic return
+    # falls below the classical controller's with the first evaluation. ``distribution: normal``
+    # with ``mean_init_scale`` ~0 and a small ``init_noise_std`` starts it at the classical
+    # controller with a small exploration noise (docs/training.md).
+    distribution: Literal["tanh_normal", "normal"] | None = Field(
+        None, description="Brax: action distribution (null: brax's default tanh_normal)")
+    init_noise_std: Annotated[float, Field(gt=0)] | None = Field(
+        None, description="Brax, distribution normal: initial std of the Gaussian (state-independent)")
+    mean_init_scale: Annotated[float, Field(ge=0)] | None = Field(
+        None, description="Brax, distribution normal: variance scale of the mean layer's initial kernel "
+        "(lecun-uniform x scale; 0: zeros, the policy starts at mean 0)")
+
+    @model_validator(mode="after")
+    def _brax_head(self):
+        if self.distribution != "normal" and (self.init_noise_std is not None or self.mean_init_scale is not None):
+            raise ValueError("network: init_noise_std and mean_init_scale apply to distribution: normal only")
+        return self
 
 
 class EvaluationSection(StrictModel):
@@ -51,6 +70,9 @@ class EvaluationSection(StrictModel):
                                                   "its own unless hyperparameters.run_evals is false)")
     seed: int = Field(12345, description="seed of the evaluation episodes (the same set every time)")
     classical_reference: bool = Field(True, description="also score the classical controller on the same episodes")
+    fixed_episodes: bool = Field(False, description="Brax: also score the policy on these fixed, seeded episodes "
+                                 "(the classical reference's) at every brax evaluation; brax's own evaluator draws "
+                                 "new episodes each time, too noisy to compare with the classical score")
 
 
 class TrainConfig(StrictModel):

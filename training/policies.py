@@ -217,16 +217,37 @@ def brax_networks(meta: dict):
     """The brax PPO networks of a policy's network config (``meta["network"]``)."""
     from brax.training.acme import running_statistics
     from brax.training.agents.ppo import networks as ppo_networks
-    import flax.linen as nn
 
     net = meta["network"]
     return ppo_networks.make_ppo_networks(
         meta["obs_size"], meta["action_size"],
         preprocess_observations_fn=running_statistics.normalize if net.get("normalize_observations", True)
         else (lambda x, y: x),
-        policy_hidden_layer_sizes=tuple(net["policy_hidden_layer_sizes"]),
-        value_hidden_layer_sizes=tuple(net["value_hidden_layer_sizes"]),
-        activation=getattr(nn, net.get("activation", "swish")))
+        **brax_network_kwargs(net))
+
+
+def brax_network_kwargs(net: dict) -> dict:
+    """``make_ppo_networks`` keyword arguments of a network config (``meta["network"]``, as
+    :func:`diffcell.training.brax_ppo.network_meta` writes it): hidden sizes, activation and the
+    policy head. Files without the head keys (older runs) get brax's default head."""
+    import flax.linen as nn
+
+    kw = {"policy_hidden_layer_sizes": tuple(net["policy_hidden_layer_sizes"]),
+          "value_hidden_layer_sizes": tuple(net["value_hidden_layer_sizes"]),
+          "activation": getattr(nn, net.get("activation", "swish"))}
+    if net.get("distribution") == "normal":
+        # State-independent std (a parameter, log-parametrised so it stays positive), and the
+        # mean layer initialised at scale ``mean_init_scale`` of lecun-uniform: ~0 starts a
+        # residual policy at the classical controller.
+        kw.update(distribution_type="normal", noise_std_type="log",
+                  init_noise_std=float(net.get("init_noise_std") or 1.0))
+        scale = net.get("mean_init_scale")
+        if scale is not None:
+            kw.update(mean_kernel_init_fn=((lambda: jax.nn.initializers.zeros) if scale == 0 else
+                                           jax.nn.initializers.variance_scaling),
+                      mean_kernel_init_kwargs=(None if scale == 0 else
+                                               {"scale": float(scale), "mode": "fan_in", "distribution": "uniform"}))
+    return kw
 
 
 def save_brax(params, path: str | Path, meta: dict) -> Path:

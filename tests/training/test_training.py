@@ -146,7 +146,11 @@ def test_brax_ppo_smoke_run_and_resume_with_the_optimiser_state(tmp_path):
     assert count2 == steps2 // per_step * updates  # continued from the saved state (afresh: 2 x updates)
 
 
-def test_brax_policy_file_round_trip_matches_brax_inference(tmp_path):
+_NORMAL_HEAD = {"distribution": "normal", "init_noise_std": 0.3, "mean_init_scale": 0.01}
+
+
+@pytest.mark.parametrize("head", [{}, _NORMAL_HEAD], ids=["tanh_normal", "normal"])
+def test_brax_policy_file_round_trip_matches_brax_inference(tmp_path, head):
     """Parameters saved to msgpack and reloaded act as brax's own inference function on the originals."""
     from brax.training.agents.ppo import networks as ppo_networks
 
@@ -154,7 +158,7 @@ def test_brax_policy_file_round_trip_matches_brax_inference(tmp_path):
 
     meta = {"env_id": "diffcell/DrillingForce-v0", "env_kwargs": {}, "residual_scale": None, "obs_size": 24,
             "action_size": 6, "network": {"policy_hidden_layer_sizes": [8, 8], "value_hidden_layer_sizes": [8],
-                                          "activation": "swish", "normalize_observations": True}}
+                                          "activation": "swish", "normalize_observations": True, **head}}
     nets, norm, _, value = brax_templates(meta)
     policy = nets.policy_network.init(jax.random.PRNGKey(3))
     rng = np.random.default_rng(0)
@@ -164,6 +168,34 @@ def test_brax_policy_file_round_trip_matches_brax_inference(tmp_path):
     obs = jnp.asarray(rng.normal(size=(7, 24)), jnp.float32)
     ref, _ = ppo_networks.make_inference_fn(nets)((norm, policy), deterministic=True)(obs, jax.random.PRNGKey(0))
     np.testing.assert_allclose(np.asarray(load_policy(str(path)).act(obs)), np.asarray(ref), atol=1e-6)
+
+
+def test_brax_residual_head_starts_at_the_classical_controller():
+    """``distribution: normal`` with ``mean_init_scale: 0``: the initial deterministic residual is
+    exactly 0 for any observation (the classical controller), and the exploration noise has the
+    configured std; brax's default head acts a random nonzero residual."""
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    from diffcell.training.brax_ppo import network_meta
+    from diffcell.training.policies import brax_templates
+
+    obs = jnp.asarray(np.random.default_rng(1).normal(size=(64, 24)) * 3.0, jnp.float32)
+    acts = {}
+    brax_default = ["network.distribution=null", "network.init_noise_std=null", "network.mean_init_scale=null"]
+    for name, overrides in (("default", brax_default), ("normal", ["network.distribution=normal", "network.init_noise_std=0.2",
+                                                         "network.mean_init_scale=0"])):
+        cfg = _cfg("drilling_brax_ppo_residual", *overrides)
+        meta = {"obs_size": 24, "action_size": 6, "network": network_meta(cfg)}
+        nets, norm, _, _ = brax_templates(meta)
+        policy = nets.policy_network.init(jax.random.PRNGKey(cfg.seed))
+        infer = ppo_networks.make_inference_fn(nets)
+        acts[name] = np.asarray(infer((norm, policy), deterministic=True)(obs, jax.random.PRNGKey(0))[0])
+        if name == "normal":
+            a, _ = jax.vmap(lambda k: infer((norm, policy), deterministic=False)(obs, k))(
+                jax.random.split(jax.random.PRNGKey(2), 64))
+            np.testing.assert_allclose(np.asarray(a).std(axis=(0, 1)), 0.2, rtol=0.05)  # 4096 draws per dim
+    assert np.all(acts["normal"] == 0.0)
+    assert np.abs(acts["default"]).max() > 1e-3
 
 
 def test_missing_or_corrupt_policy_files_give_clear_errors(tmp_path, ppo_run, monkeypatch):
@@ -233,6 +265,7 @@ def test_comparison_statistics_are_student_t_intervals():
     ("env=diffcell/Nope-v0", "env"),
     ("residual=2", "residual"),
     ("hyperparameters.batch_size=60", "multiple of batch_size"),
+    ("network.init_noise_std=0.3", "distribution: normal only"),
 ])
 def test_bad_training_configs_name_the_problem(override, message):
     with pytest.raises(ConfigError, match=None) as exc:
