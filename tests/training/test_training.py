@@ -171,31 +171,25 @@ def test_brax_policy_file_round_trip_matches_brax_inference(tmp_path, head):
 
 
 def test_brax_residual_head_starts_at_the_classical_controller():
-    """``distribution: normal`` with ``mean_init_scale: 0``: the initial deterministic residual is
-    exactly 0 for any observation (the classical controller), and the exploration noise has the
-    configured std; brax's default head acts a random nonzero residual."""
-    from brax.training.agents.ppo import networks as ppo_networks
-
+    """``distribution: normal`` with ``mean_init_scale: 0``: the initial mean residual is exactly 0
+    for any observation (the classical controller) and the exploration std is the configured one;
+    brax's default head (mean and std out of a random last layer) starts with a nonzero residual."""
     from diffcell.training.brax_ppo import network_meta
     from diffcell.training.policies import brax_templates
 
-    obs = jnp.asarray(np.random.default_rng(1).normal(size=(64, 24)) * 3.0, jnp.float32)
-    acts = {}
+    obs = jnp.asarray(np.random.default_rng(1).normal(size=(16, 24)) * 3.0, jnp.float32)
     brax_default = ["network.distribution=null", "network.init_noise_std=null", "network.mean_init_scale=null"]
-    for name, overrides in (("default", brax_default), ("normal", ["network.distribution=normal", "network.init_noise_std=0.2",
-                                                         "network.mean_init_scale=0"])):
+    normal = ["network.distribution=normal", "network.init_noise_std=0.2", "network.mean_init_scale=0"]
+    out = {}
+    for name, overrides in (("default", brax_default), ("normal", normal)):
         cfg = _cfg("drilling_brax_ppo_residual", *overrides)
-        meta = {"obs_size": 24, "action_size": 6, "network": network_meta(cfg)}
-        nets, norm, _, _ = brax_templates(meta)
-        policy = nets.policy_network.init(jax.random.PRNGKey(cfg.seed))
-        infer = ppo_networks.make_inference_fn(nets)
-        acts[name] = np.asarray(infer((norm, policy), deterministic=True)(obs, jax.random.PRNGKey(0))[0])
-        if name == "normal":
-            a, _ = jax.vmap(lambda k: infer((norm, policy), deterministic=False)(obs, k))(
-                jax.random.split(jax.random.PRNGKey(2), 64))
-            np.testing.assert_allclose(np.asarray(a).std(axis=(0, 1)), 0.2, rtol=0.05)  # 4096 draws per dim
-    assert np.all(acts["normal"] == 0.0)
-    assert np.abs(acts["default"]).max() > 1e-3
+        nets, norm, _, _ = brax_templates({"obs_size": 24, "action_size": 6, "network": network_meta(cfg)})
+        out[name] = nets.policy_network.apply(norm, nets.policy_network.init(jax.random.PRNGKey(cfg.seed)), obs)
+    mean, std = out["normal"]
+    assert np.all(np.asarray(mean) == 0.0)
+    np.testing.assert_allclose(np.asarray(std), 0.2, rtol=1e-6)
+    loc = np.asarray(out["default"])[:, :6]  # tanh-Gaussian: [loc, pre-softplus scale]
+    assert np.abs(loc).max() > 1e-3
 
 
 def test_missing_or_corrupt_policy_files_give_clear_errors(tmp_path, ppo_run, monkeypatch):
