@@ -16,6 +16,13 @@ to reach the classical controller's score on the same evaluation episodes, and w
 
     python -u bench/train_brax.py --out /tmp/out                      # one H100, ~7.5 min
     python -u bench/train_brax.py --out /tmp/out --quick              # CPU check, smoke configs
+    python -u bench/train_brax.py --out /tmp/out --budget-s 210 --total-budget-s 450 \
+        --configs drilling_brax_ppo_residual,thermal_brax_ppo_residual  # residuals only, one H100, ~8 min
+
+The residual configs score the policy on the classical reference's fixed episodes at every
+evaluation (``evaluation.fixed_episodes``); ``wall_s_to_classical_score`` is then the first such
+evaluation after step 0 at or above the classical score (the policy starts at the classical
+controller), ``best_evaluation`` the best one (its policy: ``<config>_best.msgpack``).
     python -u bench/train_brax.py --out bench/results --sb3 --steps 20000   # SB3 on the CPU
 """
 

@@ -13,7 +13,7 @@ env_kwargs:
   failure_penalty: 30.0          # > the cost of a whole 4 s episode (~15): failing fast must not pay
 residual: 0.05
 algorithm: brax_ppo
-total_timesteps: 200000000
+total_timesteps: 1000000000     # more than a 4 min budget takes (4.4e6 steps/s on an H100)
 num_envs: 2048
 seed: 0
 # The policy head starts at the classical controller: a Gaussian (no tanh) with its mean layer
@@ -41,5 +41,5 @@ hyperparameters:
   num_resets_per_eval: 1          # fresh randomised episodes after every evaluation
 # fixed_episodes: the policy is scored on the classical reference's 256 episodes at every
 # evaluation (brax's own evaluator draws new ones each time)
-evaluation: {every_steps: 10000000, episodes: 256, seed: 12345, fixed_episodes: true}
-wall_time_s: 150
+evaluation: {every_steps: 20000000, episodes: 256, seed: 12345, fixed_episodes: true}
+wall_time_s: 225

@@ -38,4 +38,4 @@ hyperparameters:
 # fixed_episodes: the policy is scored on the classical reference's 256 episodes at every
 # evaluation (brax's own evaluator draws new ones each time)
 evaluation: {every_steps: 10000000, episodes: 256, seed: 12345, fixed_episodes: true}
-wall_time_s: 150
+wall_time_s: 225
