@@ -8,7 +8,10 @@ interface (:func:`diffcell.training.envs.brax_env`); brax's own training wrapper
 Run directory: ``checkpoints/latest.msgpack`` (normaliser, policy and value parameters and the
 step count, written at every evaluation), ``tb/``, ``evaluations.jsonl`` (brax's evaluator:
 ``eval/episode_reward`` and ``eval/episode_success`` against wall time) and the policy file
-``<policy name>.msgpack``. ``resume=True`` restarts from the checkpoint's parameters, observation
+``<policy name>.msgpack``. With ``evaluation.fixed_episodes`` every evaluation also scores the
+policy on the classical reference's fixed episodes (``evaluator: "diffcell"`` rows of
+``evaluations.jsonl``; brax's own evaluator draws new episodes each time) and the best of those
+is kept as ``<policy name>_best.msgpack``. ``resume=True`` restarts from the checkpoint's parameters, observation
 normaliser and optimiser state (Adam's moments and step count, :class:`_OptimizerState`) for the
 remaining steps; the environments and brax's sampling start a fresh key stream (``seed +
 steps done``: brax derives both from ``seed`` inside ``train``), so a resumed run is not
