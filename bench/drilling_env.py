@@ -2,10 +2,13 @@
 
 Measured in one run, on the default JAX device and (``--cpu``) on the CPU as well:
 
-* ``mjx_physics``: plain MJX physics of the drilling cell (:mod:`diffcell.mjcf.cell`: the COMAU
-  on its track pressing the capsule drill on the box panel on its compliant 5-joint mount, one
-  contact, 2 ms implicitfast steps),
-  ``vmap`` over states, ``lax.scan`` over ``--steps``;
+* ``mjx_physics``: plain MJX physics of the drilling cell (:mod:`diffcell.mjcf.cell`), the
+  environment's scene: the COMAU on its track pressing the drill tip and the 6-sphere pressure
+  foot (``--foot-radius``) on the box panel on its compliant 5-joint mount, 2 ms implicitfast
+  steps, ``vmap`` over states, ``lax.scan`` over ``--steps``; one row per ``--scenes`` entry
+  (``current``: the defaults; ``previous``: the cost options before the issue-5 speed-up, for the
+  same-run ratio; other keys of ``SCENES``: one lever alone). Rows carry the scene's nv, contact
+  and constraint-row counts and solver budget;
 * ``env_reduced`` / ``env_mjx``: the full environment step of ``diffcell/DrillingForce-v0`` with
   the classical controller (controller, CLIK, delay line, physics -- reduced-order or MJX --,
   sensor model, observation, reward), ``vmap`` over the batch and ``lax.scan`` over the steps;
@@ -15,10 +18,17 @@ Measured in one run, on the default JAX device and (``--cpu``) on the CPU as wel
 Rows are appended to the JSON file as they are measured (a timeout loses nothing). The headline
 sizes (``--headline``, 16 384 and 32 768) come first for every kind, then one CPU row, then the
 sweeps down to batch 1 and the remaining CPU rows; ``--budget-s`` skips whatever is left once the
-run has used that much wall time. On one H100 (about 5 min including compiles)::
+run has used that much wall time. ``--only`` restricts the kinds. On one H100 (about 5 min including compiles)::
 
     XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=. python -u bench/drilling_env.py \\
         --out bench/results/drilling_env_h100.json --budget-s 330
+
+    # issue 5, the physics goal (~2.5 min): the env's scene vs the previous one, same run
+    XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=. python -u bench/drilling_env.py --no-cpu \\
+        --only mjx_physics,env_mjx --scenes current,previous --mjx-batches "" --mjx-env-batches "" \\
+        --out bench/results/drilling_env_h100_physics.json --budget-s 200
+    # one lever at a time at 16 384 (~2 min)
+    ... --only mjx_physics --headline 16384 --scenes current,ls50,capsule,foot3,pyramidal --mjx-batches ""
 
     PYTHONPATH=. python -u bench/drilling_env.py --quick      # CPU check, small sizes (~4 min, 2 cores)
 
@@ -89,31 +99,51 @@ def _row(kind, device, b, steps, first, best, out, **extra):
     row = {"kind": kind, "device": f"{device.platform}:{device.device_kind}", "batch": b, "steps": steps,
            "seconds": best, "compile_s": max(first - best, 0.0), "steps_per_s": b * steps / best, "finite": finite,
            **extra}
-    print(f"  {kind:<12} {device.platform:<4} batch {b:>6}: {row['steps_per_s']:.3e} steps/s "
+    tag = f"{kind}[{extra['scene']}]" if "scene" in extra else kind
+    print(f"  {tag:<22} {device.platform:<4} batch {b:>6}: {row['steps_per_s']:.3e} steps/s "
           f"({best:.3f} s timed, {row['compile_s']:.1f} s compile){'' if finite else '  NON-FINITE'}", flush=True)
     return row
 
 
-def bench_mjx_physics(rep: Report, device, batches, steps, repeats):
+# mjx_physics scene variants (CellScene options on top of the defaults; "previous" =
+# diffcell.mjcf.cell.PREVIOUS_PHYSICS). Only "current" is the environment's scene: the others
+# measure the cost of one lever (foot3 and pyramidal are not validated in closed loop).
+SCENES = {"current": {}, "previous": None, "ls50": {"ls_iterations": 50}, "capsule": {"drill_contact": "capsule"},
+          "foot3": {"foot_points": 3}, "pyramidal": {"cone": "pyramidal", "ls_iterations": 10}}
+
+
+def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="current", foot_radius=0.03):
+    """Plain ``mjx.step`` of the drilling scene, ``vmap`` over states, ``lax.scan`` over steps.
+
+    The scene is the environment's (``physics="mjx"``: pressure foot of ``foot_radius``), the
+    panel face 0.5 mm before the TCP so that the tip and the foot press from the first step.
+    ``scene``: a key of :data:`SCENES`: ``"current"`` (:class:`~diffcell.mjcf.cell.CellScene`
+    defaults, the environment's), ``"previous"`` (:data:`~diffcell.mjcf.cell.PREVIOUS_PHYSICS`:
+    the cost options before the speed-up) or one lever alone."""
     import mujoco
     from mujoco import mjx
 
     from diffcell.envs.drilling import HOLE, HOME_Q
-    from diffcell.mjcf.cell import CellScene, cell_model
+    from diffcell.mjcf.cell import PREVIOUS_PHYSICS, CellScene, cell_model
 
     q = np.asarray(HOME_Q["pointing"])
     hole = np.asarray(HOLE["pointing"])
-    # Panel face 0.5 mm before the tip: one pressing contact from the first step.
-    m = cell_model(CellScene(panel_point=tuple(hole - 5e-4 * np.array([0.0, 1.0, 0.0]))))
+    options = {**SCENES, "previous": PREVIOUS_PHYSICS}[scene]
+    m = cell_model(CellScene(panel_point=tuple(hole - 5e-4 * np.array([0.0, 1.0, 0.0])), foot_radius=foot_radius,
+                             **options))
     d = mujoco.MjData(m)
     d.qpos[:7] = q
     d.ctrl[:7] = q
     with jax.default_device(device):
         mx = mjx.put_model(m)
         dx0 = mjx.put_data(m, d)
+        impl = dx0._impl if hasattr(dx0, "_impl") else dx0
+        sizes = {"scene": scene, "foot_radius": foot_radius, "nv": int(m.nv), "ncon": int(impl.contact.dist.shape[0]),
+                 "nefc": int(impl.efc_J.shape[0]), "iterations": int(m.opt.iterations),
+                 "ls_iterations": int(m.opt.ls_iterations)}
         for b in batches:
             if rep.over_budget():
-                rep.skip(f"mjx_physics {device.platform} {b}")
+                rep.skip(f"mjx_physics[{scene}] {device.platform} {b}")
                 continue
 
             def program(noise):
@@ -124,7 +154,7 @@ def bench_mjx_physics(rep: Report, device, batches, steps, repeats):
 
             f = jax.jit(program)
             noise = lambda r: (jnp.asarray(np.random.default_rng(r).normal(0, 1e-4, (b, 7)), dx0.qpos.dtype),)
-            rep.add(_row("mjx_physics", device, b, steps, *_time(f, noise, repeats)))
+            rep.add(_row("mjx_physics", device, b, steps, *_time(f, noise, repeats), **sizes))
 
 
 def bench_env(rep: Report, device, physics, batches, steps, repeats):
@@ -190,12 +220,16 @@ def main():
     ap.add_argument("--cpu-mjx-batches", default="16", help="MJX on the CPU is slow: small sizes")
     ap.add_argument("--cpu-steps", type=int, default=50)
     ap.add_argument("--no-mjx", action="store_true")
+    ap.add_argument("--scenes", default="current,previous",
+                    help="mjx_physics scenes (SCENES): current (the env's), previous (PREVIOUS_PHYSICS), ls50, capsule, foot3, pyramidal")
+    ap.add_argument("--foot-radius", type=float, default=0.03, help="mjx_physics pressure foot (m; 0: tip only)")
+    ap.add_argument("--only", default=None, help="comma list of kinds to run: gym_single,mjx_physics,env_reduced,env_mjx")
     ap.add_argument("--budget-s", type=float, default=None, help="skip remaining rows after this much wall time")
     ap.add_argument("--quick", action="store_true", help="small CPU check (overrides sizes)")
     ap.add_argument("--out", default=None, help="JSON output (default bench/results/drilling_env_<device>.json)")
     args = ap.parse_args()
     if args.quick:
-        args.headline, args.batches, args.mjx_batches, args.mjx_env_batches = "128", "16,1", "", ""
+        args.headline, args.batches, args.mjx_batches, args.mjx_env_batches = "128", "16,1", "256", ""
         args.steps, args.gym_steps, args.repeats = 20, 200, 1
         args.cpu = False
     dev = jax.devices()[0]
@@ -207,24 +241,36 @@ def main():
     head = _ints(args.headline)
     mjx_env_head = head[:1]
     cpu = jax.devices("cpu")[0] if args.cpu and dev.platform != "cpu" else None
+    only = set(args.only.split(",")) if args.only else None
+    run = lambda kind: (only is None or kind in only) and not (args.no_mjx and "mjx" in kind)
+    scenes = [x for x in args.scenes.split(",") if x]
+    if set(scenes) - set(SCENES):
+        ap.error(f"--scenes: unknown {sorted(set(scenes) - set(SCENES))}; choose from {sorted(SCENES)}")
+
+    def physics(device, batches, steps, repeats):
+        if run("mjx_physics"):
+            for sc in scenes:
+                bench_mjx_physics(rep, device, batches, steps, repeats, sc, args.foot_radius)
+
     # Headline rows first (the goals), then the sweeps; --budget-s drops what is left.
-    bench_gym(rep, args.gym_steps)
-    if not args.no_mjx:
-        bench_mjx_physics(rep, dev, head if not args.quick else [16], args.steps, args.repeats)
-    bench_env(rep, dev, "reduced", head, args.steps, args.repeats)
-    if not args.no_mjx:
+    if run("gym_single"):
+        bench_gym(rep, args.gym_steps)
+    physics(dev, head if not args.quick else [], args.steps, args.repeats)
+    if run("env_reduced"):
+        bench_env(rep, dev, "reduced", head, args.steps, args.repeats)
+    if run("env_mjx"):
         bench_env(rep, dev, "mjx", [2] if args.quick else mjx_env_head, args.steps, args.repeats)
-    if cpu is not None:
+    if cpu is not None and run("env_reduced"):
         bench_env(rep, cpu, "reduced", _ints(args.cpu_batches)[:1], args.cpu_steps, 1)
-    if not args.no_mjx:
-        bench_mjx_physics(rep, dev, _ints(args.mjx_batches), args.steps, args.repeats)
-    bench_env(rep, dev, "reduced", _ints(args.batches), args.steps, args.repeats)
-    if not args.no_mjx:
+    physics(dev, _ints(args.mjx_batches), args.steps, args.repeats)
+    if run("env_reduced"):
+        bench_env(rep, dev, "reduced", _ints(args.batches), args.steps, args.repeats)
+    if run("env_mjx"):
         bench_env(rep, dev, "mjx", _ints(args.mjx_env_batches), args.steps, args.repeats)
     if cpu is not None:
-        bench_env(rep, cpu, "reduced", _ints(args.cpu_batches)[1:], args.cpu_steps, 1)
-        if not args.no_mjx:
-            bench_mjx_physics(rep, cpu, _ints(args.cpu_mjx_batches), args.cpu_steps, 1)
+        if run("env_reduced"):
+            bench_env(rep, cpu, "reduced", _ints(args.cpu_batches)[1:], args.cpu_steps, 1)
+        physics(cpu, _ints(args.cpu_mjx_batches), args.cpu_steps, 1)
     rep.flush()
     print("wrote", out, f"({rep.data['elapsed_s']:.0f} s)", flush=True)
 

@@ -26,7 +26,7 @@ Model (angles in radians: ``<compiler angle="radian"/>``):
   static contact ``-(contact wrench + tool weight)`` about the flange. A site ``tcp`` marks the
   TCP (z = drill axis).
 * **Tool**: a capsule drill (MJX has no cylinder-box collisions) of radius 0.01 m whose tip
-  sphere touches the TCP; pointing (along flange z, 350 mm) or hanging (``Ry(pi/2)``, offset
+  sphere touches the TCP (by default only that sphere collides: ``CellScene.drill_contact``); pointing (along flange z, 350 mm) or hanging (``Ry(pi/2)``, offset
   (325, 0, 25) mm: along flange x). Tool mass 3 kg (*assumed*) plus the spindle body.
 * **Panel**: a box on a compliant mount, the only body the drill collides with -- the SPEC's
   elastic environment built from joints, so that its stiffness is in N/m and does not depend on
@@ -59,7 +59,7 @@ import numpy as np
 from diffcell.control.force import SERVO_WN, SERVO_ZETA
 from diffcell.robots import SerialRobot, comau_smartsix_track, dh_transform
 
-__all__ = ["CellScene", "cell_mjcf", "cell_model", "LINK_MASSES", "TOOL_MASS", "ARMATURE"]
+__all__ = ["CellScene", "cell_mjcf", "cell_model", "LINK_MASSES", "TOOL_MASS", "ARMATURE", "PREVIOUS_PHYSICS"]
 
 LINK_MASSES = (60.0, 55.0, 40.0, 25.0, 12.0, 5.0, 1.0)  # kg, assumed (see module docstring)
 ARMATURE = (40000.0, 4000.0, 4000.0, 2000.0, 400.0, 400.0, 200.0)  # kg (track) or kg m^2, assumed: servo stiff vs contact
@@ -72,6 +72,10 @@ PANEL_MASS = 5.0  # kg, the moving part of the compliant panel (assumed)
 PANEL_INERTIA = 5.0e-4  # kg m^2 about the tangential axes (assumed: rotational mode above the servo)
 CONTACT = 'solref="0.004 1" solimp="0.99 0.99 0.001"'  # hard tool-panel contact (see the module docstring)
 PANEL_JOINTS = ("panel_t1", "panel_t2", "panel_n", "panel_r1", "panel_r2")
+# The scene's cost options (CellScene fields) as they were before the MJX speed-up (issue 5):
+# capsule-box drill contact (two contact points, MJX's convex capsule-box routine), the 7 joint
+# limits as constraint rows, MuJoCo's default solver budget. bench/drilling_env.py --scene previous.
+PREVIOUS_PHYSICS = dict(drill_contact="capsule", joint_limits=True, solver_iterations=100, ls_iterations=50)
 
 
 def mount_stiffness(stiffness, tangential_ratio: float, mount_radius: float) -> list:
@@ -100,6 +104,24 @@ class CellScene:
       timestep: s (2 ms, the robot interface period).
       foot_radius: > 0 adds a pressure foot of that radius (m) around the drill tip: ``FOOT_POINTS``
         spheres on a ring in the TCP plane (default 0: the drill tip is the only contact).
+
+    Cost of an MJX step (every candidate geom pair allocates contacts and constraint rows every
+    step, touching or not; under ``vmap`` the solver runs as many iterations as the slowest env):
+      drill_contact: ``"tip"`` (default): the drill collides through the sphere at its tip, the
+        only part that can reach the panel (one sphere-box contact; the 350 mm capsule stays as a
+        visual geom); ``"capsule"``: the whole capsule (two capsule-box contact points).
+      joint_limits: the robot's joint ranges as limit constraints (7 rows every step). Default
+        False: the CLIK keeps the references inside the DH limits (weighted least norm) and the
+        servo follows them; the ranges stay in ``jnt_range`` either way.
+      solver_iterations, ls_iterations: MuJoCo's ``iterations`` / ``ls_iterations`` (Newton).
+        Under ``vmap`` MJX runs every line-search iteration of every solver iteration (a scan of
+        selects), so ``ls_iterations`` multiplies the solver's cost. Defaults 10 / 20 (MuJoCo:
+        100 / 50; the drilling contacts converge in <= 4 Newton iterations; with the hard
+        contact and the elliptic cone 16 line-search iterations or fewer lose a static press).
+      cone: friction cone, ``"elliptic"`` (default) or ``"pyramidal"``.
+      foot_points: spheres of the pressure foot (default :data:`FOOT_POINTS`, the number the
+        environment's start pose assumes; fewer only for cost measurements).
+      :data:`PREVIOUS_PHYSICS` restores the values before the speed-up.
     """
 
     tool: str = "pointing"
@@ -117,6 +139,23 @@ class CellScene:
     clamp_robot: bool = False
     timestep: float = 0.002
     foot_radius: float = 0.0
+    drill_contact: str = "tip"
+    joint_limits: bool = False
+    solver_iterations: int = 10
+    ls_iterations: int = 20
+    cone: str = "elliptic"
+    foot_points: int = FOOT_POINTS
+
+    def __post_init__(self):
+        if self.drill_contact not in ("tip", "capsule"):
+            raise ValueError(f"CellScene.drill_contact: expected 'tip' or 'capsule', got {self.drill_contact!r}")
+        if self.cone not in ("elliptic", "pyramidal"):
+            raise ValueError(f"CellScene.cone: expected 'elliptic' or 'pyramidal', got {self.cone!r}")
+        if int(self.foot_points) < 3:
+            raise ValueError(f"CellScene.foot_points: at least 3 (a moment in every direction), got {self.foot_points}")
+        if int(self.solver_iterations) < 1 or int(self.ls_iterations) < 1:
+            raise ValueError("CellScene: solver_iterations and ls_iterations must be >= 1, got "
+                             f"{self.solver_iterations}, {self.ls_iterations}")
 
 
 def _f(x) -> str:
@@ -138,8 +177,10 @@ def _frame_from_normal(n):
     return np.column_stack([x, np.cross(n, x), n])
 
 
-def _robot_xml(robot: SerialRobot, prefix: str, base_pos, base_R, tool_xml: str) -> tuple[str, str]:
-    """Bodies and actuators of one robot; returns (worldbody xml, actuator xml)."""
+def _robot_xml(robot: SerialRobot, prefix: str, base_pos, base_R, tool_xml: str,
+               joint_limits: bool = True) -> tuple[str, str]:
+    """Bodies and actuators of one robot; returns (worldbody xml, actuator xml). ``joint_limits``:
+    the ranges are limit constraints (else stored in ``jnt_range`` only)."""
     kinds = robot.joint_types
     T0 = np.asarray(robot.base, float)
     R_b = np.asarray(base_R, float) @ T0[:3, :3]
@@ -161,7 +202,7 @@ def _robot_xml(robot: SerialRobot, prefix: str, base_pos, base_R, tool_xml: str)
         geom += 'contype="0" conaffinity="0" rgba="0.9 0.5 0.1 1"/>'
         opened.append(f'<body name="{prefix}link{i + 1}" pos="{_f(p)}" quat="{_f(_quat(R))}" gravcomp="1">')
         opened.append(f'<joint name="{name}" type="{jtype}" pos="{_f(jpos)}" axis="{_f(jaxis)}" '
-                      f'range="{float(lo[i])!r} {float(hi[i])!r}" armature="{ARMATURE[i]}" damping="0"/>')
+                      f'range="{float(lo[i])!r} {float(hi[i])!r}" limited="{str(bool(joint_limits)).lower()}" armature="{ARMATURE[i]}" damping="0"/>')
         opened.append(geom)
         Ia = ARMATURE[i]
         acts.append(f'<position name="{prefix}servo{i + 1}" joint="{name}" kp="{wn * wn * Ia!r}" '
@@ -171,7 +212,8 @@ def _robot_xml(robot: SerialRobot, prefix: str, base_pos, base_R, tool_xml: str)
     return body, "\n".join(acts)
 
 
-def _tool_xml(robot: SerialRobot, prefix: str, with_sensor: bool, foot_radius: float = 0.0) -> str:
+def _tool_xml(robot: SerialRobot, prefix: str, with_sensor: bool, foot_radius: float = 0.0,
+              drill_contact: str = "capsule", foot_points: int = FOOT_POINTS) -> str:
     T = np.asarray(robot.tool, float)
     tip, axis = T[:3, 3], T[:3, 2]
     # The drill runs along the approach axis and ends (sphere surface) at the TCP.
@@ -181,15 +223,23 @@ def _tool_xml(robot: SerialRobot, prefix: str, with_sensor: bool, foot_radius: f
     start = tip - axis * (0.350 - DRILL_RADIUS) if pointing else np.array([0.0, 0.0, tip[2]])
     end = tip - axis * DRILL_RADIUS
     # friction 0: MuJoCo takes the larger friction of the two geoms, so the panel's value applies.
-    drill = (f'<geom name="{prefix}drill" type="capsule" fromto="{_f(start)} {_f(end)}" size="{DRILL_RADIUS}" '
-             f'mass="{TOOL_MASS}" contype="1" conaffinity="0" condim="3" friction="0 0 0" {CONTACT} rgba="0.7 0.7 0.8 1"/>')
+    if drill_contact == "capsule":
+        drill = (f'<geom name="{prefix}drill" type="capsule" fromto="{_f(start)} {_f(end)}" size="{DRILL_RADIUS}" '
+                 f'mass="{TOOL_MASS}" contype="1" conaffinity="0" condim="3" friction="0 0 0" {CONTACT} rgba="0.7 0.7 0.8 1"/>')
+    else:
+        # Only the tip can reach the panel: the capsule is visual (same mass), its tip sphere
+        # (same radius and centre as the capsule's end cap) collides -- one sphere-box contact.
+        drill = (f'<geom name="{prefix}drill_shank" type="capsule" fromto="{_f(start)} {_f(end)}" size="{DRILL_RADIUS}" '
+                 f'mass="{TOOL_MASS}" contype="0" conaffinity="0" rgba="0.7 0.7 0.8 1"/>'
+                 f'<geom name="{prefix}drill" type="sphere" pos="{_f(end)}" size="{DRILL_RADIUS}" mass="0" '
+                 f'contype="1" conaffinity="0" condim="3" friction="0 0 0" {CONTACT} rgba="0.7 0.7 0.8 1"/>')
     if foot_radius > 0:
         # Pressure foot: FOOT_POINTS small spheres on a ring of radius foot_radius around the drill
         # axis, their surfaces in the TCP plane (a tilted foot lands on its edge: the restoring
         # moment of the reduced model's foot; MJX has no cylinder collisions).
         R = T[:3, :3]
-        for i in range(FOOT_POINTS):
-            a = 2 * np.pi * i / FOOT_POINTS
+        for i in range(foot_points):
+            a = 2 * np.pi * i / foot_points
             c = tip + R @ np.array([foot_radius * np.cos(a), foot_radius * np.sin(a), -FOOT_SPHERE])
             drill += (f'<geom name="{prefix}foot{i}" type="sphere" pos="{_f(c)}" size="{FOOT_SPHERE}" mass="0.01" '
                       f'contype="1" conaffinity="0" condim="3" friction="0 0 0" {CONTACT} rgba="0.3 0.3 0.3 1"/>')
@@ -227,7 +277,9 @@ def cell_mjcf(scene: CellScene = CellScene()) -> str:
             world.append(f'<geom name="jig_{nm}" type="box" pos="{_f(pos)}" quat="{_f(_quat(Rp))}" '
                          f'size="{su!r} {sv!r} {tj / 2!r}" contype="0" conaffinity="1" condim="3" {contact} '
                          f'rgba="0.4 0.6 0.8 1"/>')
-    body, acts = _robot_xml(robot, "", np.zeros(3), np.eye(3), _tool_xml(robot, "", True, scene.foot_radius))
+    body, acts = _robot_xml(robot, "", np.zeros(3), np.eye(3),
+                            _tool_xml(robot, "", True, scene.foot_radius, scene.drill_contact, int(scene.foot_points)),
+                            scene.joint_limits)
     world.insert(0, body)  # the drilling robot's joints first: qpos[:7] is the DH joint vector
     if scene.clamp_robot:
         # Mirror of the drilling robot through the panel: rotated by pi about the panel's vertical
@@ -236,13 +288,14 @@ def cell_mjcf(scene: CellScene = CellScene()) -> str:
         Rz = np.array([[-1.0, 0, 0], [0, -1.0, 0], [0, 0, 1.0]])
         base = p0 + Rz @ (-np.asarray(scene.panel_point, float)) + n * 0.0
         cbody, cacts = _robot_xml(comau_smartsix_track("pointing"), "clamp_", base, Rz,
-                                  _tool_xml(comau_smartsix_track("pointing"), "clamp_", False))
+                                  _tool_xml(comau_smartsix_track("pointing"), "clamp_", False), scene.joint_limits)
         world.append(cbody)
         acts += "\n" + cacts
     world.append(panel)  # after the robots: its 5 joints come last in qpos
     return f"""<mujoco model="drilling_cell">
   <compiler angle="radian" inertiafromgeom="auto" autolimits="true"/>
-  <option timestep="{scene.timestep!r}" integrator="implicitfast" cone="elliptic" impratio="10"/>
+  <option timestep="{scene.timestep!r}" integrator="implicitfast" cone="{scene.cone}" impratio="10"
+          iterations="{int(scene.solver_iterations)}" ls_iterations="{int(scene.ls_iterations)}"/>
   <worldbody>
 {chr(10).join(world)}
   </worldbody>
