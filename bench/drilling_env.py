@@ -28,7 +28,7 @@ run has used that much wall time. ``--only`` restricts the kinds. On one H100 (a
         --only mjx_physics,env_mjx --scenes current,previous --mjx-batches "" --mjx-env-batches "" \\
         --out bench/results/drilling_env_h100_physics.json --budget-s 200
     # one lever at a time at 16 384 (~2 min)
-    ... --only mjx_physics --headline 16384 --scenes current,ls50,capsule,foot3,pyramidal --mjx-batches ""
+    ... --only mjx_physics --headline 16384 --scenes current,ls50,tip,foot3,pyramidal --mjx-batches ""
 
     PYTHONPATH=. python -u bench/drilling_env.py --quick      # CPU check, small sizes (~4 min, 2 cores)
 
@@ -108,8 +108,9 @@ def _row(kind, device, b, steps, first, best, out, **extra):
 # mjx_physics scene variants (CellScene options on top of the defaults; "previous" =
 # diffcell.mjcf.cell.PREVIOUS_PHYSICS). Only "current" is the environment's scene: the others
 # measure the cost of one lever (foot3 and pyramidal are not validated in closed loop).
-SCENES = {"current": {}, "previous": None, "ls50": {"ls_iterations": 50}, "capsule": {"drill_contact": "capsule"},
-          "foot3": {"foot_points": 3}, "pyramidal": {"cone": "pyramidal", "ls_iterations": 10}}
+SCENES = {"current": {}, "previous": None, "ls50": {"ls_iterations": 50},
+          "tip": {"drill_contact": "tip", "joint_limits": False}, "foot3": {"foot_points": 3},
+          "pyramidal": {"cone": "pyramidal", "ls_iterations": 10}}
 
 
 def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="current", foot_radius=0.03):
@@ -221,7 +222,8 @@ def main():
     ap.add_argument("--cpu-steps", type=int, default=50)
     ap.add_argument("--no-mjx", action="store_true")
     ap.add_argument("--scenes", default="current,previous",
-                    help="mjx_physics scenes (SCENES): current (the env's), previous (PREVIOUS_PHYSICS), ls50, capsule, foot3, pyramidal")
+                    help="mjx_physics scenes (SCENES): current (the env's), previous (PREVIOUS_PHYSICS), "
+                         "ls50, tip, foot3, pyramidal")
     ap.add_argument("--foot-radius", type=float, default=0.03, help="mjx_physics pressure foot (m; 0: tip only)")
     ap.add_argument("--only", default=None, help="comma list of kinds to run: gym_single,mjx_physics,env_reduced,env_mjx")
     ap.add_argument("--budget-s", type=float, default=None, help="skip remaining rows after this much wall time")

@@ -4,8 +4,8 @@ Each environment step advances the MuJoCo/MJX scene of :mod:`diffcell.mjcf.cell`
 ``implicitfast`` step: the COMAU on its track with one position actuator per joint (the servo
 dynamics ``SERVO_WN``, ``SERVO_ZETA`` on joint armatures large enough that the load does not
 change them, as the design model assumes), driven by the environment's delayed joint references
-(the delay line stays in the environment); the capsule drill (colliding through its tip sphere) and
-its pressure foot (``FOOT_POINTS`` spheres on a ring of ``foot_radius``) pressing the compliant panel; the F/T reading from the MuJoCo
+(the delay line stays in the environment); the capsule drill and its pressure foot (``FOOT_POINTS``
+spheres on a ring of ``foot_radius``) pressing the compliant panel; the F/T reading from the MuJoCo
 ``force``/``torque`` sensors at the flange site. Units: SI; MuJoCo angles in radians
 (``<compiler angle="radian"/>``, checked at construction against the DH limits -- MuJoCo reads
 degrees otherwise).

@@ -26,8 +26,9 @@ Model (angles in radians: ``<compiler angle="radian"/>``):
   static contact ``-(contact wrench + tool weight)`` about the flange. A site ``tcp`` marks the
   TCP (z = drill axis).
 * **Tool**: a capsule drill (MJX has no cylinder-box collisions) of radius 0.01 m whose tip
-  sphere touches the TCP (by default only that sphere collides: ``CellScene.drill_contact``); pointing (along flange z, 350 mm) or hanging (``Ry(pi/2)``, offset
-  (325, 0, 25) mm: along flange x). Tool mass 3 kg (*assumed*) plus the spindle body.
+  sphere touches the TCP (``CellScene.drill_contact="tip"``: only that sphere collides);
+  pointing (along flange z, 350 mm) or hanging (``Ry(pi/2)``, offset (325, 0, 25) mm: along
+  flange x). Tool mass 3 kg (*assumed*) plus the spindle body.
 * **Panel**: a box on a compliant mount, the only body the drill collides with -- the SPEC's
   elastic environment built from joints, so that its stiffness is in N/m and does not depend on
   the robot's inertia: the panel body (``panel_mount``, origin at ``panel_point`` on the front
@@ -73,8 +74,7 @@ PANEL_INERTIA = 5.0e-4  # kg m^2 about the tangential axes (assumed: rotational 
 CONTACT = 'solref="0.004 1" solimp="0.99 0.99 0.001"'  # hard tool-panel contact (see the module docstring)
 PANEL_JOINTS = ("panel_t1", "panel_t2", "panel_n", "panel_r1", "panel_r2")
 # The scene's cost options (CellScene fields) as they were before the MJX speed-up (issue 5):
-# capsule-box drill contact (two contact points, MJX's convex capsule-box routine), the 7 joint
-# limits as constraint rows, MuJoCo's default solver budget. bench/drilling_env.py --scene previous.
+# MuJoCo's default solver budget. bench/drilling_env.py --scenes previous.
 PREVIOUS_PHYSICS = dict(drill_contact="capsule", joint_limits=True, solver_iterations=100, ls_iterations=50)
 
 
@@ -107,12 +107,14 @@ class CellScene:
 
     Cost of an MJX step (every candidate geom pair allocates contacts and constraint rows every
     step, touching or not; under ``vmap`` the solver runs as many iterations as the slowest env):
-      drill_contact: ``"tip"`` (default): the drill collides through the sphere at its tip, the
-        only part that can reach the panel (one sphere-box contact; the 350 mm capsule stays as a
-        visual geom); ``"capsule"``: the whole capsule (two capsule-box contact points).
-      joint_limits: the robot's joint ranges as limit constraints (7 rows every step). Default
-        False: the CLIK keeps the references inside the DH limits (weighted least norm) and the
-        servo follows them; the ranges stay in ``jnt_range`` either way.
+      drill_contact: ``"capsule"`` (default): the whole capsule collides (two capsule-box
+        contact points); ``"tip"``: only the sphere at its tip, the only part that can reach the
+        panel (one sphere-box contact; the capsule stays as a visual geom).
+      joint_limits: the robot's joint ranges as limit constraints (7 rows every step; default
+        True). False keeps them in ``jnt_range`` only.
+        (``"tip"`` with ``joint_limits=False`` saves 1 contact and 7 rows, but the classical
+        controller then saw a one-off 96-216 N tangential spike in 1 of the 12 grid episodes on
+        MJX: not the default.)
       solver_iterations, ls_iterations: MuJoCo's ``iterations`` / ``ls_iterations`` (Newton).
         Under ``vmap`` MJX runs every line-search iteration of every solver iteration (a scan of
         selects), so ``ls_iterations`` multiplies the solver's cost. Defaults 10 / 20 (MuJoCo:
@@ -139,8 +141,8 @@ class CellScene:
     clamp_robot: bool = False
     timestep: float = 0.002
     foot_radius: float = 0.0
-    drill_contact: str = "tip"
-    joint_limits: bool = False
+    drill_contact: str = "capsule"
+    joint_limits: bool = True
     solver_iterations: int = 10
     ls_iterations: int = 20
     cone: str = "elliptic"
@@ -202,7 +204,8 @@ def _robot_xml(robot: SerialRobot, prefix: str, base_pos, base_R, tool_xml: str,
         geom += 'contype="0" conaffinity="0" rgba="0.9 0.5 0.1 1"/>'
         opened.append(f'<body name="{prefix}link{i + 1}" pos="{_f(p)}" quat="{_f(_quat(R))}" gravcomp="1">')
         opened.append(f'<joint name="{name}" type="{jtype}" pos="{_f(jpos)}" axis="{_f(jaxis)}" '
-                      f'range="{float(lo[i])!r} {float(hi[i])!r}" limited="{str(bool(joint_limits)).lower()}" armature="{ARMATURE[i]}" damping="0"/>')
+                      f'range="{float(lo[i])!r} {float(hi[i])!r}" limited="{str(bool(joint_limits)).lower()}" '
+                      f'armature="{ARMATURE[i]}" damping="0"/>')
         opened.append(geom)
         Ia = ARMATURE[i]
         acts.append(f'<position name="{prefix}servo{i + 1}" joint="{name}" kp="{wn * wn * Ia!r}" '

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from diffcell.mjcf.cell import FOOT_POINTS, PREVIOUS_PHYSICS, CellScene, cell_model
+from diffcell.mjcf.cell import FOOT_POINTS, CellScene, cell_model
 from diffcell.robots import comau_smartsix_track, fk
 
 # Drilling configurations of `diffcell drill-config configs/cell/drill_{pointing,hanging}.yaml`.
@@ -61,10 +61,10 @@ def _static_wrench(tool, q, depth, **scene_kw):
 
 def test_drill_tip_is_the_tcp():
     # The capsule's tip sphere ends at the TCP: with the panel face `depth` before the TCP along
-    # the drill axis, MuJoCo's contact distance is -depth (both mountings; the colliding tip
-    # sphere of the default scene and the whole capsule of the previous one).
-    for tool, q, contact in (("pointing", Q_POINTING, "tip"), ("hanging", Q_HANGING, "tip"),
-                             ("pointing", Q_POINTING, "capsule")):
+    # the drill axis, MuJoCo's contact distance is -depth (both mountings; the whole capsule
+    # colliding, the default, or only its tip sphere).
+    for tool, q, contact in (("pointing", Q_POINTING, "capsule"), ("hanging", Q_HANGING, "capsule"),
+                             ("pointing", Q_POINTING, "tip")):
         T = np.asarray(fk(comau_smartsix_track(tool), q))
         for depth in (-1e-3, 5e-4):
             m = cell_model(CellScene(tool=tool, panel_point=tuple(T[:3, 3] - depth * NORMAL), drill_contact=contact))
@@ -114,9 +114,10 @@ def test_optional_parts_compile_and_the_scene_goes_to_mjx():
     mx = mjx.put_model(cell_model(CellScene()))
     assert mx.nq == 7 + 5 and mx.nu == 7  # the robot, then the panel mount's 5 joints
     # What an MJX step allocates (every candidate pair, touching or not): with the foot, one
-    # contact per sphere (tip + FOOT_POINTS, 3 rows each: condim 3, elliptic) and no joint-limit
-    # rows; the previous scene had the capsule's two contact points and 7 limit rows.
-    for options, ncon, nlimit in (({}, 1 + FOOT_POINTS, 0), (PREVIOUS_PHYSICS, 2 + FOOT_POINTS, 7)):
+    # contact per foot sphere and two for the capsule drill (3 rows each: condim 3, elliptic) and 7
+    # joint-limit rows; the tip-only drill without limit rows: 1 + FOOT_POINTS contacts, no limits.
+    tip_only = {"drill_contact": "tip", "joint_limits": False}
+    for options, ncon, nlimit in (({}, 2 + FOOT_POINTS, 7), (tip_only, 1 + FOOT_POINTS, 0)):
         d = mjx.make_data(mjx.put_model(cell_model(CellScene(foot_radius=0.03, **options))))
         assert d._impl.contact.dist.shape == (ncon,) and d._impl.efc_J.shape == (3 * ncon + nlimit, 12)
     with pytest.raises(ValueError, match="drill_contact"):
