@@ -3,6 +3,7 @@ balance of the tool: the F/T sensor reads minus (contact wrench + tool weight) a
 
 import mujoco
 import numpy as np
+import pytest
 from mujoco import mjx
 
 from diffcell.mjcf.cell import FOOT_POINTS, CellScene, cell_model
@@ -60,11 +61,13 @@ def _static_wrench(tool, q, depth, **scene_kw):
 
 def test_drill_tip_is_the_tcp():
     # The capsule's tip sphere ends at the TCP: with the panel face `depth` before the TCP along
-    # the drill axis, MuJoCo's contact distance is -depth (both mountings).
-    for tool, q in (("pointing", Q_POINTING), ("hanging", Q_HANGING)):
+    # the drill axis, MuJoCo's contact distance is -depth (both mountings; the whole capsule
+    # colliding, the default, or only its tip sphere).
+    for tool, q, contact in (("pointing", Q_POINTING, "capsule"), ("hanging", Q_HANGING, "capsule"),
+                             ("pointing", Q_POINTING, "tip")):
         T = np.asarray(fk(comau_smartsix_track(tool), q))
         for depth in (-1e-3, 5e-4):
-            m = cell_model(CellScene(tool=tool, panel_point=tuple(T[:3, 3] - depth * NORMAL)))
+            m = cell_model(CellScene(tool=tool, panel_point=tuple(T[:3, 3] - depth * NORMAL), drill_contact=contact))
             d = mujoco.MjData(m)
             d.qpos[:7] = q
             mujoco.mj_forward(m, d)
@@ -110,6 +113,15 @@ def test_optional_parts_compile_and_the_scene_goes_to_mjx():
     # (an MJX compile costs ~30 s of CPU, too much for the test suite).
     mx = mjx.put_model(cell_model(CellScene()))
     assert mx.nq == 7 + 5 and mx.nu == 7  # the robot, then the panel mount's 5 joints
+    # What an MJX step allocates (every candidate pair, touching or not): with the foot, one
+    # contact per foot sphere and two for the capsule drill (3 rows each: condim 3, elliptic) and 7
+    # joint-limit rows; the tip-only drill without limit rows: 1 + FOOT_POINTS contacts, no limits.
+    tip_only = {"drill_contact": "tip", "joint_limits": False}
+    for options, ncon, nlimit in (({}, 2 + FOOT_POINTS, 7), (tip_only, 1 + FOOT_POINTS, 0)):
+        d = mjx.make_data(mjx.put_model(cell_model(CellScene(foot_radius=0.03, **options))))
+        assert d._impl.contact.dist.shape == (ncon,) and d._impl.efc_J.shape == (3 * ncon + nlimit, 12)
+    with pytest.raises(ValueError, match="drill_contact"):
+        CellScene(drill_contact="cylinder")
 
 
 def test_panel_mount_is_the_elastic_panel_and_the_robot_stays_stiff():
