@@ -374,26 +374,90 @@ def _stored_records(run: RunDir, specs, prefix: str) -> dict:
     return done
 
 
-def _run_figures(run: RunDir, folder: str, records, data) -> list:
+class _Figures:
+    """Figures rendered in worker processes while the caller goes on (the sweep's compute
+    runs meanwhile): matplotlib's drawing and PNG encoding hold the GIL, so threads would not
+    overlap them with the JAX work; a spawned process imports only matplotlib and NumPy
+    (``diffcell.plots``). Files are written here, atomically, as jobs finish. Without a worker
+    process (``workers=0``, or one that cannot start) the jobs run in this process."""
+
+    def __init__(self, run: RunDir, workers: int = 2):
+        self.run, self.paths, self.pending = run, [], []
+        self.pool = None
+        if workers > 0:
+            try:
+                import multiprocessing
+                from concurrent.futures import ProcessPoolExecutor
+
+                # spawn: forking a process that runs JAX's threads is unsafe
+                self.pool = ProcessPoolExecutor(max_workers=workers,
+                                                mp_context=multiprocessing.get_context("spawn"))
+            except (OSError, ImportError, NotImplementedError):
+                self.pool = None
+
+    def submit(self, fn, *args) -> None:
+        """Queue ``fn(*args) -> {file name: PNG bytes}`` (a function of ``diffcell.plots``)."""
+        if self.pool is not None:
+            try:
+                self.pending.append((self.pool.submit(fn, *args), fn, args))
+                self._write_done()
+                return
+            except RuntimeError:  # pool broken or shut down: render here
+                self.pool = None
+        self._write(fn(*args))
+
+    def _write(self, pngs: dict) -> None:
+        for name, data in pngs.items():
+            self.paths.append(self.run.write_bytes(name, data))
+
+    def _write_done(self) -> None:
+        keep = []
+        for fut, fn, args in self.pending:
+            if fut.done():
+                self._write(self._result(fut, fn, args))
+            else:
+                keep.append((fut, fn, args))
+        self.pending = keep
+
+    @staticmethod
+    def _result(fut, fn, args) -> dict:
+        try:
+            return fut.result()
+        except Exception:  # noqa: BLE001  a worker that died (BrokenProcessPool...): render here
+            return fn(*args)
+
+    def close(self, progress=None) -> list:
+        """Wait for every job, write its files; the paths written."""
+        total = len(self.pending)
+        for i, (fut, fn, args) in enumerate(self.pending):
+            self._write(self._result(fut, fn, args))
+            if progress:
+                progress(i + 1, total)
+        self.pending = []
+        if self.pool is not None:
+            self.pool.shutdown()
+        return self.paths
+
+
+def _design_figures(figures: _Figures, folder: str, rec: dict, data: dict) -> None:
     from diffcell import plots
     from diffcell.jobs.sweep import FIGURE_CASES, FIGURE_TITLES
 
-    figures = []
+    where = f"{folder}/{rec['run_id']}/" if folder else ""
+    label = f"{rec['geometry']} case {rec['case']}, k1 = {rec['k1']:g}, k2 = {rec['k2']:g}, {rec['method']}"
+    figures.submit(plots.design_figures_png, where, data, label, {c: FIGURE_TITLES[c] for c in FIGURE_CASES})
+
+
+def _run_figures(run: RunDir, folder: str, records, data) -> list:
+    figures = _Figures(run, workers=0)
     for rec, arr in zip(records, data):
-        where = f"{folder}/{rec['run_id']}/" if folder else ""
-        label = f"{rec['geometry']} case {rec['case']}, k1 = {rec['k1']:g}, k2 = {rec['k2']:g}, {rec['method']}"
-        figures.append(run.save_figure(where + "attachment_points.png", plots.attachment_points_figure(
-            arr["A0"], arr["B0"], arr["A"], arr["B"], title=f"{label}: initial vs optimised")))
-        figures.append(run.save_figure(where + "workspace.png", plots.workspace_figure(
-            arr["zs"], arr["areas"], arr["sections"], arr["V_W"], arr["V_W_grid"])))
-        figures.append(run.save_figure(where + "leg_forces.png", plots.leg_forces_figure(
-            [arr["t"][c] for c in FIGURE_CASES], [arr["forces"][c] for c in FIGURE_CASES],
-            [FIGURE_TITLES[c] for c in FIGURE_CASES])))
-    return figures
+        _design_figures(figures, folder, rec, arr)
+    return figures.close()
 
 
-def _execute(cfg, specs, run: RunDir, folder: str, stages) -> dict:
-    """Run the specs not stored yet, writing each result.json as soon as it exists."""
+def _execute(cfg, specs, run: RunDir, folder: str, stages, on_record=None) -> dict:
+    """Run the specs not stored yet, writing each result.json as soon as it exists (then
+    ``on_record(spec, record)``)."""
     from diffcell.optim.sweep import run_sweep
 
     records = _stored_records(run, specs, folder)
@@ -401,6 +465,8 @@ def _execute(cfg, specs, run: RunDir, folder: str, stages) -> dict:
         for spec, rec in run_sweep(specs, done=records, reevaluate_other=cfg.reevaluate, progress=stages):
             run.write_json(f"{folder}/{spec.id}/result.json" if folder else "result.json", rec)
             records[spec.id] = rec
+            if on_record is not None:
+                on_record(spec, rec)
     except ValueError as exc:  # an option value an optimiser rejects
         _fail(str(exc))
     return records
@@ -476,13 +542,20 @@ def sweep(
     t0 = time.perf_counter()
     specs = job.sweep_specs(cfg)
     n_stored = len(_stored_records(run, specs, "runs"))
+    model = cfg.model.options()
+    figs = _Figures(run) if cfg.figures else None
+    drawn = set()
+
+    def draw(spec, rec):  # a finished run's figures, rendered while the sweep goes on
+        if figs is not None and spec.method != "nsga2":
+            _design_figures(figs, "runs", rec, job.figure_data([rec], model)[0])
+            drawn.add(spec.id)
+
     with _Stages(quiet) as stages:
-        records = _execute(cfg, specs, run, "runs", stages)
+        records = _execute(cfg, specs, run, "runs", stages, on_record=draw)
         t_runs = time.perf_counter() - t0
         by_study = job.studies(cfg, records)
         grid = by_study.get("grid", [])
-        model = cfg.model.options()
-        n_fig = 4 + (len(records) if cfg.figures else 0)
         stages("tables", 0, 4)
         text = [f"# Sweep {cfg.name}\n"]
         text.append(_tables(run, "summary", summary_rows(grid), "Optimised designs (source results-table columns)"))
@@ -502,33 +575,31 @@ def sweep(
         run.write_text("tables.md", "\n".join(text))
         stages("tables", 4, 4)
         figures = []
-        if cfg.figures:
-            stages("figures", 0, n_fig)
+        if figs is not None:
             labels = [f"{r['geometry']}-{r['case']}-k2={r['k2']:g}" for r in grid]
             if cross:
-                figures.append(run.save_figure("case_I_on_II.png", plots.grouped_bars_figure(
-                    [f"{r['geometry']}-k2={r['k2']:g}" for r in cross],
-                    {"case-I optimum on case II": [r["F_caseI_design_on_II"] for r in cross],
-                     "case-II optimum": [r["F_caseII_optimum"] for r in cross]},
-                    "F on case II", "designs optimised for case I, evaluated on case II")))
+                figs.submit(plots.render_png, "case_I_on_II.png", "grouped_bars_figure",
+                            [f"{r['geometry']}-k2={r['k2']:g}" for r in cross],
+                            {"case-I optimum on case II": [r["F_caseI_design_on_II"] for r in cross],
+                             "case-II optimum": [r["F_caseII_optimum"] for r in cross]},
+                            "F on case II", "designs optimised for case I, evaluated on case II")
             if robust:
-                figures.append(run.save_figure("robustness.png", plots.grouped_bars_figure(
-                    labels, {"+x (case II)": [r["max_force_manufacturing_N_plus_x"] for r in robust],
-                             "-y (robustness)": [r["max_force_manufacturing_N_minus_y"] for r in robust]},
-                    "max leg force while the 500 N force acts [N]", "robustness: -y load")))
+                figs.submit(plots.render_png, "robustness.png", "grouped_bars_figure",
+                            labels, {"+x (case II)": [r["max_force_manufacturing_N_plus_x"] for r in robust],
+                                     "-y (robustness)": [r["max_force_manufacturing_N_minus_y"] for r in robust]},
+                            "max leg force while the 500 N force acts [N]", "robustness: -y load")
             for p in job.pareto_sets(by_study.get("pareto", []), grid):
-                figures.append(run.save_figure(f"pareto_{p['geometry']}_case{p['case']}.png", plots.pareto_figure(
-                    p["W1"], p["V_W"], p["optima"], f"{p['geometry']} case {p['case']}: Pareto front (NSGA-II)")))
+                figs.submit(plots.render_png, f"pareto_{p['geometry']}_case{p['case']}.png", "pareto_figure",
+                            p["W1"], p["V_W"], p["optima"], f"{p['geometry']} case {p['case']}: Pareto front (NSGA-II)")
             if "comparison" in by_study:
-                figures.append(run.save_figure("comparison_convergence.png", plots.convergence_figure(
-                    {r["method"]: r["history"] for r in by_study["comparison"]}, "optimiser comparison")))
-            stages("figures", 4, n_fig)
-            ordered = [records[s.id] for s in specs if s.id in records and s.method != "nsga2"]
-            data = job.figure_data(ordered, model)
-            for i, (rec, arr) in enumerate(zip(ordered, data)):
-                figures += _run_figures(run, "runs", [rec], [arr])
-                stages("figures", 5 + i, n_fig)
-            stages("figures", n_fig, n_fig)
+                figs.submit(plots.render_png, "comparison_convergence.png", "convergence_figure",
+                            {r["method"]: r["history"] for r in by_study["comparison"]}, "optimiser comparison")
+            # runs stored by an earlier invocation: their figures are rebuilt too
+            ordered = [records[s.id] for s in specs
+                       if s.id in records and s.method != "nsga2" and s.id not in drawn]
+            for rec, arr in zip(ordered, job.figure_data(ordered, model)):
+                _design_figures(figs, "runs", rec, arr)
+            figures = figs.close(lambda done, total: stages("figures", done, total))
     run.write_manifest(seed=None, extra={"runs": len(specs), "runs_skipped": n_stored,
                                          "runs_time_s": t_runs, "total_time_s": time.perf_counter() - t0})
     if not quiet:

@@ -19,6 +19,9 @@ __all__ = [
     "pareto_figure",
     "grouped_bars_figure",
     "convergence_figure",
+    "png_bytes",
+    "render_png",
+    "design_figures_png",
     "drilling_series_figure",
     "loop_step_figure",
     "loop_bode_figure",
@@ -390,3 +393,40 @@ def convergence_figure(histories: dict, title=""):
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+# --------------------------------------------------------------------------- rendering
+
+
+def png_bytes(figure, dpi: int = 120) -> bytes:
+    """``figure`` as PNG bytes (tight bounding box), then closed."""
+    import io
+
+    buf = io.BytesIO()
+    figure.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    plt.close(figure)
+    return buf.getvalue()
+
+
+def render_png(name: str, figure_fn: str, *args, **kwargs) -> dict[str, bytes]:
+    """``{name: PNG bytes}`` of ``figure_fn(*args, **kwargs)`` (a figure function of this module,
+    by name): a picklable job for a worker process (only matplotlib and NumPy are imported)."""
+    return {name: png_bytes(globals()[figure_fn](*args, **kwargs))}
+
+
+def design_figures_png(where: str, data: dict, label: str, titles) -> dict[str, bytes]:
+    """The three per-design figures of a sweep run as ``{where + file name: PNG bytes}``:
+    initial vs optimised joints, the workspace, the leg forces along the figure cases.
+
+    ``data``: the design's arrays (``diffcell.jobs.sweep.figure_data``: ``A0``, ``B0``, ``A``,
+    ``B`` (6, 3) m; ``zs``, ``areas``, ``sections``, ``V_W``, ``V_W_grid``; ``t`` and
+    ``forces`` by case); ``titles``: ``{case: panel title}`` in panel order.
+    """
+    return {
+        where + "attachment_points.png": png_bytes(attachment_points_figure(
+            data["A0"], data["B0"], data["A"], data["B"], title=f"{label}: initial vs optimised")),
+        where + "workspace.png": png_bytes(workspace_figure(
+            data["zs"], data["areas"], data["sections"], data["V_W"], data["V_W_grid"])),
+        where + "leg_forces.png": png_bytes(leg_forces_figure(
+            [data["t"][c] for c in titles], [data["forces"][c] for c in titles], list(titles.values()))),
+    }

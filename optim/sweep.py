@@ -40,7 +40,7 @@ from .nsga2 import NSGA2Output, NSGA2Settings, nsga2_result, nsga2_run
 from .result import to_jsonable
 
 __all__ = ["RunSpec", "run_id", "batch_groups", "batched_ga", "run_sweep", "run_one", "record_fields",
-           "RESULT_FIELDS", "summary_rows", "comparison_rows", "markdown_table"]
+           "RESULT_FIELDS", "default_workers", "summary_rows", "comparison_rows", "markdown_table"]
 
 # result.json fields every run writes (issue 4), in this order; more follow them.
 RESULT_FIELDS = ("geometry", "case", "k1", "k2", "method", "seed", "variables", "A", "B", "F", "W1",
@@ -404,9 +404,36 @@ def _metrics(group: Sequence[RunSpec], X, evaluator: str | None = None) -> list[
     return [{**tag, **{f: res[f][i] for f in REPORT_FIELDS}} for i in range(len(group))]
 
 
+def _optimise_group(group: Sequence[RunSpec], n_dev: int, batch: int) -> list[dict]:
+    """The raw outputs of one batch group (one compiled program, or one :func:`run_one`)."""
+    if group[0].method == "ga":
+        return _run_ga_group(group, n_dev, batch)
+    if group[0].method == "nsga2":
+        return _run_nsga2_group(group, n_dev, batch)
+    return [run_one(group[0])]
+
+
+def _lane(group: Sequence[RunSpec]):
+    """Groups of one lane run one after another. Every GA, NSGA-II and two-stage group is its
+    own lane (own compiled program, nothing shared but read-only caches); every other method
+    (SciPy baselines, optax, evosax through :func:`minimize`) shares one lane: they reuse each
+    other's compiled programs (``baselines.local_functions`` of one problem), which a second
+    thread would compile again."""
+    return ("own", group[0].id) if group[0].method in BATCHED + ("two_stage_ga",) else ("minimize",)
+
+
+def default_workers() -> int:
+    """Concurrent groups of :func:`run_sweep`: the host's cores, at most 4 (compilation is one
+    thread per program; on the 2-core CPU two lanes keep both cores busy)."""
+    import os
+
+    return max(1, min(4, os.cpu_count() or 1))
+
+
 def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_other: bool = False,
               n_devices: int | None = None,
-              progress: Callable[[str, int, int], None] | None = None) -> Iterator[tuple[RunSpec, dict]]:
+              progress: Callable[[str, int, int], None] | None = None,
+              workers: int | None = None) -> Iterator[tuple[RunSpec, dict]]:
     """Run the specs whose id is not in ``done``; yield ``(spec, record)`` per finished run.
 
     Args:
@@ -416,7 +443,20 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
         the record's ``other_evaluator`` holds its numbers.
       n_devices: devices to shard batched GA runs over (default: all local devices).
       progress: ``progress("runs", finished, total)`` after each run (skipped ones count).
+      workers: batch groups optimised concurrently, in threads (default
+        :func:`default_workers`; 1: one after another in this thread).
+
+    Why threads: on a CPU most of a cold sweep is XLA compilation, one thread per program, and
+    JAX releases the GIL while it compiles and runs; groups in separate lanes (:func:`_lane`)
+    compile and run side by side, and this thread re-evaluates finished groups meanwhile. Every
+    group is deterministic and independent of the others (own program, own PRNG keys), so the
+    records are the same as one after another; only the order in which groups finish changes
+    (records are yielded as their group finishes; ``wall_time_s`` and ``compile_time_s`` are
+    then measured under the other lanes' load).
     """
+    import queue
+    import threading
+
     done = set(done)
     total = len(specs)
     finished = sum(1 for s in specs if s.id in done)
@@ -427,24 +467,75 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
     # runs the same program shapes as an uninterrupted one, so its numbers are the same.
     full = {tuple(sorted(s.id for s in g)): len(g) for g in batch_groups(specs)}
     size = {i: n for ids, n in full.items() for i in ids}
-    for group in batch_groups([s for s in specs if s.id not in done]):
-        if group[0].method == "ga":
-            raws = _run_ga_group(group, n_dev, size[group[0].id])
-        elif group[0].method == "nsga2":
-            raws = _run_nsga2_group(group, n_dev, size[group[0].id])
-        else:
-            raws = [run_one(group[0])]
+    groups = batch_groups([s for s in specs if s.id not in done])
+    # The models (and their case arrays) are built here once, before any thread asks for them:
+    # cached objects are then shared, so are the programs keyed on them.
+    for g in groups:
+        for s in g:
+            hexapod_model("gd26" if s.method == "two_stage_ga" else s.geometry, s.case, **s.model_dict())
+
+    def finish(group, raws):
         X = np.stack([np.asarray(r["x"], float) for r in raws])
         metrics = _metrics(group, X)
         others = [None] * len(group)
         if reevaluate_other:
-            s0 = group[0]
-            current = json.loads(s0.model).get("evaluator", "analytic")
+            current = json.loads(group[0].model).get("evaluator", "analytic")
             others = _metrics(group, X, "mjx" if current == "analytic" else "analytic")
-        for s, raw, m, o in zip(group, raws, metrics, others):
-            finished += 1
-            yield s, record_fields(s, raw, m, o)
-            report("runs", finished, total)
+        return [(s, record_fields(s, raw, m, o)) for s, raw, m, o in zip(group, raws, metrics, others)]
+
+    n_workers = default_workers() if workers is None else max(1, int(workers))
+    if n_workers == 1 or len(groups) <= 1:
+        for group in groups:
+            for s, rec in finish(group, _optimise_group(group, n_dev, size[group[0].id])):
+                finished += 1
+                yield s, rec
+                report("runs", finished, total)
+        return
+
+    lanes: dict[Any, list] = {}
+    for g in groups:
+        lanes.setdefault(_lane(g), []).append(g)
+    # Longest lanes first, so that the short GA groups fill the gaps at the end.
+    todo: queue.Queue = queue.Queue()
+    for lane in sorted(lanes.values(), key=lambda lane: -sum(_COST.get(g[0].method, 1) for g in lane)):
+        todo.put(lane)
+    results: queue.Queue = queue.Queue()
+    stop = threading.Event()
+
+    def worker():
+        while not stop.is_set():
+            try:
+                lane = todo.get_nowait()
+            except queue.Empty:
+                return
+            for group in lane:
+                if stop.is_set():
+                    return
+                try:
+                    results.put((group, _optimise_group(group, n_dev, size[group[0].id]), None))
+                except BaseException as exc:  # re-raised in the caller's thread
+                    results.put((group, None, exc))
+                    return
+
+    # Daemon threads: an interrupted sweep exits without waiting for the groups in flight
+    # (their results would be lost anyway; stored runs are complete files).
+    for i in range(min(n_workers, len(lanes))):
+        threading.Thread(target=worker, name=f"sweep-lane-{i}", daemon=True).start()
+    try:
+        for _ in range(len(groups)):
+            group, raws, exc = results.get()
+            if exc is not None:
+                raise exc
+            for s, rec in finish(group, raws):
+                finished += 1
+                yield s, rec
+                report("runs", finished, total)
+    finally:
+        stop.set()
+
+
+# Rough relative cost of a group by method (CPU, thesis sweep), to start the longest lanes first.
+_COST = {"two_stage_ga": 4, "sqp": 3, "global_search": 3, "multistart": 1, "ga": 1, "nsga2": 1}
 
 
 # --------------------------------------------------------------------------- tables
