@@ -376,66 +376,77 @@ def _stored_records(run: RunDir, specs, prefix: str) -> dict:
 
 class _Figures:
     """Figures rendered in worker processes while the caller goes on (the sweep's compute
-    runs meanwhile): matplotlib's drawing and PNG encoding hold the GIL, so threads would not
-    overlap them with the JAX work; a spawned process imports only matplotlib and NumPy
-    (``diffcell.plots``). Files are written here, atomically, as jobs finish. Without a worker
-    process (``workers=0``, or one that cannot start) the jobs run in this process."""
+    runs meanwhile): matplotlib's drawing and PNG encoding hold the GIL, so threads alone would
+    not overlap them with the JAX work. Each worker is a plain ``python`` subprocess running
+    :func:`diffcell.plots.serve` (it imports only matplotlib and NumPy), fed by one thread of a
+    pool here. Files are written here, atomically. Without workers (``workers=0``) or when one
+    fails, a job is rendered in this process."""
 
     def __init__(self, run: RunDir, workers: int = 2):
-        self.run, self.paths, self.pending = run, [], []
-        self.pool = None
-        if workers > 0:
-            try:
-                import multiprocessing
-                from concurrent.futures import ProcessPoolExecutor
+        import threading
+        from concurrent.futures import ThreadPoolExecutor
 
-                # spawn: forking a process that runs JAX's threads is unsafe
-                self.pool = ProcessPoolExecutor(max_workers=workers,
-                                                mp_context=multiprocessing.get_context("spawn"))
-            except (OSError, ImportError, NotImplementedError):
-                self.pool = None
+        self.run, self.paths, self.pending, self.procs = run, [], [], []
+        self.pool = ThreadPoolExecutor(max_workers=workers) if workers > 0 else None
+        self.local, self.lock = threading.local(), threading.Lock()
+
+    def _remote(self, fn, args):
+        import pickle
+        import subprocess
+        import sys
+
+        proc = getattr(self.local, "proc", None)
+        if proc is None or proc.poll() is not None:
+            proc = subprocess.Popen([sys.executable, "-c", "from diffcell.plots import serve; serve()"],
+                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+            self.local.proc = proc
+            with self.lock:
+                self.procs.append(proc)
+        pickle.dump((fn.__name__, args), proc.stdin)
+        proc.stdin.flush()
+        ok, answer = pickle.load(proc.stdout)
+        if not ok:
+            raise RuntimeError(answer)
+        return answer
 
     def submit(self, fn, *args) -> None:
         """Queue ``fn(*args) -> {file name: PNG bytes}`` (a function of ``diffcell.plots``)."""
-        if self.pool is not None:
-            try:
-                self.pending.append((self.pool.submit(fn, *args), fn, args))
-                self._write_done()
-                return
-            except RuntimeError:  # pool broken or shut down: render here
-                self.pool = None
-        self._write(fn(*args))
+        if self.pool is None:
+            self._write(fn(*args))
+            return
+        self.pending.append((self.pool.submit(self._remote, fn, args), fn, args))
+        keep = []
+        for job in self.pending:
+            if job[0].done():
+                self._write(self._result(*job))
+            else:
+                keep.append(job)
+        self.pending = keep
 
     def _write(self, pngs: dict) -> None:
         for name, data in pngs.items():
             self.paths.append(self.run.write_bytes(name, data))
 
-    def _write_done(self) -> None:
-        keep = []
-        for fut, fn, args in self.pending:
-            if fut.done():
-                self._write(self._result(fut, fn, args))
-            else:
-                keep.append((fut, fn, args))
-        self.pending = keep
-
     @staticmethod
     def _result(fut, fn, args) -> dict:
         try:
             return fut.result()
-        except Exception:  # noqa: BLE001  a worker that died (BrokenProcessPool...): render here
+        except Exception:  # noqa: BLE001  a worker that failed or died: render here
             return fn(*args)
 
     def close(self, progress=None) -> list:
-        """Wait for every job, write its files; the paths written."""
+        """Wait for every job, write its files, stop the workers; the paths written."""
         total = len(self.pending)
-        for i, (fut, fn, args) in enumerate(self.pending):
-            self._write(self._result(fut, fn, args))
+        for i, job in enumerate(self.pending):
+            self._write(self._result(*job))
             if progress:
                 progress(i + 1, total)
         self.pending = []
         if self.pool is not None:
             self.pool.shutdown()
+        for proc in self.procs:
+            proc.stdin.close()
+            proc.wait()
         return self.paths
 
 

@@ -22,6 +22,7 @@ __all__ = [
     "png_bytes",
     "render_png",
     "design_figures_png",
+    "serve",
     "drilling_series_figure",
     "loop_step_figure",
     "loop_bode_figure",
@@ -430,3 +431,28 @@ def design_figures_png(where: str, data: dict, label: str, titles) -> dict[str, 
         where + "leg_forces.png": png_bytes(leg_forces_figure(
             [data["t"][c] for c in titles], [data["forces"][c] for c in titles], list(titles.values()))),
     }
+
+
+def serve() -> None:
+    """A figure worker process: read pickled ``(function name, args)`` jobs from stdin, run
+    this module's function, write the pickled ``(ok, result or error text)`` to stdout, until
+    stdin closes. Started by the CLI as ``python -c "from diffcell.plots import serve; serve()"``
+    (a plain subprocess, not multiprocessing: spawning would re-run the caller's ``__main__``)."""
+    import os
+    import pickle
+    import sys
+
+    jobs = sys.stdin.buffer
+    answers = os.fdopen(os.dup(sys.stdout.fileno()), "wb")
+    os.dup2(sys.stderr.fileno(), sys.stdout.fileno())  # stray prints must not corrupt the answers
+    while True:
+        try:
+            name, args = pickle.load(jobs)
+        except EOFError:
+            return
+        try:
+            answer = (True, globals()[name](*args))
+        except Exception as exc:  # noqa: BLE001  reported to the caller, which renders it itself
+            answer = (False, f"{type(exc).__name__}: {exc}")
+        pickle.dump(answer, answers)
+        answers.flush()

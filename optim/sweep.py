@@ -423,10 +423,17 @@ def _lane(group: Sequence[RunSpec]):
 
 
 def default_workers() -> int:
-    """Concurrent groups of :func:`run_sweep`: the host's cores, at most 4 (compilation is one
-    thread per program; on the 2-core CPU two lanes keep both cores busy)."""
+    """Concurrent groups of :func:`run_sweep`: ``DIFFCELL_SWEEP_WORKERS`` when set (1: one group
+    after another), else the host's cores, at most 4 (compilation is one thread per program; on
+    the 2-core CPU two lanes keep both cores busy)."""
     import os
 
+    env = os.environ.get("DIFFCELL_SWEEP_WORKERS", "").strip()
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            raise ValueError(f"DIFFCELL_SWEEP_WORKERS must be a positive integer, got {env!r}") from None
     return max(1, min(4, os.cpu_count() or 1))
 
 

@@ -49,7 +49,9 @@ def _strip(rec):
 @pytest.mark.slow
 def test_sweep_killed_midway_resumes_and_reproduces(tmp_path, cache_dir):
     out, env = tmp_path / "sweep", _env(cache_dir)
-    proc = subprocess.Popen(_cmd("sweep", SMOKE, "--out", out, "--quiet", *TINY), env=env,
+    # one group after another, so that the kill lands between the two families
+    proc = subprocess.Popen(_cmd("sweep", SMOKE, "--out", out, "--quiet", *TINY),
+                            env=dict(env, DIFFCELL_SWEEP_WORKERS="1"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     deadline = time.time() + 600
     try:
@@ -84,13 +86,17 @@ def test_sweep_killed_midway_resumes_and_reproduces(tmp_path, cache_dir):
         assert column in summary
     assert (out / "summary.csv").read_text().count("\n") == 9
 
-    # identical seeds give identical results: redo one run from scratch
-    victim = sorted(done)[5]
-    (out / "runs" / victim / "result.json").unlink()
-    r = subprocess.run(_cmd("sweep", SMOKE, "--out", out, "--quiet", *TINY), env=env,
-                       capture_output=True, text=True, timeout=900)
+    # identical seeds give identical results: redo one run of each family from scratch, the
+    # two groups now side by side in two threads (run_sweep's lanes), against the runs above
+    victims = [sorted(n for n in done if n.startswith(g))[1] for g in ("sg4", "msp6")]
+    for victim in victims:
+        (out / "runs" / victim / "result.json").unlink()
+    r = subprocess.run(_cmd("sweep", SMOKE, "--out", out, "--quiet", *TINY),
+                       env=dict(env, DIFFCELL_SWEEP_WORKERS="2"), capture_output=True, text=True,
+                       timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
-    assert _strip(_results(out)[victim]) == _strip(done[victim])
+    for victim in victims:
+        assert _strip(_results(out)[victim]) == _strip(done[victim])
 
 
 @pytest.mark.slow
