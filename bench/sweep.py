@@ -16,6 +16,7 @@ turns them on).
     python -u bench/sweep.py                 # configs/sweeps/thesis.yaml (GPU)
     python -u bench/sweep.py --quick         # configs/sweeps/smoke.yaml (CPU check)
     python -u bench/sweep.py --log-compiles  # also: XLA compile count, seconds, slowest programs
+    python -u bench/sweep.py --workers 1     # groups one after another (the sweep's default: min(cores, 4) lanes)
 
 Progress (runs stored so far, elapsed time) goes to stdout every ``--progress-every`` seconds,
 flushed; the JSON result is rewritten after each of the two sweeps. ``--max-seconds`` bounds the
@@ -66,8 +67,10 @@ def compile_summary(stderr_text: str, top: int = 12) -> dict:
 
 
 def _sweep(label: str, config: Path, out: Path, cache: Path, overrides: list[str], budget: float,
-           progress_every: float, log_compiles: bool = False) -> dict:
+           progress_every: float, log_compiles: bool = False, workers: int | None = None) -> dict:
     env = dict(os.environ, DIFFCELL_CACHE_DIR=str(cache))
+    if workers is not None:
+        env["DIFFCELL_SWEEP_WORKERS"] = str(workers)
     if log_compiles:
         env["JAX_LOG_COMPILES"] = "1"
     cmd = [sys.executable, "-m", "diffcell.cli", "sweep", str(config), "--out", str(out), "--quiet"]
@@ -136,6 +139,9 @@ def main(argv=None):
     ap.add_argument("--log-compiles", action="store_true",
                     help="JAX_LOG_COMPILES=1 in the sweeps; the JSON gets each sweep's XLA compile "
                          "count, seconds and slowest programs")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="batch groups run concurrently (DIFFCELL_SWEEP_WORKERS; default: the "
+                         "sweep's, min(cores, 4); 1: one after another)")
     ap.add_argument("--cache", type=Path, default=None,
                     help="persistent compilation cache directory (default: a fresh temporary one; "
                          "give one to measure a warm run in a later invocation)")
@@ -157,7 +163,7 @@ def main(argv=None):
            "config": str(config.relative_to(REPO)) if config.is_relative_to(REPO) else str(config),
            "overrides": overrides, "quick": args.quick, "device": str(kind),
            "platform": plat, "host": platform.node(), "cpus": os.cpu_count(),
-           "jax": jax_version, "load_average_start": os.getloadavg(),
+           "jax": jax_version, "load_average_start": os.getloadavg(), "workers": args.workers,
            "command": " ".join(["python -u bench/sweep.py", *(argv if argv is not None else sys.argv[1:])])}
     out = args.out or Path(__file__).parent / "results" / (
         f"sweep_{res['platform']}{'_quick' if args.quick else ''}.json")
@@ -173,11 +179,12 @@ def main(argv=None):
         cache = args.cache or tmp / "cache"
         res["cache"] = str(cache)
         res["cold_cache"] = cold = _sweep("cold", config, tmp / "cold", cache, overrides, left(),
-                                          args.progress_every, args.log_compiles)
+                                          args.progress_every, args.log_compiles, args.workers)
         save()
         if not cold["timed_out"] and not args.cold_only and left() > 10:
             res["warm_cache"] = warm = _sweep("warm", config, tmp / "warm", cache, overrides,
-                                              left(), args.progress_every, args.log_compiles)
+                                              left(), args.progress_every, args.log_compiles,
+                                              args.workers)
             if not warm["timed_out"]:
                 res["compile_estimate_s"] = cold["wall_s"] - warm["wall_s"]
                 res["goals"] = {"after_compilation_under_10_s": warm["programs_run_s"] < 10.0,
