@@ -6,8 +6,8 @@ Measured in one run, on the default JAX device and (``--cpu``) on the CPU as wel
   environment's scene: the COMAU on its track pressing the drill tip and the 6-sphere pressure
   foot (``--foot-radius``) on the box panel on its compliant 5-joint mount, 2 ms implicitfast
   steps, ``vmap`` over states, ``lax.scan`` over ``--steps``; one row per ``--scenes`` entry
-  (``current``: the defaults; ``previous``: the cost options before the issue-5 speed-up, for the
-  same-run ratio; other keys of ``SCENES``: one lever alone). Rows carry the scene's nv, contact
+  (``current``: the defaults, the env's; other keys of ``SCENES``: one cost lever alone, for a
+  same-run ratio). Rows carry the scene's nv, contact
   and constraint-row counts and solver budget;
 * ``env_reduced`` / ``env_mjx``: the full environment step of ``diffcell/DrillingForce-v0`` with
   the classical controller (controller, CLIK, delay line, physics -- reduced-order or MJX --,
@@ -23,12 +23,12 @@ run has used that much wall time. ``--only`` restricts the kinds. On one H100 (a
     XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=. python -u bench/drilling_env.py \\
         --out bench/results/drilling_env_h100.json --budget-s 330
 
-    # issue 5, the physics goal (~2.5 min): the env's scene vs the previous one, same run
+    # issue 5, the physics goal (~2.5 min): the env's scene vs the smaller solver budget, same run
     XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=. python -u bench/drilling_env.py --no-cpu \\
-        --only mjx_physics,env_mjx --scenes current,previous --mjx-batches "" --mjx-env-batches "" \\
+        --only mjx_physics,env_mjx --scenes current,fast_solver --mjx-batches "" --mjx-env-batches "" \\
         --out bench/results/drilling_env_h100_physics.json --budget-s 200
     # one lever at a time at 16 384 (~2 min)
-    ... --only mjx_physics --headline 16384 --scenes current,ls50,tip,foot3,pyramidal --mjx-batches ""
+    ... --only mjx_physics --headline 16384 --scenes current,ls20,tip,foot3,pyramidal --mjx-batches ""
 
     PYTHONPATH=. python -u bench/drilling_env.py --quick      # CPU check, small sizes (~4 min, 2 cores)
 
@@ -105,10 +105,10 @@ def _row(kind, device, b, steps, first, best, out, **extra):
     return row
 
 
-# mjx_physics scene variants (CellScene options on top of the defaults; "previous" =
-# diffcell.mjcf.cell.PREVIOUS_PHYSICS). Only "current" is the environment's scene: the others
-# measure the cost of one lever (foot3 and pyramidal are not validated in closed loop).
-SCENES = {"current": {}, "previous": None, "ls50": {"ls_iterations": 50},
+# mjx_physics scene variants (CellScene options on top of the defaults). Only "current" is the
+# environment's scene: the others measure the cost of one lever ("fast_solver" =
+# diffcell.mjcf.cell.FAST_SOLVER; tip, foot3 and pyramidal are not validated in closed loop).
+SCENES = {"current": {}, "fast_solver": None, "ls20": {"ls_iterations": 20},
           "tip": {"drill_contact": "tip", "joint_limits": False}, "foot3": {"foot_points": 3},
           "pyramidal": {"cone": "pyramidal", "ls_iterations": 10}}
 
@@ -119,17 +119,17 @@ def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="curre
     The scene is the environment's (``physics="mjx"``: pressure foot of ``foot_radius``), the
     panel face 0.5 mm before the TCP so that the tip and the foot press from the first step.
     ``scene``: a key of :data:`SCENES`: ``"current"`` (:class:`~diffcell.mjcf.cell.CellScene`
-    defaults, the environment's), ``"previous"`` (:data:`~diffcell.mjcf.cell.PREVIOUS_PHYSICS`:
-    the cost options before the speed-up) or one lever alone."""
+    defaults, the environment's), ``"fast_solver"`` (:data:`~diffcell.mjcf.cell.FAST_SOLVER`: 10
+    Newton / 20 line-search iterations) or one lever alone."""
     import mujoco
     from mujoco import mjx
 
     from diffcell.envs.drilling import HOLE, HOME_Q
-    from diffcell.mjcf.cell import PREVIOUS_PHYSICS, CellScene, cell_model
+    from diffcell.mjcf.cell import FAST_SOLVER, CellScene, cell_model
 
     q = np.asarray(HOME_Q["pointing"])
     hole = np.asarray(HOLE["pointing"])
-    options = {**SCENES, "previous": PREVIOUS_PHYSICS}[scene]
+    options = {**SCENES, "fast_solver": FAST_SOLVER}[scene]
     m = cell_model(CellScene(panel_point=tuple(hole - 5e-4 * np.array([0.0, 1.0, 0.0])), foot_radius=foot_radius,
                              **options))
     d = mujoco.MjData(m)
@@ -221,9 +221,9 @@ def main():
     ap.add_argument("--cpu-mjx-batches", default="16", help="MJX on the CPU is slow: small sizes")
     ap.add_argument("--cpu-steps", type=int, default=50)
     ap.add_argument("--no-mjx", action="store_true")
-    ap.add_argument("--scenes", default="current,previous",
-                    help="mjx_physics scenes (SCENES): current (the env's), previous (PREVIOUS_PHYSICS), "
-                         "ls50, tip, foot3, pyramidal")
+    ap.add_argument("--scenes", default="current,fast_solver",
+                    help="mjx_physics scenes (SCENES): current (the env's), fast_solver (FAST_SOLVER), "
+                         "ls20, tip, foot3, pyramidal")
     ap.add_argument("--foot-radius", type=float, default=0.03, help="mjx_physics pressure foot (m; 0: tip only)")
     ap.add_argument("--only", default=None, help="comma list of kinds to run: gym_single,mjx_physics,env_reduced,env_mjx")
     ap.add_argument("--budget-s", type=float, default=None, help="skip remaining rows after this much wall time")

@@ -60,7 +60,7 @@ import numpy as np
 from diffcell.control.force import SERVO_WN, SERVO_ZETA
 from diffcell.robots import SerialRobot, comau_smartsix_track, dh_transform
 
-__all__ = ["CellScene", "cell_mjcf", "cell_model", "LINK_MASSES", "TOOL_MASS", "ARMATURE", "PREVIOUS_PHYSICS"]
+__all__ = ["CellScene", "cell_mjcf", "cell_model", "LINK_MASSES", "TOOL_MASS", "ARMATURE", "FAST_SOLVER"]
 
 LINK_MASSES = (60.0, 55.0, 40.0, 25.0, 12.0, 5.0, 1.0)  # kg, assumed (see module docstring)
 ARMATURE = (40000.0, 4000.0, 4000.0, 2000.0, 400.0, 400.0, 200.0)  # kg (track) or kg m^2, assumed: servo stiff vs contact
@@ -73,9 +73,10 @@ PANEL_MASS = 5.0  # kg, the moving part of the compliant panel (assumed)
 PANEL_INERTIA = 5.0e-4  # kg m^2 about the tangential axes (assumed: rotational mode above the servo)
 CONTACT = 'solref="0.004 1" solimp="0.99 0.99 0.001"'  # hard tool-panel contact (see the module docstring)
 PANEL_JOINTS = ("panel_t1", "panel_t2", "panel_n", "panel_r1", "panel_r2")
-# The scene's cost options (CellScene fields) as they were before the MJX speed-up (issue 5):
-# MuJoCo's default solver budget. bench/drilling_env.py --scenes previous.
-PREVIOUS_PHYSICS = dict(drill_contact="capsule", joint_limits=True, solver_iterations=100, ls_iterations=50)
+# A smaller solver budget tried for speed (issue 5; bench/drilling_env.py --scenes fast_solver): the
+# grid passed with it on the CPU, but its GPU bench row (float32, 16 384 envs pressing from the first
+# step) went non-finite, for a 1.1x gain on the CPU -- so MuJoCo's budget stays the default.
+FAST_SOLVER = dict(solver_iterations=10, ls_iterations=20)
 
 
 def mount_stiffness(stiffness, tangential_ratio: float, mount_radius: float) -> list:
@@ -117,13 +118,13 @@ class CellScene:
         MJX: not the default.)
       solver_iterations, ls_iterations: MuJoCo's ``iterations`` / ``ls_iterations`` (Newton).
         Under ``vmap`` MJX runs every line-search iteration of every solver iteration (a scan of
-        selects), so ``ls_iterations`` multiplies the solver's cost. Defaults 10 / 20 (MuJoCo:
-        100 / 50; the drilling contacts converge in <= 4 Newton iterations; with the hard
-        contact and the elliptic cone 16 line-search iterations or fewer lose a static press).
+        selects), so ``ls_iterations`` multiplies the solver's cost. Defaults 100 / 50
+        (MuJoCo's). :data:`FAST_SOLVER` (10 / 20) drills the grid on the CPU (the contacts
+        converge in <= 4 Newton iterations; 16 line-search iterations or fewer lose a static
+        press with the hard contact and the elliptic cone) but went non-finite in the GPU bench.
       cone: friction cone, ``"elliptic"`` (default) or ``"pyramidal"``.
       foot_points: spheres of the pressure foot (default :data:`FOOT_POINTS`, the number the
         environment's start pose assumes; fewer only for cost measurements).
-      :data:`PREVIOUS_PHYSICS` restores the values before the speed-up.
     """
 
     tool: str = "pointing"
@@ -143,8 +144,8 @@ class CellScene:
     foot_radius: float = 0.0
     drill_contact: str = "capsule"
     joint_limits: bool = True
-    solver_iterations: int = 10
-    ls_iterations: int = 20
+    solver_iterations: int = 100
+    ls_iterations: int = 50
     cone: str = "elliptic"
     foot_points: int = FOOT_POINTS
 
