@@ -198,12 +198,9 @@ class RunDir:
 
     def save_figure(self, name: str, figure, dpi: int = 120) -> Path:
         """Save a matplotlib figure as PNG (atomically) and close it."""
-        import matplotlib.pyplot as plt
+        from diffcell.plots import png_bytes
 
-        buf = io.BytesIO()
-        figure.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
-        plt.close(figure)
-        return self.write_bytes(name, buf.getvalue())
+        return self.write_bytes(name, png_bytes(figure, dpi=dpi))
 
     def write_manifest(self, seed: int | None = None, status: str = "completed",
                        extra: Mapping[str, Any] | None = None) -> Path:
