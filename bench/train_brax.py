@@ -9,7 +9,14 @@ to reach the classical controller's score on the same evaluation episodes, and w
 
 * ``train_brax.json`` -- one row per env, rewritten after every evaluation (a timeout loses
   nothing);
-* ``<config name>.msgpack`` -- the trained policy (``diffcell evaluate --controller FILE``).
+* ``<config name>.msgpack`` -- the trained policy (``diffcell evaluate --controller FILE``);
+* after each config (unless ``--no-eval``): its best policy (``<config>_best.msgpack``, else the
+  final one) and the classical controller on the env's randomised evaluation set
+  (``configs/eval/<env>_randomised.yaml``: the same seeded episodes as ``diffcell evaluate``,
+  through the same evaluation job, batched in JAX), the SPEC metrics' means with 95 % intervals
+  and the paired differences (learned - classical, same episodes) in the row's
+  ``randomised_eval``; per-episode records in ``<config>_randomised.json`` and the comparison
+  figure ``<config>_randomised.png``.
 
 ``--sb3`` measures SB3 PPO steps/s instead (CPU; the same env settings, no residual, the
 ``sb3_ppo`` smoke network sizes scaled up to 64 x 64) into ``sb3_ppo_cpu.json``.
@@ -18,6 +25,10 @@ to reach the classical controller's score on the same evaluation episodes, and w
     python -u bench/train_brax.py --out /tmp/out --quick              # CPU check, smoke configs
     python -u bench/train_brax.py --out /tmp/out --budget-s 210 --total-budget-s 450 \
         --configs drilling_brax_ppo_residual,thermal_brax_ppo_residual  # residuals only, one H100, ~8 min
+    python -u bench/train_brax.py --out /tmp/out --total-budget-s 470 \
+        --configs thermal_brax_ppo_residual,jig_brax_ppo_residual,drilling_brax_ppo_residual \
+        --budgets thermal_brax_ppo_residual=170,jig_brax_ppo_residual=110,drilling_brax_ppo_residual=100
+        # the three residuals, trained and evaluated on the randomised sets: one H100, ~8.5 min
 
 The residual configs score the policy on the classical reference's fixed episodes at every
 evaluation (``evaluation.fixed_episodes``); ``wall_s_to_classical_score`` is then the first such
@@ -76,15 +87,110 @@ def _device() -> str:
     return f"{d.platform}:{d.device_kind}"
 
 
+EVAL_SETS = {"diffcell/DrillingForce-v0": "drilling_randomised.yaml",
+             "diffcell/ThermalMonitoring-v0": "thermal_randomised.yaml",
+             "diffcell/JigInsertion-v0": "jig_randomised.yaml"}
+# --quick: a few short episodes of the same sets (the CPU check runs every part of the GPU path)
+QUICK_EVAL = {"diffcell/DrillingForce-v0": ["grid.episodes=1", "grid.misalignments_deg=[0,10]", "steps=200"],
+              "diffcell/ThermalMonitoring-v0": ["random_episodes=3", "episode_time=0.5"],
+              "diffcell/JigInsertion-v0": ["grid.episodes=1", "grid.offsets_mm=[0.4]", "grid.misalignments_deg=[1]",
+                                           "steps=200"]}
+
+
+def paired_differences(records: list[dict], learned: str, classical: str = "classical") -> dict:
+    """Per numeric metric: the mean per-episode difference learned - classical over the episodes
+    where both are defined, with its 95 % Student-t interval (the same seeded episodes, in the
+    same order for both controllers)."""
+    from scipy import stats
+
+    from diffcell.training.evaluate import _DESCRIPTORS
+
+    a = [r for r in records if r["controller"] == classical]
+    b = [r for r in records if r["controller"] == learned]
+    if len(a) != len(b):
+        raise ValueError(f"paired differences: {len(a)} classical against {len(b)} learned episodes")
+    out = {}
+    for k in (k for k in a[0] if k not in _DESCRIPTORS) if a else ():
+        d = [float(y[k]) - float(x[k]) for x, y in zip(a, b)
+             if isinstance(x.get(k), (int, float)) and isinstance(y.get(k), (int, float))
+             and np.isfinite(float(x[k])) and np.isfinite(float(y[k]))]
+        if not d:
+            continue
+        d = np.asarray(d)
+        mean = float(d.mean())
+        if d.size > 1 and d.std() > 0:
+            lo, hi = stats.t.interval(0.95, d.size - 1, loc=mean, scale=stats.sem(d))
+        else:
+            lo = hi = mean
+        out[k] = {"mean": mean, "ci95": [float(lo), float(hi)], "n": int(d.size)}
+    return out
+
+
+def evaluate_randomised(env_id: str, policy: Path, out: Path, stem: str, quick: bool) -> dict:
+    """The classical controller and ``policy`` on the env's randomised evaluation set, through the
+    env's evaluation job (``diffcell evaluate --controller classical,FILE --config ...``): the
+    statistics of every metric per controller and the paired differences. Writes the per-episode
+    records (``<stem>_randomised.json``) and the comparison figure (``<stem>_randomised.png``)."""
+    import jax
+
+    from diffcell.config import load_config
+    from diffcell.jobs.evaluate import resolve
+    from diffcell.training.evaluate import evaluate_controllers
+
+    run_evaluation, model, _ = resolve(env_id)
+    path = REPO / "configs" / "eval" / EVAL_SETS[env_id]
+    overrides = QUICK_EVAL[env_id] if quick else []
+    cfg = load_config(path, model, overrides)
+    x64 = bool(jax.config.read("jax_enable_x64"))
+    jax.config.update("jax_enable_x64", bool(getattr(cfg, "float64", False)))  # as diffcell evaluate does
+    t0 = time.perf_counter()
+    try:
+        result = evaluate_controllers(run_evaluation, cfg, ["classical", str(policy)], env_id)
+    finally:
+        jax.config.update("jax_enable_x64", x64)
+    wall = time.perf_counter() - t0
+    import matplotlib.pyplot as plt
+
+    figures = result.pop("figures")
+    figures["comparison.png"].savefig(out / f"{stem}_randomised.png", dpi=90)
+    for fig in figures.values():
+        plt.close(fig)
+    records = result["records"]
+    _write(out / f"{stem}_randomised.json", {"env": env_id, "config": str(path.relative_to(REPO)),
+                                             "overrides": overrides, "records": records})
+    stats = {("classical" if name == "classical" else "learned"): v["statistics"]
+             for name, v in result["summary"].items()}
+    return {"config": str(path.relative_to(REPO)), "overrides": overrides, "policy": policy.name,
+            "episodes": sum(r["controller"] == "classical" for r in records), "wall_s": wall,
+            "statistics": stats, "paired_learned_minus_classical": paired_differences(records, str(policy))}
+
+
+def _budget(args, name: str) -> float:
+    """The wall budget of one config: ``--budgets NAME=S,...`` where named, else ``--budget-s``."""
+    for item in (args.budgets or "").split(","):
+        if item.strip():
+            key, _, value = item.partition("=")
+            if key.strip() == name:
+                return float(value)
+    return args.budget_s
+
+
 def run_brax(args) -> None:
     from diffcell.config import load_config
     from diffcell.training.brax_ppo import train_brax
     from diffcell.training.config import TrainConfig
 
     names = (["drilling_brax_ppo", "drilling_brax_ppo_residual", "thermal_brax_ppo", "thermal_brax_ppo_residual"]
-             + (["jig_brax_ppo"] if args.with_jig else []))
+             + (["jig_brax_ppo", "jig_brax_ppo_residual"] if args.with_jig else []))
     if args.configs:
         names = args.configs.split(",")
+    folder0 = REPO / "configs" / "train" / ("smoke" if args.quick else "")
+    missing = [n for n in names if not (folder0 / f"{n}.yaml").is_file()]
+    unknown = [item.partition("=")[0].strip() for item in (args.budgets or "").split(",") if item.strip()]
+    unknown = [n for n in unknown if n not in names]
+    if missing or unknown:  # fail before any (long) training runs
+        sys.exit(f"error: no config {missing} under {folder0}" if missing else
+                 f"error: --budgets names {unknown}, not in the configs run ({names})")
     folder = REPO / "configs" / "train" / ("smoke" if args.quick else "")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -95,14 +201,14 @@ def run_brax(args) -> None:
         if left < 30:
             print(f"total budget spent: skipping {name}", flush=True)
             break
-        overrides = [f"wall_time_s={min(args.budget_s, left - 15)}"]
+        overrides = [f"wall_time_s={min(_budget(args, name), left - 15)}"]
         if args.every_steps:
             overrides.append(f"evaluation.every_steps={args.every_steps}")
         if args.quick:  # the smoke configs skip evaluations; the check runs every part of the GPU path
             overrides += ["evaluation.episodes=2", "hyperparameters.run_evals=true"]
         cfg = load_config(folder / f"{name}.yaml", TrainConfig, overrides)
         row = {"config": name, "env": cfg.env, "residual": cfg.residual, "num_envs": cfg.num_envs,
-               "status": "running", "curve": []}
+               "budget_s": cfg.wall_time_s, "status": "running", "curve": []}
         result["rows"].append(row)
         _write(out / "train_brax.json", result)
         run_dir = Path(tempfile.mkdtemp(prefix=f"{name}-"))
@@ -142,15 +248,41 @@ def run_brax(args) -> None:
                    steps_to_classical_score=reached[0]["step"] if reached else None,
                    stopped_by_wall_time=summary["stopped_by_wall_time"])
         shutil.copy(summary["policy"], out / f"{name}.msgpack")
+        policy = out / f"{name}.msgpack"
         if summary.get("best_policy"):  # the best on the fixed episodes (evaluation.fixed_episodes)
-            shutil.copy(summary["best_policy"], out / f"{name}_best.msgpack")
+            policy = out / f"{name}_best.msgpack"
+            shutil.copy(summary["best_policy"], policy)
         _write(out / "train_brax.json", result)
         shutil.rmtree(run_dir, ignore_errors=True)
         final = row["final_evaluation"]["return_mean"] if row["final_evaluation"] else float("nan")
         print(f"{name}: {row['steps']} steps in {row['wall_s']:.1f} s ({row['steps_per_s']:.0f} steps/s), final "
               f"return {final:.3f} vs classical {classical:.3f}", flush=True)
+        if not args.no_eval:
+            row["randomised_eval"] = {"status": "running", "policy": policy.name}
+            _write(out / "train_brax.json", result)
+            try:
+                row["randomised_eval"] = evaluate_randomised(cfg.env, policy, out, name, args.quick)
+            except Exception as exc:  # keep the training numbers and the other envs'
+                row["randomised_eval"] = {"status": f"failed: {type(exc).__name__}: {exc}", "policy": policy.name}
+            _write(out / "train_brax.json", result)
+            ev = row["randomised_eval"]
+            if "statistics" in ev:
+                print(f"{name}: {policy.name} and classical on {ev['config']} ({ev['episodes']} episodes) in "
+                      f"{ev['wall_s']:.1f} s", flush=True)
+                for metric, c in ev["statistics"]["classical"].items():
+                    lrn, d = ev["statistics"]["learned"].get(metric), ev["paired_learned_minus_classical"].get(metric)
+                    key = "rate" if "rate" in c else "mean"
+                    print(f"    {metric:>28s}: classical {c[key]:10.4g} {_ci(c)}  learned "
+                          f"{(lrn or {}).get(key, float('nan')):10.4g} {_ci(lrn)}"
+                          + (f"  paired {d['mean']:+.4g} {_ci(d)}" if d else ""), flush=True)
+            else:
+                print(f"{name}: randomised evaluation {ev['status']}", flush=True)
     result["total_s"] = time.perf_counter() - t_all
     _write(out / "train_brax.json", result)
+
+
+def _ci(s: dict | None) -> str:
+    return f"[{s['ci95'][0]:.4g}, {s['ci95'][1]:.4g}]" if s and "ci95" in s else ""
 
 
 def run_sb3(args) -> None:
@@ -193,10 +325,12 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True, help="output folder (a few small files)")
     p.add_argument("--budget-s", type=float, default=95.0, help="wall budget per config, compiles included")
+    p.add_argument("--budgets", default=None, help="per-config wall budgets NAME=S,... (others: --budget-s)")
+    p.add_argument("--no-eval", action="store_true", help="skip the randomised evaluation set after each config")
     p.add_argument("--total-budget-s", type=float, default=400.0, help="wall budget of the whole run (the last config may overrun it by its final evaluation)")
     p.add_argument("--every-steps", type=int, default=None, help="override evaluation.every_steps")
     p.add_argument("--configs", default=None, help="comma-separated config names under configs/train/")
-    p.add_argument("--with-jig", action="store_true", help="also JigInsertion-v0")
+    p.add_argument("--with-jig", action="store_true", help="also JigInsertion-v0 (from scratch and residual)")
     p.add_argument("--quick", action="store_true", help="CPU check: the smoke configs")
     p.add_argument("--sb3", action="store_true", help="measure SB3 PPO steps/s on the CPU instead")
     p.add_argument("--steps", type=int, default=20000, help="--sb3: timed steps")

@@ -226,18 +226,24 @@ def _train_brax(cfg, run_dir, resume, progress, echo) -> dict:
 
     t_start = time.perf_counter()
     first_eval: dict = {}
+    rates: list[float] = []  # brax's training steps/s after each epoch
 
     def progress_fn(step, metrics):
         step = done_steps + int(step)
-        res = {"return_mean": _to_float(metrics.get("eval/episode_reward")),
-               "return_std": _to_float(metrics.get("eval/episode_reward_std")),
-               "success_rate": _to_float(metrics.get("eval/episode_success")),
-               "length_mean": _to_float(metrics.get("eval/avg_episode_length"))}
         if not first_eval:
             first_eval["wall_s"] = time.perf_counter() - t_start
         sps = _to_float(metrics.get("training/sps"))
-        history.append(log.evaluation(step, {k: (v if v is not None else float("nan")) for k, v in res.items()},
-                                      training_sps=sps))
+        if sps:
+            rates.append(sps)
+        if "eval/episode_reward" in metrics:  # brax's evaluator ran (hyperparameters.run_evals, default true)
+            res = {"return_mean": _to_float(metrics.get("eval/episode_reward")),
+                   "return_std": _to_float(metrics.get("eval/episode_reward_std")),
+                   "success_rate": _to_float(metrics.get("eval/episode_success")),
+                   "length_mean": _to_float(metrics.get("eval/avg_episode_length"))}
+            history.append(log.evaluation(step, {k: (v if v is not None else float("nan")) for k, v in res.items()},
+                                          training_sps=sps))
+        # run_evals false (the fixed-episode configs: brax's own 256-episode rollout at every
+        # evaluation would double the evaluation time and score new episodes): training metrics only
         log.scalars(step, {k: _to_float(v) for k, v in metrics.items() if _to_float(v) is not None})
         progress and progress("train", min(step, cfg.total_timesteps), cfg.total_timesteps)
         # Not at brax's initial evaluation: it comes before the first policy_params_fn (no
@@ -297,11 +303,10 @@ def _train_brax(cfg, run_dir, resume, progress, echo) -> dict:
         final = evaluator(pol.apply, pol.params)
         log.evaluation(latest["step"], final, evaluator="diffcell")
     log.close()
-    sps = [h.get("training_sps") for h in history if h.get("training_sps")]
     return {"algorithm": cfg.algorithm, "env": cfg.env, "steps": int(latest["step"]), "wall_s": log.wall(),
             "learn_s_this_session": learn_s, "first_eval_wall_s": first_eval.get("wall_s"),
             "steps_per_s_this_session": (latest["step"] - done_steps) / max(learn_s, 1e-9),
-            "training_sps_brax": sps[-1] if sps else None, "stopped_by_wall_time": stopped,
+            "training_sps_brax": rates[-1] if rates else None, "stopped_by_wall_time": stopped,
             "optimizer_restored": hook.restored,
             "final_evaluation": final, "best_evaluation": dict(best) or None,
             "best_policy": str(run_dir / f"{cfg.stem}_best.msgpack") if best else None,

@@ -1,5 +1,11 @@
 # Brax PPO on diffcell/DrillingForce-v0 as a residual on the classical controller, for one GPU.
 #   diffcell train configs/train/drilling_brax_ppo_residual.yaml
+# The env and reward are those of the shipped SB3 policy (configs/train/drilling_sb3_ppo.yaml):
+# tangential force and moments weigh 10x and 2x, the misalignment 0.1x, the command delay is drawn
+# per episode (6-12 ms, as the randomised evaluation set) and the residual is 0.02 of the bounds.
+# With the env's default weights and residual 0.05 the best Brax policy reached the classical
+# return by settling the normal force sooner at 3x the tangential force (docs/benchmarks.md).
+# The default failure penalty (10) already exceeds a whole classical episode's cost (~5 here).
 name: drilling_brax_ppo_residual
 env: diffcell/DrillingForce-v0
 env_kwargs:
@@ -10,8 +16,11 @@ env_kwargs:
   sensor_noise: [0.5, 0.02]
   sensor_bias: [1.0, 0.05]
   max_steps: 2000
-  failure_penalty: 30.0          # > the cost of a whole 4 s episode (~15): failing fast must not pay
-residual: 0.05
+  delay_steps: [3, 6]            # samples of 2 ms: 6-12 ms
+  w_tangential: 10.0
+  w_angle: 0.1
+  w_moment: 2.0
+residual: 0.02
 algorithm: brax_ppo
 total_timesteps: 1000000000     # more than a 4 min budget takes (4.4e6 steps/s on an H100)
 num_envs: 2048
@@ -39,7 +48,8 @@ hyperparameters:
   reward_scaling: 1.0
   normalize_observations: false
   num_resets_per_eval: 1          # fresh randomised episodes after every evaluation
+  run_evals: false                # brax's own evaluator (new episodes each time) would double the evaluation time
 # fixed_episodes: the policy is scored on the classical reference's 256 episodes at every
-# evaluation (brax's own evaluator draws new ones each time)
+# evaluation (brax's own evaluator, off above, draws new ones each time)
 evaluation: {every_steps: 20000000, episodes: 256, seed: 12345, fixed_episodes: true}
 wall_time_s: 225

@@ -35,7 +35,8 @@ hyperparameters:
   reward_scaling: 0.1
   normalize_observations: false
   num_resets_per_eval: 1
+  run_evals: false                # brax's own evaluator (new episodes each time) would double the evaluation time
 # fixed_episodes: the policy is scored on the classical reference's 256 episodes at every
-# evaluation (brax's own evaluator draws new ones each time)
+# evaluation (brax's own evaluator, off above, draws new ones each time)
 evaluation: {every_steps: 10000000, episodes: 256, seed: 12345, fixed_episodes: true}
 wall_time_s: 225

@@ -252,6 +252,32 @@ def test_comparison_statistics_are_student_t_intervals():
     assert s["success"]["rate"] == k / 40 and s["success"]["ci95"][0] < k / 40 < s["success"]["ci95"][1]
 
 
+def test_brax_bench_paired_differences_are_per_episode_t_intervals():
+    """bench/train_brax.py's randomised-set table: learned - classical per episode (the same seeded
+    episodes), over the episodes where both define the metric; a count mismatch is an error."""
+    import importlib.util
+
+    from scipy import stats as st
+
+    spec = importlib.util.spec_from_file_location("train_brax_bench", REPO / "bench" / "train_brax.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    rng = np.random.default_rng(7)
+    a, b = rng.normal(4.0, 1.0, 12), rng.normal(3.5, 1.0, 12)
+    recs = ([{"controller": "classical", "episode": i, "max_tangential_N": float(v), "settle_s": float(v)}
+             for i, v in enumerate(a)]
+            + [{"controller": "p.msgpack", "episode": i, "max_tangential_N": float(v),
+                "settle_s": None if i < 2 else float(v)} for i, v in enumerate(b)])
+    d = bench.paired_differences(recs, "p.msgpack")
+    diff = b - a
+    half = st.t.ppf(0.975, 11) * diff.std(ddof=1) / np.sqrt(12)
+    np.testing.assert_allclose(d["max_tangential_N"]["ci95"], [diff.mean() - half, diff.mean() + half], rtol=1e-12)
+    assert d["settle_s"]["n"] == 10 and "episode" not in d
+    np.testing.assert_allclose(d["settle_s"]["mean"], diff[2:].mean(), rtol=1e-12)
+    with pytest.raises(ValueError, match="11 learned"):
+        bench.paired_differences(recs[:-1], "p.msgpack")
+
+
 @pytest.mark.parametrize("override, message", [
     ("hyperparameters.n_stepz=8", "unknown key(s) ['n_stepz']"),
     ("hyperparameters.seed=3", "set by diffcell train"),

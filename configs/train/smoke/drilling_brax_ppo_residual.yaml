@@ -10,8 +10,11 @@ env_kwargs:
   sensor_noise: [0.5, 0.02]
   sensor_bias: [1.0, 0.05]
   max_steps: 60
-  failure_penalty: 30.0
-residual: 0.05
+  delay_steps: [3, 6]
+  w_tangential: 10.0
+  w_angle: 0.1
+  w_moment: 2.0
+residual: 0.02
 algorithm: brax_ppo
 total_timesteps: 320
 num_envs: 4
