@@ -67,13 +67,17 @@ def compile_summary(stderr_text: str, top: int = 12) -> dict:
 
 
 def _sweep(label: str, config: Path, out: Path, cache: Path, overrides: list[str], budget: float,
-           progress_every: float, log_compiles: bool = False, workers: int | None = None) -> dict:
+           progress_every: float, log_compiles: bool = False, workers: int | None = None,
+           profile: bool = False) -> dict:
     env = dict(os.environ, DIFFCELL_CACHE_DIR=str(cache))
     if workers is not None:
         env["DIFFCELL_SWEEP_WORKERS"] = str(workers)
     if log_compiles:
         env["JAX_LOG_COMPILES"] = "1"
     cmd = [sys.executable, "-m", "diffcell.cli", "sweep", str(config), "--out", str(out), "--quiet"]
+    profile_path = out.parent / f"{label}.profile.json"
+    if profile:
+        cmd[1:3] = [str(Path(__file__).resolve()), "--profile-child", str(profile_path), "--"]
     for o in overrides:
         cmd += ["--set", o]
     log(f"{label}: {' '.join(cmd[2:])}")
@@ -125,6 +129,151 @@ def _sweep(label: str, config: Path, out: Path, cache: Path, overrides: list[str
             "devices": manifest.get("devices")}
 
 
+# --------------------------------------------------------------------------- CPU profile (child)
+#
+# ``--profile`` runs each sweep as ``python bench/sweep.py --profile-child OUT.json -- <diffcell
+# args>``: this process installs the hooks below, then runs ``diffcell.cli.app`` exactly as the
+# ``diffcell`` command does (the sweep modules are imported only after the CLI sets float64). With
+# ``--workers 1`` (the profile's default) one thing compiles or runs at a time, so the process
+# CPU time spent inside each JAX event is that event's own cost, however loaded the machine is.
+# (XLA compiles in a pool thread, so ``thread_time`` of the caller sees none of it.)
+
+
+def _profile_child(out_path: str, cli_args: list[str]) -> None:
+    import atexit
+    import threading
+
+    import jax  # noqa: F401  (jax only: diffcell comes in through the CLI)
+    from jax._src import dispatch
+
+    events: list[dict] = []
+    phases: dict[str, dict] = {}
+    local = threading.local()
+    t_start, c_start = time.perf_counter(), time.process_time()
+    cls = dispatch.LogElapsedTimeContextManager
+
+    def enter(self):  # the class has __slots__: the start times go on a per-thread stack
+        stack = local.__dict__.setdefault("stack", [])
+        stack.append((time.perf_counter(), time.process_time(), len(stack)))
+        return cls._orig_enter(self)
+
+    def exit_(self, *exc):
+        r = cls._orig_exit(self, *exc)
+        w0, c0, depth = local.stack.pop()
+        kind = {dispatch.JAXPR_TRACE_EVENT: "trace", dispatch.JAXPR_TO_MLIR_MODULE_EVENT: "lower",
+                dispatch.BACKEND_COMPILE_EVENT: "compile"}.get(self.event, str(self.event))
+        events.append({"kind": kind, "name": self.fun_name, "wall_s": time.perf_counter() - w0,
+                       "cpu_s": time.process_time() - c0, "depth": depth,
+                       "phase": getattr(local, "phase", "other"), "t": w0 - t_start})
+        return r
+
+    cls._orig_enter, cls._orig_exit = cls.__enter__, cls.__exit__
+    cls.__enter__, cls.__exit__ = enter, exit_
+    hits = [0]
+    jax.monitoring.register_event_listener(
+        lambda name, **kw: hits.__setitem__(0, hits[0] + (name == "/jax/compilation_cache/cache_hits")))
+
+    def phase_of(label_fn, fn):
+        def wrapped(*a, **kw):
+            outer = getattr(local, "phase", None)
+            label = label_fn(*a, **kw) if outer is None else outer
+            local.phase = label
+            w0, c0 = time.perf_counter(), time.process_time()
+            try:
+                return fn(*a, **kw)
+            finally:
+                p = phases.setdefault(label, {"wall_s": 0.0, "cpu_s": 0.0, "calls": 0})
+                if outer is None:
+                    p["wall_s"] += time.perf_counter() - w0
+                    p["cpu_s"] += time.process_time() - c0
+                    p["calls"] += 1
+                local.phase = outer
+        return wrapped
+
+    def install_phases():
+        import diffcell.jobs.sweep as job
+        import diffcell.optim.sweep as osw
+
+        osw._optimise_group = phase_of(lambda g, *a: f"optimise {g[0].method} {g[0].geometry}"
+                                       + (f" x{len(g)}" if len(g) > 1 else ""), osw._optimise_group)
+        osw._metrics = phase_of(lambda g, X, ev=None: f"reevaluate {ev or 'own'}", osw._metrics)
+        osw.record_fields = phase_of(lambda *a: "record_fields", osw.record_fields)
+        job.figure_data = phase_of(lambda *a: "figure data", job.figure_data)
+        job.cross_case_rows = phase_of(lambda *a: "off-task tables", job.cross_case_rows)
+        job.robustness_rows = phase_of(lambda *a: "off-task tables", job.robustness_rows)
+
+    # The phase wrappers go on only once the CLI has set up JAX (float64, cache): importing
+    # diffcell.optim.sweep / diffcell.jobs.sweep earlier would build their module-level arrays
+    # before x64 is on, and the profiled sweep would then differ from ``diffcell sweep``'s (the
+    # previous session's profiling pitfall, docs/optim.md). diffcell.cli itself is imported
+    # here exactly as the ``diffcell`` entry point imports it.
+    import diffcell.cli as cli
+
+    setup = cli._setup_jax
+
+    def setup_then_install(float64):
+        setup(float64)
+        install_phases()
+
+    cli._setup_jax = setup_then_install
+
+    def dump():
+        summary: dict = {}
+        for e in events:
+            if e["depth"] == 0 or e["kind"] == "compile":
+                s = summary.setdefault(e["kind"], {"count": 0, "wall_s": 0.0, "cpu_s": 0.0})
+                s["count"] += 1
+                s["wall_s"] += e["wall_s"]
+                s["cpu_s"] += e["cpu_s"]
+        by_phase: dict = {}
+        for e in events:
+            if e["depth"] == 0 or e["kind"] == "compile":
+                s = by_phase.setdefault(e["phase"], {}).setdefault(e["kind"], {"count": 0, "cpu_s": 0.0})
+                s["count"] += 1
+                s["cpu_s"] += e["cpu_s"]
+        Path(out_path).write_text(json.dumps({
+            "wall_s": time.perf_counter() - t_start, "cpu_s": time.process_time() - c_start,
+            "persistent_cache_hits": hits[0], "events": summary, "phases": phases,
+            "phase_events": by_phase, "all_events": events}, indent=1) + "\n")
+
+    atexit.register(dump)
+    try:
+        cli.app(cli_args, standalone_mode=False)
+    finally:
+        dump()
+
+
+def profile_summary(path: Path, top: int = 15) -> dict:
+    """The child's profile, condensed: totals per event kind (CPU-s), per phase, the costliest
+    compiles (name, phase, CPU-s) and programs compiled more than once under one name."""
+    prof = json.loads(path.read_text())
+    compiles = [e for e in prof["all_events"] if e["kind"] == "compile"]
+    slow = sorted(compiles, key=lambda e: -e["cpu_s"])[:top]
+    names: dict = {}
+    for e in compiles:
+        n = names.setdefault(e["name"], [0, 0.0])
+        n[0] += 1
+        n[1] += e["cpu_s"]
+    return {"wall_s": prof["wall_s"], "cpu_s": prof["cpu_s"],
+            "persistent_cache_hits": prof["persistent_cache_hits"], "events": prof["events"],
+            "phases": prof["phases"], "phase_events": prof["phase_events"],
+            "slowest_compiles": [{"name": e["name"], "phase": e["phase"], "cpu_s": round(e["cpu_s"], 2)}
+                                 for e in slow],
+            "compiled_names": {k: {"count": v[0], "cpu_s": round(v[1], 2)}
+                               for k, v in sorted(names.items(), key=lambda kv: -kv[1][1])}}
+
+
+def _keep_profile(res: dict, path: Path, out: Path, label: str) -> None:
+    """Put a sweep's profile summary into its result and keep the full event list next to the
+    JSON output (``<out stem>.<label>.profile.json``); no-op without ``--profile``."""
+    if not path.exists():
+        return
+    res["profile"] = profile_summary(path)
+    dest = out.with_name(f"{out.stem}.{label}.profile.json")
+    dest.write_text(path.read_text())
+    res["profile_events"] = str(dest)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="the smoke sweep (CPU check)")
@@ -142,10 +291,18 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=None,
                     help="batch groups run concurrently (DIFFCELL_SWEEP_WORKERS; default: the "
                          "sweep's, min(cores, 4); 1: one after another)")
+    ap.add_argument("--profile", action="store_true",
+                    help="run each sweep in a profiling child (every JAX trace / lower / compile "
+                         "event with its CPU seconds, per sweep phase); the JSON gets the summary "
+                         "(profile_summary), the full event list goes next to it. Implies "
+                         "--workers 1 unless --workers is given (one event at a time: CPU time "
+                         "per event is then that event's own)")
     ap.add_argument("--cache", type=Path, default=None,
                     help="persistent compilation cache directory (default: a fresh temporary one; "
                          "give one to measure a warm run in a later invocation)")
     args = ap.parse_args(argv)
+    if args.profile and args.workers is None:
+        args.workers = 1
     config = args.config or REPO / "configs" / "sweeps" / ("smoke.yaml" if args.quick else "thesis.yaml")
     overrides = list(args.overrides)
     if args.float32:
@@ -179,12 +336,15 @@ def main(argv=None):
         cache = args.cache or tmp / "cache"
         res["cache"] = str(cache)
         res["cold_cache"] = cold = _sweep("cold", config, tmp / "cold", cache, overrides, left(),
-                                          args.progress_every, args.log_compiles, args.workers)
+                                          args.progress_every, args.log_compiles, args.workers,
+                                          args.profile)
+        _keep_profile(cold, tmp / "cold.profile.json", out, "cold")
         save()
         if not cold["timed_out"] and not args.cold_only and left() > 10:
             res["warm_cache"] = warm = _sweep("warm", config, tmp / "warm", cache, overrides,
                                               left(), args.progress_every, args.log_compiles,
-                                              args.workers)
+                                              args.workers, args.profile)
+            _keep_profile(warm, tmp / "warm.profile.json", out, "warm")
             if not warm["timed_out"]:
                 res["compile_estimate_s"] = cold["wall_s"] - warm["wall_s"]
                 res["goals"] = {"after_compilation_under_10_s": warm["programs_run_s"] < 10.0,
@@ -199,4 +359,7 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    if len(sys.argv) > 3 and sys.argv[1] == "--profile-child":  # bench/sweep.py --profile-child OUT -- ARGS
+        _profile_child(sys.argv[2], sys.argv[4:])
+    else:
+        main()
