@@ -54,6 +54,9 @@ def _setup_jax(float64: bool) -> None:
         # JAX caches only programs that took >= 1 s to compile by default; a sweep has hundreds of
         # 0.05-1 s ones (10-12 s in all on the 2-core CPU) that would be recompiled every run.
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        # and no size floor either (-1: no minimum, and JAX's filesystem-specific override of
+        # its default 0 is off), so a warm run finds every program of the cold one.
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
     except OSError:
         pass  # read-only home: run without the persistent cache
 

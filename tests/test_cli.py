@@ -110,3 +110,26 @@ def test_evaluate_drilling_writes_metrics_and_figures(tmp_path):
     r = _cli("evaluate", "--env", "diffcell/DrillingForce-v0", "--controller", "magic", "--config", cfg,
              "--out", tmp_path / "y")
     assert r.returncode == 2 and "unknown controller" in r.stderr
+
+
+def test_setup_jax_keeps_every_compiled_program(tmp_path, monkeypatch):
+    """The persistent cache settings of every CLI run: the cache directory from
+    DIFFCELL_CACHE_DIR, and neither a compile-time nor a size floor (JAX's defaults, 1 s and a
+    filesystem-chosen size, would leave most of a sweep's programs out of a warm run)."""
+    import jax
+
+    from diffcell.cli import _setup_jax
+
+    names = ("jax_enable_x64", "jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+             "jax_persistent_cache_min_entry_size_bytes")
+    before = {n: getattr(jax.config, n) for n in names}
+    monkeypatch.setenv("DIFFCELL_CACHE_DIR", str(tmp_path / "cache"))
+    try:
+        _setup_jax(True)
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "cache")
+        assert (tmp_path / "cache").is_dir()
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.0
+        assert jax.config.jax_persistent_cache_min_entry_size_bytes == -1
+    finally:
+        for n, v in before.items():
+            jax.config.update(n, v)
