@@ -68,6 +68,9 @@ def main(argv=None):
     import jax.numpy as jnp
     import numpy as np
 
+    from _checkout import map_root_packages
+
+    map_root_packages()  # a source checkout on PYTHONPATH, not installed: diffcell.optim from optim/
     from diffcell.optim import GASettings, ga_run
     from diffcell.optim.ga import TERMINATION_CODES
     from diffcell.optim.hexapod import hexapod_model

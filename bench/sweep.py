@@ -74,10 +74,13 @@ def _sweep(label: str, config: Path, out: Path, cache: Path, overrides: list[str
         env["DIFFCELL_SWEEP_WORKERS"] = str(workers)
     if log_compiles:
         env["JAX_LOG_COMPILES"] = "1"
-    cmd = [sys.executable, "-m", "diffcell.cli", "sweep", str(config), "--out", str(out), "--quiet"]
+    # The sweep runs in a child process, ``diffcell sweep`` through this script's ``--cli-child``
+    # (the CLI unchanged; it also works from a source checkout that is not installed), or its
+    # ``--profile-child`` with --profile.
     profile_path = out.parent / f"{label}.profile.json"
-    if profile:
-        cmd[1:3] = [str(Path(__file__).resolve()), "--profile-child", str(profile_path), "--"]
+    child = ["--profile-child", str(profile_path)] if profile else ["--cli-child", "-"]
+    cmd = [sys.executable, str(Path(__file__).resolve()), *child, "--", "sweep", str(config),
+           "--out", str(out), "--quiet"]
     for o in overrides:
         cmd += ["--set", o]
     log(f"{label}: {' '.join(cmd[2:])}")
@@ -207,6 +210,9 @@ def _profile_child(out_path: str, cli_args: list[str]) -> None:
     # before x64 is on, and the profiled sweep would then differ from ``diffcell sweep``'s (the
     # previous session's profiling pitfall, docs/optim.md). diffcell.cli itself is imported
     # here exactly as the ``diffcell`` entry point imports it.
+    from _checkout import map_root_packages
+
+    map_root_packages()
     import diffcell.cli as cli
 
     setup = cli._setup_jax
@@ -297,6 +303,10 @@ def main(argv=None):
                          "(profile_summary), the full event list goes next to it. Implies "
                          "--workers 1 unless --workers is given (one event at a time: CPU time "
                          "per event is then that event's own)")
+    ap.add_argument("--keep-runs", type=Path, default=None, metavar="DIR",
+                    help="write the two sweeps' run directories (cold/, warm/: result.json of every "
+                         "run, tables, stderr) under DIR and keep them (default: a temporary "
+                         "directory, removed at the end)")
     ap.add_argument("--cache", type=Path, default=None,
                     help="persistent compilation cache directory (default: a fresh temporary one; "
                          "give one to measure a warm run in a later invocation)")
@@ -333,6 +343,13 @@ def main(argv=None):
     left = lambda: args.max_seconds - (time.perf_counter() - T_START)  # noqa: E731
     with tempfile.TemporaryDirectory(prefix="diffcell-bench-sweep-") as tmp:
         tmp = Path(tmp)
+        if args.keep_runs is not None:
+            tmp = args.keep_runs.resolve()
+            tmp.mkdir(parents=True, exist_ok=True)
+            for label in ("cold", "warm"):
+                if (tmp / label).exists():
+                    raise SystemExit(f"--keep-runs: {tmp / label} exists (the sweeps need fresh run directories)")
+            res["runs_kept_in"] = str(tmp)
         cache = args.cache or tmp / "cache"
         res["cache"] = str(cache)
         res["cold_cache"] = cold = _sweep("cold", config, tmp / "cold", cache, overrides, left(),
@@ -358,8 +375,21 @@ def main(argv=None):
     log(f"wrote {out}")
 
 
+def _cli_child(cli_args: list[str]) -> None:
+    """``diffcell CLI_ARGS`` in this process, as the ``diffcell`` entry point runs it."""
+    from _checkout import map_root_packages
+
+    map_root_packages()
+    import diffcell.cli as cli
+
+    cli.app(cli_args)
+
+
 if __name__ == "__main__":
-    if len(sys.argv) > 3 and sys.argv[1] == "--profile-child":  # bench/sweep.py --profile-child OUT -- ARGS
+    # bench/sweep.py --cli-child - -- ARGS  /  bench/sweep.py --profile-child OUT -- ARGS
+    if len(sys.argv) > 3 and sys.argv[1] == "--profile-child":
         _profile_child(sys.argv[2], sys.argv[4:])
+    elif len(sys.argv) > 3 and sys.argv[1] == "--cli-child":
+        _cli_child(sys.argv[4:])
     else:
         main()
