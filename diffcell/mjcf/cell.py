@@ -54,13 +54,16 @@ Model (angles in radians: ``<compiler angle="radian"/>``):
 from __future__ import annotations
 
 import dataclasses
+import math
+
 import mujoco
 import numpy as np
 
 from diffcell.control.force import SERVO_WN, SERVO_ZETA
 from diffcell.robots import SerialRobot, comau_smartsix_track, dh_transform
 
-__all__ = ["CellScene", "cell_mjcf", "cell_model", "LINK_MASSES", "TOOL_MASS", "ARMATURE", "FAST_SOLVER"]
+__all__ = ["CellScene", "cell_mjcf", "cell_model", "LINK_MASSES", "TOOL_MASS", "ARMATURE", "FAST_SOLVER",
+           "MUJOCO_BUDGET"]
 
 LINK_MASSES = (60.0, 55.0, 40.0, 25.0, 12.0, 5.0, 1.0)  # kg, assumed (see module docstring)
 ARMATURE = (40000.0, 4000.0, 4000.0, 2000.0, 400.0, 400.0, 200.0)  # kg (track) or kg m^2, assumed: servo stiff vs contact
@@ -73,9 +76,15 @@ PANEL_MASS = 5.0  # kg, the moving part of the compliant panel (assumed)
 PANEL_INERTIA = 5.0e-4  # kg m^2 about the tangential axes (assumed: rotational mode above the servo)
 CONTACT = 'solref="0.004 1" solimp="0.99 0.99 0.001"'  # hard tool-panel contact (see the module docstring)
 PANEL_JOINTS = ("panel_t1", "panel_t2", "panel_n", "panel_r1", "panel_r2")
-# A smaller solver budget tried for speed (issue 5; bench/drilling_env.py --scenes fast_solver): the
-# grid passed with it on the CPU, but its GPU bench row (float32, 16 384 envs pressing from the first
-# step) went non-finite, for a 1.1x gain on the CPU -- so MuJoCo's budget stays the default.
+# MuJoCo's own solver budget (its <option> defaults), the scene's default until 2026-12-18:
+# bench/drilling_env.py --scenes mujoco_budget measures it against the defaults in the same run.
+MUJOCO_BUDGET = dict(solver_iterations=100, ls_iterations=50, tolerance=1.0e-8, ls_tolerance=0.01)
+# The scene's solver budget (the CellScene defaults since 2026-12-18, issue 5): 10 Newton / 20
+# line-search iterations. The classical controller meets SPEC 1.4 on the MJX grid with it in
+# float32 and float64 like with MUJOCO_BUDGET (docs/drilling.md); every smaller budget tried
+# (10 line-search iterations, 5 Newton iterations, a raised tolerance) broke the float32 contact
+# solve. Its first GPU bench row went non-finite, measured with TF32 matrix products, not the full
+# float32 the environment runs (diffcell/precision.py).
 FAST_SOLVER = dict(solver_iterations=10, ls_iterations=20)
 
 
@@ -117,11 +126,19 @@ class CellScene:
         controller then saw a one-off 96-216 N tangential spike in 1 of the 12 grid episodes on
         MJX: not the default.)
       solver_iterations, ls_iterations: MuJoCo's ``iterations`` / ``ls_iterations`` (Newton).
-        Under ``vmap`` MJX runs every line-search iteration of every solver iteration (a scan of
-        selects), so ``ls_iterations`` multiplies the solver's cost. Defaults 100 / 50
-        (MuJoCo's). :data:`FAST_SOLVER` (10 / 20) drills the grid on the CPU (the contacts
-        converge in <= 4 Newton iterations; 16 line-search iterations or fewer lose a static
-        press with the hard contact and the elliptic cone) but went non-finite in the GPU bench.
+        Under ``vmap`` MJX runs every line-search iteration of every Newton iteration (a scan of
+        ``lax.cond``, i.e. of selects) and the Newton ``while_loop`` until the slowest env exits,
+        so the cost is about (Newton iterations of the slowest env) x ``ls_iterations``.
+        Defaults 10 / 20 (:data:`FAST_SOLVER`; MuJoCo's 100 / 50 is :data:`MUJOCO_BUDGET`): in
+        float32 the bench's press needs up to 8 Newton iterations (float64: 1) and line searches of
+        up to ~30; 5 Newton or 10 line-search iterations give force spikes of tens of newtons in
+        closed loop (docs/drilling.md).
+      tolerance, ls_tolerance: MuJoCo's ``tolerance`` (Newton exit: cost improvement and gradient,
+        both divided by ``trace(M)``) and ``ls_tolerance`` (line-search acceptance, relative).
+        ``trace(M)`` is ~5e4 here (the servo armatures), so 1e-6 already exits before the
+        contacts are solved; in float32 the line search accepts at ``8 eps`` of the slope, so
+        ``ls_tolerance`` hardly matters. Defaults: MuJoCo's 1e-8 and 0.01.
+      impratio: frictional-to-normal impedance ratio of the elliptic cone (default 10, as before).
       cone: friction cone, ``"elliptic"`` (default) or ``"pyramidal"``.
       foot_points: spheres of the pressure foot (default :data:`FOOT_POINTS`, the number the
         environment's start pose assumes; fewer only for cost measurements).
@@ -144,10 +161,13 @@ class CellScene:
     foot_radius: float = 0.0
     drill_contact: str = "capsule"
     joint_limits: bool = True
-    solver_iterations: int = 100
-    ls_iterations: int = 50
+    solver_iterations: int = 10
+    ls_iterations: int = 20
     cone: str = "elliptic"
     foot_points: int = FOOT_POINTS
+    tolerance: float = 1.0e-8
+    ls_tolerance: float = 0.01
+    impratio: float = 10.0
 
     def __post_init__(self):
         if self.drill_contact not in ("tip", "capsule"):
@@ -159,6 +179,13 @@ class CellScene:
         if int(self.solver_iterations) < 1 or int(self.ls_iterations) < 1:
             raise ValueError("CellScene: solver_iterations and ls_iterations must be >= 1, got "
                              f"{self.solver_iterations}, {self.ls_iterations}")
+        for name in ("tolerance", "ls_tolerance"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0.0 <= v < 1.0):
+                raise ValueError(f"CellScene.{name}: expected a finite number in [0, 1), got {v!r}")
+        if not (isinstance(self.impratio, (int, float)) and math.isfinite(self.impratio) and self.impratio >= 1.0):
+            raise ValueError(f"CellScene.impratio: expected a finite number >= 1 (MuJoCo's frictional-to-normal "
+                             f"impedance ratio), got {self.impratio!r}")
 
 
 def _f(x) -> str:
@@ -298,8 +325,9 @@ def cell_mjcf(scene: CellScene = CellScene()) -> str:
     world.append(panel)  # after the robots: its 5 joints come last in qpos
     return f"""<mujoco model="drilling_cell">
   <compiler angle="radian" inertiafromgeom="auto" autolimits="true"/>
-  <option timestep="{scene.timestep!r}" integrator="implicitfast" cone="{scene.cone}" impratio="10"
-          iterations="{int(scene.solver_iterations)}" ls_iterations="{int(scene.ls_iterations)}"/>
+  <option timestep="{scene.timestep!r}" integrator="implicitfast" cone="{scene.cone}" impratio="{float(scene.impratio)!r}"
+          iterations="{int(scene.solver_iterations)}" ls_iterations="{int(scene.ls_iterations)}"
+          tolerance="{float(scene.tolerance)!r}" ls_tolerance="{float(scene.ls_tolerance)!r}"/>
   <worldbody>
 {chr(10).join(world)}
   </worldbody>

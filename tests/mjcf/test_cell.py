@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from diffcell.mjcf.cell import FOOT_POINTS, CellScene, cell_model
+from diffcell.mjcf.cell import FOOT_POINTS, MUJOCO_BUDGET, CellScene, cell_model
 from diffcell.robots import comau_smartsix_track, fk
 
 # Drilling configurations of `diffcell drill-config configs/cell/drill_{pointing,hanging}.yaml`.
@@ -124,17 +124,25 @@ def test_optional_parts_compile_and_the_scene_goes_to_mjx():
         CellScene(drill_contact="cylinder")
 
 
-def test_panel_mount_is_the_elastic_panel_and_the_robot_stays_stiff():
+@pytest.mark.parametrize("budget", ["default", "mujoco"])
+@pytest.mark.parametrize("foot_radius", [0.0, 0.03])
+def test_panel_mount_is_the_elastic_panel_and_the_robot_stays_stiff(budget, foot_radius):
     # Aligned press 1 mm past the face (SPEC's elastic panel): Hooke's law on the mount's normal
     # joint, the hard contact and the stiff servo leave the panel displacement within 2 % of the
-    # commanded 1 mm, i.e. the contact force is K * 1 mm regardless of the robot's inertia.
+    # commanded 1 mm, i.e. the contact force is K * 1 mm regardless of the robot's inertia -- with
+    # the scene's solver budget (the defaults, the environment's) and with MuJoCo's 100 / 50, with
+    # and without the pressure foot (the environment's scene: 8 contacts sharing the load).
     K, depth = 1.0e5, 1e-3
     T = np.asarray(fk(comau_smartsix_track("pointing"), Q_POINTING))
-    m = cell_model(CellScene(panel_point=tuple(T[:3, 3] - depth * NORMAL), stiffness=K))
+    options = MUJOCO_BUDGET if budget == "mujoco" else {}
+    m = cell_model(CellScene(panel_point=tuple(T[:3, 3] - depth * NORMAL), stiffness=K, foot_radius=foot_radius,
+                             **options))
     d = mujoco.MjData(m)
     d.qpos[:7] = d.ctrl[:7] = Q_POINTING
     for _ in range(1000):  # 2 s
         mujoco.mj_step(m, d)
+    assert np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
+    assert d.ncon == (1 + FOOT_POINTS if foot_radius else 1)
     x_n = d.qpos[m.joint("panel_n").qposadr[0]]
     f_n = 0.0
     for i in range(d.ncon):
@@ -144,3 +152,12 @@ def test_panel_mount_is_the_elastic_panel_and_the_robot_stays_stiff():
     np.testing.assert_allclose(f_n, K * x_n, rtol=1e-3)  # the spring carries the contact force
     np.testing.assert_allclose(x_n, depth, rtol=0.02)  # stiff robot, hard contact
     assert np.abs(d.site_xpos[m.site("tcp").id] - T[:3, 3]).max() < 0.02 * depth
+
+
+def test_scene_solver_options_reach_mujoco_and_bad_ones_are_refused():
+    m = cell_model(CellScene(solver_iterations=7, ls_iterations=3, tolerance=1e-7, ls_tolerance=0.2, impratio=2.0))
+    assert (m.opt.iterations, m.opt.ls_iterations) == (7, 3)
+    np.testing.assert_allclose([m.opt.tolerance, m.opt.ls_tolerance, m.opt.impratio], [1e-7, 0.2, 2.0])
+    for bad in ({"tolerance": -1e-8}, {"ls_tolerance": float("nan")}, {"impratio": 0.5}):
+        with pytest.raises(ValueError, match="tolerance|impratio"):
+            CellScene(**bad)
