@@ -6,9 +6,11 @@ Measured in one run, on the default JAX device and (``--cpu``) on the CPU as wel
   environment's scene: the COMAU on its track pressing the drill tip and the 6-sphere pressure
   foot (``--foot-radius``) on the box panel on its compliant 5-joint mount, 2 ms implicitfast
   steps, ``vmap`` over states, ``lax.scan`` over ``--steps``; one row per ``--scenes`` entry
-  (``current``: the defaults, the env's; other keys of ``SCENES``: one cost lever alone, for a
-  same-run ratio). Rows carry the scene's nv, contact
-  and constraint-row counts and solver budget;
+  (``current``: the defaults, the env's; ``mujoco_budget``: MuJoCo's 100 / 50 solver budget, the
+  default before 2026-12-18; other keys of ``SCENES``: one cost lever alone, for a same-run
+  ratio), every scene at one size before the next size. Rows carry
+  the scene's nv, contact and constraint-row counts, solver budget and matmul precision (full
+  float32 by default, as the env runs it); ``finite``: the whole batch stayed finite;
 * ``env_reduced`` / ``env_mjx``: the full environment step of ``diffcell/DrillingForce-v0`` with
   the classical controller (controller, CLIK, delay line, physics -- reduced-order or MJX --,
   sensor model, observation, reward), ``vmap`` over the batch and ``lax.scan`` over the steps;
@@ -23,12 +25,13 @@ run has used that much wall time. ``--only`` restricts the kinds. On one H100 (a
     XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=. python -u bench/drilling_env.py \\
         --out bench/results/drilling_env_h100.json --budget-s 330
 
-    # issue 5, the physics goal (~2.5 min): the env's scene vs the smaller solver budget, same run
+    # issue 5, the physics goal (~4 min): the env's scene (10 / 20) against MuJoCo's 100 / 50 at
+    # 16 384 and 32 768, then the full MJX env step at 16 384, full float32 products as in the env
     XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=. python -u bench/drilling_env.py --no-cpu \\
-        --only mjx_physics,env_mjx --scenes current,fast_solver --mjx-batches "" --mjx-env-batches "" \\
-        --out bench/results/drilling_env_h100_physics.json --budget-s 200
-    # one lever at a time at 16 384 (~2 min)
-    ... --only mjx_physics --headline 16384 --scenes current,ls20,tip,foot3,pyramidal --mjx-batches ""
+        --only mjx_physics,env_mjx --scenes current,mujoco_budget --mjx-batches "" --mjx-env-batches "" \\
+        --repeats 1 --out $OUT/phys.json --budget-s 200
+    # one lever at a time at 16 384 (~2 min; --mjx-precision default: TF32 products on the GPU)
+    ... --only mjx_physics --headline 16384 --scenes current,ls10,impratio1,tip,foot3,pyramidal --mjx-batches ""
 
     PYTHONPATH=. python -u bench/drilling_env.py --quick      # CPU check, small sizes (~4 min, 2 cores)
 
@@ -48,6 +51,8 @@ os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+
+from diffcell.precision import full_matmul_precision  # noqa: E402
 
 _T0 = time.perf_counter()
 
@@ -105,31 +110,43 @@ def _row(kind, device, b, steps, first, best, out, **extra):
     return row
 
 
-# mjx_physics scene variants (CellScene options on top of the defaults). Only "current" is the
-# environment's scene: the others measure the cost of one lever ("fast_solver" =
-# diffcell.mjcf.cell.FAST_SOLVER; tip, foot3 and pyramidal are not validated in closed loop).
-SCENES = {"current": {}, "fast_solver": None, "ls20": {"ls_iterations": 20},
+# mjx_physics scene variants (CellScene options on top of the defaults). "current" is the
+# environment's scene (the CellScene defaults); "mujoco_budget" is the scene as it was before the
+# issue-5 solver change (MuJoCo's budget: 100 Newton / 50 line-search iterations, ls_tolerance
+# 0.01), the baseline of the same-run ratio; the others change one lever on top of the defaults
+# (10 Newton / 20 line-search iterations = diffcell.mjcf.cell.FAST_SOLVER) and are not validated in
+# closed loop ("ls10": the smallest line search tried, which fails it: docs/drilling.md).
+# (A string names a constant of diffcell.mjcf.cell, resolved when measured: mujoco is optional.)
+SCENES = {"current": {}, "mujoco_budget": "MUJOCO_BUDGET",
+          "ls10": {"solver_iterations": 20, "ls_iterations": 10, "ls_tolerance": 0.1}, "impratio1": {"impratio": 1.0},
           "tip": {"drill_contact": "tip", "joint_limits": False}, "foot3": {"foot_points": 3},
           "pyramidal": {"cone": "pyramidal", "ls_iterations": 10}}
 
 
-def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="current", foot_radius=0.03):
+def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="current", foot_radius=0.03,
+                      precision="highest"):
     """Plain ``mjx.step`` of the drilling scene, ``vmap`` over states, ``lax.scan`` over steps.
 
     The scene is the environment's (``physics="mjx"``: pressure foot of ``foot_radius``), the
     panel face 0.5 mm before the TCP so that the tip and the foot press from the first step.
     ``scene``: a key of :data:`SCENES`: ``"current"`` (:class:`~diffcell.mjcf.cell.CellScene`
-    defaults, the environment's), ``"fast_solver"`` (:data:`~diffcell.mjcf.cell.FAST_SOLVER`: 10
-    Newton / 20 line-search iterations) or one lever alone."""
+    defaults, the environment's: 10 Newton / 20 line-search iterations), ``"mujoco_budget"`` (the
+    scene before the issue-5 solver change: :data:`~diffcell.mjcf.cell.MUJOCO_BUDGET`, 100 / 50)
+    or one lever alone. ``precision``: ``"highest"`` traces the step under
+    :func:`~diffcell.precision.full_matmul_precision`, as the environment runs it (full float32
+    products); ``"default"``: the backend default (TF32 products on Ampere/Hopper GPUs, how the
+    rows before 2026-12-18 were measured). ``finite`` in the row: every state stayed finite."""
     import mujoco
     from mujoco import mjx
 
     from diffcell.envs.drilling import HOLE, HOME_Q
-    from diffcell.mjcf.cell import FAST_SOLVER, CellScene, cell_model
+    from diffcell.mjcf import cell
+    from diffcell.mjcf.cell import CellScene, cell_model
 
     q = np.asarray(HOME_Q["pointing"])
     hole = np.asarray(HOLE["pointing"])
-    options = {**SCENES, "fast_solver": FAST_SOLVER}[scene]
+    options = SCENES[scene]
+    options = getattr(cell, options) if isinstance(options, str) else options
     m = cell_model(CellScene(panel_point=tuple(hole - 5e-4 * np.array([0.0, 1.0, 0.0])), foot_radius=foot_radius,
                              **options))
     d = mujoco.MjData(m)
@@ -141,7 +158,8 @@ def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="curre
         impl = dx0._impl if hasattr(dx0, "_impl") else dx0
         sizes = {"scene": scene, "foot_radius": foot_radius, "nv": int(m.nv), "ncon": int(impl.contact.dist.shape[0]),
                  "nefc": int(impl.efc_J.shape[0]), "iterations": int(m.opt.iterations),
-                 "ls_iterations": int(m.opt.ls_iterations)}
+                 "ls_iterations": int(m.opt.ls_iterations), "tolerance": float(m.opt.tolerance),
+                 "ls_tolerance": float(m.opt.ls_tolerance), "matmul_precision": precision}
         for b in batches:
             if rep.over_budget():
                 rep.skip(f"mjx_physics[{scene}] {device.platform} {b}")
@@ -151,9 +169,11 @@ def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="curre
                 dx = jax.vmap(lambda e: dx0.replace(qpos=dx0.qpos.at[:7].add(e), ctrl=dx0.ctrl.at[:7].add(e)))(noise)
                 dx, _ = jax.lax.scan(lambda dx, _: (jax.vmap(mjx.step, in_axes=(None, 0))(mx, dx), None), dx, None,
                                      length=steps)
-                return dx.sensordata
+                # every state entry finite, folded into the output (the row's `finite` flag)
+                ok = jnp.all(jnp.isfinite(dx.qpos)) & jnp.all(jnp.isfinite(dx.qvel))
+                return jnp.where(ok, dx.sensordata, jnp.nan)
 
-            f = jax.jit(program)
+            f = jax.jit(full_matmul_precision(program) if precision == "highest" else program)
             noise = lambda r: (jnp.asarray(np.random.default_rng(r).normal(0, 1e-4, (b, 7)), dx0.qpos.dtype),)
             rep.add(_row("mjx_physics", device, b, steps, *_time(f, noise, repeats), **sizes))
 
@@ -221,9 +241,12 @@ def main():
     ap.add_argument("--cpu-mjx-batches", default="16", help="MJX on the CPU is slow: small sizes")
     ap.add_argument("--cpu-steps", type=int, default=50)
     ap.add_argument("--no-mjx", action="store_true")
-    ap.add_argument("--scenes", default="current,fast_solver",
-                    help="mjx_physics scenes (SCENES): current (the env's), fast_solver (FAST_SOLVER), "
-                         "ls20, tip, foot3, pyramidal")
+    ap.add_argument("--scenes", default="current,mujoco_budget",
+                    help="mjx_physics scenes (SCENES): current (the env's), mujoco_budget (the scene before the "
+                         "issue-5 solver change), ls10, impratio1, tip, foot3, pyramidal")
+    ap.add_argument("--mjx-precision", default="highest", choices=("highest", "default"),
+                    help="mjx_physics matmul precision: highest (full float32, as the env runs it) or the "
+                         "backend default (TF32 on Ampere/Hopper GPUs)")
     ap.add_argument("--foot-radius", type=float, default=0.03, help="mjx_physics pressure foot (m; 0: tip only)")
     ap.add_argument("--only", default=None, help="comma list of kinds to run: gym_single,mjx_physics,env_reduced,env_mjx")
     ap.add_argument("--budget-s", type=float, default=None, help="skip remaining rows after this much wall time")
@@ -251,8 +274,9 @@ def main():
 
     def physics(device, batches, steps, repeats):
         if run("mjx_physics"):
-            for sc in scenes:
-                bench_mjx_physics(rep, device, batches, steps, repeats, sc, args.foot_radius)
+            for b in batches:  # every scene at one size before the next size: same-run ratios first
+                for sc in scenes:
+                    bench_mjx_physics(rep, device, [b], steps, repeats, sc, args.foot_radius, args.mjx_precision)
 
     # Headline rows first (the goals), then the sweeps; --budget-s drops what is left.
     if run("gym_single"):
