@@ -62,7 +62,17 @@ def main(argv=None):
                          "same GAs with a Python loop of single-design evaluations")
     ap.add_argument("--only-sweep", action="store_true", help="only the --sweep row")
     ap.add_argument("--families", default="sg4,sg8,oa12,gd26u,msp6", help="families of --sweep")
+    ap.add_argument("--populations", default="",
+                    help="also the vectorised GA at these populations (comma-separated, e.g. 1024,4096,16384; "
+                         "other settings the source's), each against the Python loop's per-evaluation "
+                         "time measured in the same run at the source's population")
     args = ap.parse_args(argv)
+    try:  # checked before any compile, not after minutes of work
+        args.population_list = [int(p) for p in args.populations.split(",") if p.strip()]
+    except ValueError:
+        ap.error(f"--populations takes comma-separated integers, got {args.populations!r}")
+    if any(p < 4 for p in args.population_list):
+        ap.error(f"--populations must be at least 4 each, got {args.population_list}")
 
     import jax
     import jax.numpy as jnp
@@ -213,9 +223,49 @@ def main(argv=None):
         log(f"  Python loop: {row['seconds_per_evaluation'] * 1e3:.3f} ms per evaluation; "
             f"vectorised {res['vectorised']['seconds_per_evaluation'] * 1e6:.2f} us; "
             f"speed-up per evaluation {res['speedup_per_evaluation']:.0f}x")
+    if args.population_list and "python_loop" in res:
+        population_rows(args, res, save, left, lambda s: program(batched, s), summary, key, generations, g.dim)
     if args.sweep or args.only_sweep:
         sweep_row(args, res, save, left, dt, n_slices, generations)
     finish()
+
+
+def population_rows(args, res, save, left, compile_ga, summary, key, generations, dim):
+    """The vectorised GA at larger populations (``--populations``), each timed after compilation
+    (best of ``--repeats``) and compared per evaluation with the Python-loop GA of this run. The
+    loop evaluates one design per launch, so its seconds per evaluation do not depend on the
+    population; the vectorised GA's fall as the batch fills the device."""
+    import jax
+
+    from diffcell.optim import GASettings
+
+    populations = args.population_list
+    loop_rate = res["python_loop"]["seconds_per_evaluation"]
+    res["populations"] = rows = []
+    for pop in populations:
+        if left() < 30:
+            res["skipped"].append(f"population {pop} (budget spent)")
+            log(f"budget spent: population {pop} skipped")
+            continue
+        s = GASettings(population=pop, generations=generations, tolerance=1e-6,
+                       stall_generations=2).resolve(dim)
+        log(f"population {pop}: compiling the vectorised GA ...")
+        exe, t_compile = compile_ga(s)
+        jax.block_until_ready(exe(key))
+        times = []
+        for _ in range(max(args.repeats, 1)):
+            t = time.perf_counter()
+            out = jax.block_until_ready(exe(key))
+            times.append(time.perf_counter() - t)
+        row = {"population": pop, **summary(out, min(times)), "runs_s": times, "compile_s": t_compile}
+        row["speedup_per_evaluation"] = loop_rate / row["seconds_per_evaluation"]
+        rows.append(row)
+        save()
+        log(f"  {min(times) * 1e3:.2f} ms, {row['evaluations']} evaluations, "
+            f"{row['seconds_per_evaluation'] * 1e6:.3f} us each: {row['speedup_per_evaluation']:.0f}x the loop")
+    if rows:
+        res["goals"]["speedup_at_least_1000x_at_some_population"] = max(
+            r["speedup_per_evaluation"] for r in rows) >= 1000
 
 
 def sweep_row(args, res, save, left, dt, n_slices, generations):
