@@ -6,8 +6,8 @@ Measured in one run, on the default JAX device and (``--cpu``) on the CPU as wel
   environment's scene: the COMAU on its track pressing the drill tip and the 6-sphere pressure
   foot (``--foot-radius``) on the box panel on its compliant 5-joint mount, 2 ms implicitfast
   steps, ``vmap`` over states, ``lax.scan`` over ``--steps``; one row per ``--scenes`` entry
-  (``current``: the defaults, the env's; ``mujoco_budget``: MuJoCo's 100 / 50 solver budget, the
-  default before 2026-12-18; other keys of ``SCENES``: one cost lever alone, for a same-run
+  (``current``: the defaults, the env's; ``mujoco_budget``: the scene before 2026-12-18, MuJoCo's
+  100 / 50 solver budget and impratio 10; other keys of ``SCENES``: one cost lever alone, for a same-run
   ratio), every scene at one size before the next size. Rows carry
   the scene's nv, contact and constraint-row counts, solver budget and matmul precision (full
   float32 by default, as the env runs it); ``finite``: the whole batch stayed finite;
@@ -31,7 +31,7 @@ run has used that much wall time. ``--only`` restricts the kinds. On one H100 (a
         --only mjx_physics,env_mjx --scenes current,mujoco_budget --mjx-batches "" --mjx-env-batches "" \\
         --repeats 1 --out $OUT/phys.json --budget-s 200
     # one lever at a time at 16 384 (~2 min; --mjx-precision default: TF32 products on the GPU)
-    ... --only mjx_physics --headline 16384 --scenes current,ls10,impratio1,tip,foot3,pyramidal --mjx-batches ""
+    ... --only mjx_physics --headline 16384 --scenes current,ls10,impratio10,tip,foot3,pyramidal --mjx-batches ""
 
     PYTHONPATH=. python -u bench/drilling_env.py --quick      # CPU check, small sizes (~4 min, 2 cores)
 
@@ -114,11 +114,15 @@ def _row(kind, device, b, steps, first, best, out, **extra):
 # environment's scene (the CellScene defaults); "mujoco_budget" is the scene as it was before the
 # issue-5 solver change (MuJoCo's budget: 100 Newton / 50 line-search iterations, ls_tolerance
 # 0.01), the baseline of the same-run ratio; the others change one lever on top of the defaults
-# (10 Newton / 20 line-search iterations = diffcell.mjcf.cell.FAST_SOLVER) and are not validated in
-# closed loop ("ls10": the smallest line search tried, which fails it: docs/drilling.md).
-# (A string names a constant of diffcell.mjcf.cell, resolved when measured: mujoco is optional.)
-SCENES = {"current": {}, "mujoco_budget": "MUJOCO_BUDGET",
-          "ls10": {"solver_iterations": 20, "ls_iterations": 10, "ls_tolerance": 0.1}, "impratio1": {"impratio": 1.0},
+# (10 Newton / 20 line-search iterations = diffcell.mjcf.cell.FAST_SOLVER, impratio 1); on the
+# closed-loop MJX grid (docs/drilling.md) ls10, foot3 and pyramidal each lose a hole or exceed the
+# tangential-force limit, tip showed a one-off spike, impratio10 (the previous default) passes.
+# (A string names a constant of diffcell.mjcf.cell, resolved when measured: mujoco is optional;
+# a tuple merges its parts in order.)
+# "mujoco_budget" is the whole scene before 2026-12-18 (MuJoCo's budget and impratio 10);
+# "impratio10": the 10 / 20 budget with the impratio of before 2026-12-18 (the default is now 1).
+SCENES = {"current": {}, "mujoco_budget": ("MUJOCO_BUDGET", {"impratio": 10.0}),
+          "ls10": {"solver_iterations": 20, "ls_iterations": 10, "ls_tolerance": 0.1}, "impratio10": {"impratio": 10.0},
           "tip": {"drill_contact": "tip", "joint_limits": False}, "foot3": {"foot_points": 3},
           "pyramidal": {"cone": "pyramidal", "ls_iterations": 10}}
 
@@ -131,7 +135,8 @@ def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="curre
     panel face 0.5 mm before the TCP so that the tip and the foot press from the first step.
     ``scene``: a key of :data:`SCENES`: ``"current"`` (:class:`~diffcell.mjcf.cell.CellScene`
     defaults, the environment's: 10 Newton / 20 line-search iterations), ``"mujoco_budget"`` (the
-    scene before the issue-5 solver change: :data:`~diffcell.mjcf.cell.MUJOCO_BUDGET`, 100 / 50)
+    scene before the issue-5 solver change: :data:`~diffcell.mjcf.cell.MUJOCO_BUDGET`, 100 / 50,
+    and impratio 10)
     or one lever alone. ``precision``: ``"highest"`` traces the step under
     :func:`~diffcell.precision.full_matmul_precision`, as the environment runs it (full float32
     products); ``"default"``: the backend default (TF32 products on Ampere/Hopper GPUs, how the
@@ -145,8 +150,9 @@ def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="curre
 
     q = np.asarray(HOME_Q["pointing"])
     hole = np.asarray(HOLE["pointing"])
-    options = SCENES[scene]
-    options = getattr(cell, options) if isinstance(options, str) else options
+    options = {}
+    for part in SCENES[scene] if isinstance(SCENES[scene], tuple) else (SCENES[scene],):
+        options.update(getattr(cell, part) if isinstance(part, str) else part)
     m = cell_model(CellScene(panel_point=tuple(hole - 5e-4 * np.array([0.0, 1.0, 0.0])), foot_radius=foot_radius,
                              **options))
     d = mujoco.MjData(m)
@@ -159,7 +165,8 @@ def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="curre
         sizes = {"scene": scene, "foot_radius": foot_radius, "nv": int(m.nv), "ncon": int(impl.contact.dist.shape[0]),
                  "nefc": int(impl.efc_J.shape[0]), "iterations": int(m.opt.iterations),
                  "ls_iterations": int(m.opt.ls_iterations), "tolerance": float(m.opt.tolerance),
-                 "ls_tolerance": float(m.opt.ls_tolerance), "matmul_precision": precision}
+                 "ls_tolerance": float(m.opt.ls_tolerance), "impratio": float(m.opt.impratio),
+                 "cone": int(m.opt.cone), "matmul_precision": precision}
         for b in batches:
             if rep.over_budget():
                 rep.skip(f"mjx_physics[{scene}] {device.platform} {b}")
@@ -243,7 +250,7 @@ def main():
     ap.add_argument("--no-mjx", action="store_true")
     ap.add_argument("--scenes", default="current,mujoco_budget",
                     help="mjx_physics scenes (SCENES): current (the env's), mujoco_budget (the scene before the "
-                         "issue-5 solver change), ls10, impratio1, tip, foot3, pyramidal")
+                         "issue-5 solver change: 100 / 50, impratio 10), ls10, impratio10, tip, foot3, pyramidal")
     ap.add_argument("--mjx-precision", default="highest", choices=("highest", "default"),
                     help="mjx_physics matmul precision: highest (full float32, as the env runs it) or the "
                          "backend default (TF32 on Ampere/Hopper GPUs)")

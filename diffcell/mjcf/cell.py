@@ -138,7 +138,12 @@ class CellScene:
         ``trace(M)`` is ~5e4 here (the servo armatures), so 1e-6 already exits before the
         contacts are solved; in float32 the line search accepts at ``8 eps`` of the slope, so
         ``ls_tolerance`` hardly matters. Defaults: MuJoCo's 1e-8 and 0.01.
-      impratio: frictional-to-normal impedance ratio of the elliptic cone (default 10, as before).
+      impratio: frictional-to-normal impedance ratio of the elliptic cone. Default 1, MuJoCo's
+        own (10 until 2026-12-18): on the bench's press the float32 solve then needs fewer Newton
+        iterations (the slowest of 32 envs 2.8 per step instead of 4.4) and line searches (0.7
+        instead of 2.2 on average), the press force is the same (51.8 N), and the classical
+        controller meets SPEC 1.4 on the MJX grid with it in float32 and float64 with the same
+        metrics (docs/drilling.md).
       cone: friction cone, ``"elliptic"`` (default) or ``"pyramidal"``.
       foot_points: spheres of the pressure foot (default :data:`FOOT_POINTS`, the number the
         environment's start pose assumes; fewer only for cost measurements).
@@ -167,7 +172,7 @@ class CellScene:
     foot_points: int = FOOT_POINTS
     tolerance: float = 1.0e-8
     ls_tolerance: float = 0.01
-    impratio: float = 10.0
+    impratio: float = 1.0
 
     def __post_init__(self):
         if self.drill_contact not in ("tip", "capsule"):
