@@ -25,11 +25,12 @@ run has used that much wall time. ``--only`` restricts the kinds. On one H100 (a
     XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=. python -u bench/drilling_env.py \\
         --out bench/results/drilling_env_h100.json --budget-s 330
 
-    # issue 5, the physics goal (~4 min): the env's scene (10 / 20) against MuJoCo's 100 / 50 at
-    # 16 384 and 32 768, then the full MJX env step at 16 384, full float32 products as in the env
+    # issue 5, the physics goal (~4 min): the env's scene (10 / 20, impratio 1) against impratio 10
+    # and the scene before 2026-12-18 (100 / 50, impratio 10) at 16 384 and 32 768, then the full
+    # MJX env step at 16 384, full float32 products as in the env
     XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=. python -u bench/drilling_env.py --no-cpu \\
-        --only mjx_physics,env_mjx --scenes current,mujoco_budget --mjx-batches "" --mjx-env-batches "" \\
-        --repeats 1 --out $OUT/phys.json --budget-s 200
+        --only mjx_physics,env_mjx --scenes current,impratio10,mujoco_budget --mjx-batches "" \\
+        --mjx-env-batches "" --repeats 1 --out $OUT/phys.json --budget-s 230
     # one lever at a time at 16 384 (~2 min; --mjx-precision default: TF32 products on the GPU)
     ... --only mjx_physics --headline 16384 --scenes current,ls10,impratio10,tip,foot3,pyramidal --mjx-batches ""
 
@@ -111,16 +112,14 @@ def _row(kind, device, b, steps, first, best, out, **extra):
 
 
 # mjx_physics scene variants (CellScene options on top of the defaults). "current" is the
-# environment's scene (the CellScene defaults); "mujoco_budget" is the scene as it was before the
-# issue-5 solver change (MuJoCo's budget: 100 Newton / 50 line-search iterations, ls_tolerance
-# 0.01), the baseline of the same-run ratio; the others change one lever on top of the defaults
-# (10 Newton / 20 line-search iterations = diffcell.mjcf.cell.FAST_SOLVER, impratio 1); on the
-# closed-loop MJX grid (docs/drilling.md) ls10, foot3 and pyramidal each lose a hole or exceed the
-# tangential-force limit, tip showed a one-off spike, impratio10 (the previous default) passes.
+# environment's scene (the CellScene defaults: 10 Newton / 20 line-search iterations =
+# diffcell.mjcf.cell.FAST_SOLVER, impratio 1); "mujoco_budget" the whole scene before 2026-12-18
+# (MuJoCo's budget, 100 / 50 with ls_tolerance 0.01, and impratio 10), the baseline of the
+# same-run ratio; the others change one lever on top of the defaults ("impratio10": the previous
+# impratio). On the closed-loop MJX grid (docs/drilling.md) ls10, foot3 and pyramidal each lose a
+# hole or exceed the tangential-force limit, tip showed a one-off spike, impratio10 passes.
 # (A string names a constant of diffcell.mjcf.cell, resolved when measured: mujoco is optional;
 # a tuple merges its parts in order.)
-# "mujoco_budget" is the whole scene before 2026-12-18 (MuJoCo's budget and impratio 10);
-# "impratio10": the 10 / 20 budget with the impratio of before 2026-12-18 (the default is now 1).
 SCENES = {"current": {}, "mujoco_budget": ("MUJOCO_BUDGET", {"impratio": 10.0}),
           "ls10": {"solver_iterations": 20, "ls_iterations": 10, "ls_tolerance": 0.1}, "impratio10": {"impratio": 10.0},
           "tip": {"drill_contact": "tip", "joint_limits": False}, "foot3": {"foot_points": 3},
