@@ -166,12 +166,7 @@ def main(argv=None):
     vec, t_compile_vec = program(batched, settings)
     log(f"compiled in {t_compile_vec:.1f} s; running {args.repeats} timed runs")
     jax.block_until_ready(vec(key))
-    times = []
-    for i in range(args.repeats):
-        t = time.perf_counter()
-        out_vec = jax.block_until_ready(vec(key))
-        times.append(time.perf_counter() - t)
-        log(f"  vectorised run {i + 1}: {times[-1] * 1e3:.2f} ms, {int(out_vec.evaluations)} evaluations")
+    out_vec, times = timed_runs(vec, key, args.repeats, "vectorised run")
     t_vec = min(times)
     res["vectorised"] = {**summary(out_vec, t_vec), "compile_s": t_compile_vec, "runs_s": times}
     res["goals"]["vectorised_under_0.1_s"] = t_vec < 0.1
@@ -230,6 +225,21 @@ def main(argv=None):
     finish()
 
 
+def timed_runs(exe, key, repeats: int, label: str | None = None):
+    """``exe(key)`` run ``max(repeats, 1)`` times after its warm-up: ``(last output, wall seconds
+    per run)``; ``label``: log each run under it."""
+    import jax
+
+    times = []
+    for i in range(max(repeats, 1)):
+        t = time.perf_counter()
+        out = jax.block_until_ready(exe(key))
+        times.append(time.perf_counter() - t)
+        if label:
+            log(f"  {label} {i + 1}: {times[-1] * 1e3:.2f} ms, {int(out.evaluations)} evaluations")
+    return out, times
+
+
 def population_rows(args, res, save, left, compile_ga, summary, key, generations, dim):
     """The vectorised GA at larger populations (``--populations``), each timed after compilation
     (best of ``--repeats``) and compared per evaluation with the Python-loop GA of this run. The
@@ -239,10 +249,9 @@ def population_rows(args, res, save, left, compile_ga, summary, key, generations
 
     from diffcell.optim import GASettings
 
-    populations = args.population_list
     loop_rate = res["python_loop"]["seconds_per_evaluation"]
     res["populations"] = rows = []
-    for pop in populations:
+    for pop in args.population_list:
         if left() < 30:
             res["skipped"].append(f"population {pop} (budget spent)")
             log(f"budget spent: population {pop} skipped")
@@ -251,12 +260,8 @@ def population_rows(args, res, save, left, compile_ga, summary, key, generations
                        stall_generations=2).resolve(dim)
         log(f"population {pop}: compiling the vectorised GA ...")
         exe, t_compile = compile_ga(s)
-        jax.block_until_ready(exe(key))
-        times = []
-        for _ in range(max(args.repeats, 1)):
-            t = time.perf_counter()
-            out = jax.block_until_ready(exe(key))
-            times.append(time.perf_counter() - t)
+        jax.block_until_ready(exe(key))  # warm-up
+        out, times = timed_runs(exe, key, args.repeats)
         row = {"population": pop, **summary(out, min(times)), "runs_s": times, "compile_s": t_compile}
         row["speedup_per_evaluation"] = loop_rate / row["seconds_per_evaluation"]
         rows.append(row)
