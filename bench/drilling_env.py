@@ -173,8 +173,13 @@ def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="curre
 
             def program(noise):
                 dx = jax.vmap(lambda e: dx0.replace(qpos=dx0.qpos.at[:7].add(e), ctrl=dx0.ctrl.at[:7].add(e)))(noise)
-                dx, _ = jax.lax.scan(lambda dx, _: (jax.vmap(mjx.step, in_axes=(None, 0))(mx, dx), None), dx, None,
-                                     length=steps)
+                def step(dx, _):
+                    # Under JAX_ENABLE_X64 the collision step returns some index fields (contact.geom)
+                    # as int64 while put_data's are int32: cast back so that the scan's carry keeps its types.
+                    new = jax.vmap(mjx.step, in_axes=(None, 0))(mx, dx)
+                    return jax.tree.map(lambda n, o: n.astype(o.dtype), new, dx), None
+
+                dx, _ = jax.lax.scan(step, dx, None, length=steps)
                 # every state entry finite, folded into the output (the row's `finite` flag)
                 ok = jnp.all(jnp.isfinite(dx.qpos)) & jnp.all(jnp.isfinite(dx.qvel))
                 return jnp.where(ok, dx.sensordata, jnp.nan)
