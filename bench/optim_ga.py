@@ -298,9 +298,9 @@ def sweep_row(args, res, save, left, dt, n_slices, generations):
            "generations": generations, "loop_generations": args.loop_generations}
     res["sweep"] = row
     for name in [f.strip() for f in args.families.split(",") if f.strip()]:
-        if left() < 60:
-            res["skipped"].append(f"sweep {name} (budget spent)")
-            log(f"budget spent: sweep family {name} skipped")
+        if left() < 60:  # a family's compile and timed runs take about a minute on one H100
+            res["skipped"].append(f"sweep {name} (budget: {left():.0f} s left, under 60 s)")
+            log(f"budget: {left():.0f} s left, under the 60 s a family needs: sweep family {name} skipped")
             continue
         models = [hexapod_model(name, c, dt=dt, n_slices=n_slices) for c, _ in runs]
         g = models[0].geometry
