@@ -127,7 +127,7 @@ SCENES = {"current": {}, "mujoco_budget": ("MUJOCO_BUDGET", {"impratio": 10.0}),
 
 
 def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="current", foot_radius=0.03,
-                      precision="highest"):
+                      precision="highest", impl="jax"):
     """Plain ``mjx.step`` of the drilling scene, ``vmap`` over states, ``lax.scan`` over steps.
 
     The scene is the environment's (``physics="mjx"``: pressure foot of ``foot_radius``), the
@@ -139,7 +139,11 @@ def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="curre
     or one lever alone. ``precision``: ``"highest"`` traces the step under
     :func:`~diffcell.precision.full_matmul_precision`, as the environment runs it (full float32
     products); ``"default"``: the backend default (TF32 products on Ampere/Hopper GPUs, how the
-    rows before 2026-12-18 were measured). ``finite`` in the row: every state stayed finite."""
+    rows before 2026-12-18 were measured). ``finite`` in the row: every state stayed finite.
+    ``impl``: MJX's implementation, ``"jax"`` (MJX-JAX, the environment's) or ``"warp"``
+    (MJX-Warp, MuJoCo Warp kernels behind the same ``mjx.step``; needs ``warp-lang``; it has no
+    XLA products, so ``precision`` does not apply; contacts are allocated for the whole batch:
+    ``naconmax`` = batch x the scene's MJX-JAX contact count, ``njmax`` = its constraint rows)."""
     import mujoco
     from mujoco import mjx
 
@@ -157,26 +161,41 @@ def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="curre
     d = mujoco.MjData(m)
     d.qpos[:7] = q
     d.ctrl[:7] = q
+    tag = scene if impl == "jax" else f"{scene},{impl}"
     with jax.default_device(device):
         mx = mjx.put_model(m)
         dx0 = mjx.put_data(m, d)
-        impl = dx0._impl if hasattr(dx0, "_impl") else dx0
-        sizes = {"scene": scene, "foot_radius": foot_radius, "nv": int(m.nv), "ncon": int(impl.contact.dist.shape[0]),
-                 "nefc": int(impl.efc_J.shape[0]), "iterations": int(m.opt.iterations),
+        jimpl = dx0._impl if hasattr(dx0, "_impl") else dx0
+        ncon, nefc = int(jimpl.contact.dist.shape[0]), int(jimpl.efc_J.shape[0])
+        sizes = {"scene": tag, "impl": impl, "foot_radius": foot_radius, "nv": int(m.nv), "ncon": ncon, "nefc": nefc,
+                 "iterations": int(m.opt.iterations),
                  "ls_iterations": int(m.opt.ls_iterations), "tolerance": float(m.opt.tolerance),
                  "ls_tolerance": float(m.opt.ls_tolerance), "impratio": float(m.opt.impratio),
-                 "cone": int(m.opt.cone), "matmul_precision": precision}
+                 "cone": int(m.opt.cone), "matmul_precision": precision if impl == "jax" else "n/a (warp kernels)"}
+        if impl == "warp":
+            mx = mjx.put_model(m, impl="warp")
         for b in batches:
             if rep.over_budget():
-                rep.skip(f"mjx_physics[{scene}] {device.platform} {b}")
+                rep.skip(f"mjx_physics[{tag}] {device.platform} {b}")
                 continue
+            if impl == "warp":
+                # MJX-Warp allocates contacts for the whole batch (naconmax) and rows per world (njmax).
+                dx0 = mjx.put_data(m, d, impl="warp", naconmax=b * ncon, njmax=nefc)
+                sizes.update(naconmax=b * ncon, njmax=nefc)
 
             def program(noise):
-                dx = jax.vmap(lambda e: dx0.replace(qpos=dx0.qpos.at[:7].add(e), ctrl=dx0.ctrl.at[:7].add(e)))(noise)
+                start = lambda e: dx0.replace(qpos=dx0.qpos.at[:7].add(e), ctrl=dx0.ctrl.at[:7].add(e))
+                if impl == "warp":  # a batched forward builds the per-world Warp state from the perturbed start
+                    dx = jax.vmap(lambda e: mjx.forward(mx, start(e)))(noise)
+                else:
+                    dx = jax.vmap(start)(noise)
+
                 def step(dx, _):
+                    new = jax.vmap(mjx.step, in_axes=(None, 0))(mx, dx)
+                    if impl == "warp":
+                        return new, None
                     # Under JAX_ENABLE_X64 the collision step returns some index fields (contact.geom)
                     # as int64 while put_data's are int32: cast back so that the scan's carry keeps its types.
-                    new = jax.vmap(mjx.step, in_axes=(None, 0))(mx, dx)
                     return jax.tree.map(lambda n, o: n.astype(o.dtype), new, dx), None
 
                 dx, _ = jax.lax.scan(step, dx, None, length=steps)
@@ -184,7 +203,7 @@ def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="curre
                 ok = jnp.all(jnp.isfinite(dx.qpos)) & jnp.all(jnp.isfinite(dx.qvel))
                 return jnp.where(ok, dx.sensordata, jnp.nan)
 
-            f = jax.jit(full_matmul_precision(program) if precision == "highest" else program)
+            f = jax.jit(full_matmul_precision(program) if precision == "highest" and impl == "jax" else program)
             noise = lambda r: (jnp.asarray(np.random.default_rng(r).normal(0, 1e-4, (b, 7)), dx0.qpos.dtype),)
             rep.add(_row("mjx_physics", device, b, steps, *_time(f, noise, repeats), **sizes))
 
@@ -258,6 +277,9 @@ def main():
     ap.add_argument("--mjx-precision", default="highest", choices=("highest", "default"),
                     help="mjx_physics matmul precision: highest (full float32, as the env runs it) or the "
                          "backend default (TF32 on Ampere/Hopper GPUs)")
+    ap.add_argument("--mjx-impl", default="jax",
+                    help="mjx_physics implementations, comma list: jax (MJX-JAX, the env's), warp (MJX-Warp, "
+                         "needs warp-lang and, for speed, an NVIDIA GPU); every scene runs with each")
     ap.add_argument("--foot-radius", type=float, default=0.03, help="mjx_physics pressure foot (m; 0: tip only)")
     ap.add_argument("--only", default=None, help="comma list of kinds to run: gym_single,mjx_physics,env_reduced,env_mjx")
     ap.add_argument("--budget-s", type=float, default=None, help="skip remaining rows after this much wall time")
@@ -283,11 +305,22 @@ def main():
     if set(scenes) - set(SCENES):
         ap.error(f"--scenes: unknown {sorted(set(scenes) - set(SCENES))}; choose from {sorted(SCENES)}")
 
+    impls = [x for x in args.mjx_impl.split(",") if x]
+    if set(impls) - {"jax", "warp"}:
+        ap.error(f"--mjx-impl: unknown {sorted(set(impls) - {'jax', 'warp'})}; choose from jax, warp")
+    if "warp" in impls and run("mjx_physics"):
+        try:
+            import warp  # noqa: F401
+        except ImportError:
+            ap.error("--mjx-impl warp needs warp-lang (pip install warp-lang)")
+
     def physics(device, batches, steps, repeats):
         if run("mjx_physics"):
             for b in batches:  # every scene at one size before the next size: same-run ratios first
                 for sc in scenes:
-                    bench_mjx_physics(rep, device, [b], steps, repeats, sc, args.foot_radius, args.mjx_precision)
+                    for im in impls:
+                        bench_mjx_physics(rep, device, [b], steps, repeats, sc, args.foot_radius,
+                                          args.mjx_precision, im)
 
     # Headline rows first (the goals), then the sweeps; --budget-s drops what is left.
     if run("gym_single"):
