@@ -161,3 +161,45 @@ def test_scene_solver_options_reach_mujoco_and_bad_ones_are_refused():
     for bad in ({"tolerance": -1e-8}, {"ls_tolerance": float("nan")}, {"impratio": 0.5}):
         with pytest.raises(ValueError, match="tolerance|impratio"):
             CellScene(**bad)
+
+
+def test_mjx_warp_steps_the_pressed_scene_like_mujoco():
+    """MJX-Warp (MuJoCo Warp kernels behind ``mjx.step``; the GPU speed route of
+    bench/drilling_env.py ``--mjx-impl warp``) against MuJoCo's C step in float64, the truth:
+    the env's scene (drill tip and pressure foot pressed 0.5 mm into the panel on its mount),
+    100 steps of 2 ms in float32 through a ``lax.scan``."""
+    pytest.importorskip("warp", reason="MJX-Warp needs warp-lang (the test extra installs it)")
+    import jax
+    import warp
+
+    warp.config.quiet = True
+    robot = comau_smartsix_track("pointing")
+    T = np.asarray(fk(robot, Q_POINTING))
+    m = cell_model(CellScene(panel_point=tuple(T[:3, 3] - 5e-4 * NORMAL), foot_radius=0.03))
+    d = mujoco.MjData(m)
+    d.qpos[:7] = d.ctrl[:7] = Q_POINTING
+    truth = mujoco.MjData(m)
+    truth.qpos[:], truth.ctrl[:] = d.qpos, d.ctrl
+    n = 100
+    qpos, sensors = np.zeros((n, m.nq)), np.zeros((n, m.nsensordata))
+    for k in range(n):
+        mujoco.mj_step(m, truth)
+        qpos[k], sensors[k] = truth.qpos, truth.sensordata
+    assert np.abs(sensors[:, :3]).max() > 100.0  # the contact is loaded (the wrench peaks at ~160 N)
+
+    mx = mjx.put_model(m, impl="warp")
+    dx = mjx.put_data(m, d, impl="warp", naconmax=16, njmax=32)
+
+    def rollout(dx):
+        def step(dx, _):
+            dx = mjx.step(mx, dx)
+            return dx, (dx.qpos, dx.sensordata)
+        return jax.lax.scan(step, dx, None, length=n)[1]
+
+    wq, ws = (np.asarray(x) for x in jax.jit(rollout)(dx))
+    # float32 kernels against float64 C (MJX-JAX in float32 is as close). A contact event (the
+    # foot's rim) makes a one-step spike of a few tenths of N m: RMS over the run, and a max bound.
+    np.testing.assert_allclose(wq, qpos, atol=5e-5)
+    force_err, torque_err = ws[:, :3] - sensors[:, :3], ws[:, 3:6] - sensors[:, 3:6]
+    assert np.sqrt(np.mean(force_err**2)) < 0.3 and np.abs(force_err).max() < 2.0  # N, of ~160 N
+    assert np.sqrt(np.mean(torque_err**2)) < 0.05 and np.abs(torque_err).max() < 1.0  # N m
