@@ -11,9 +11,12 @@ Measured in one run, on the default JAX device and (``--cpu``) on the CPU as wel
   ratio), every scene at one size before the next size. Rows carry
   the scene's nv, contact and constraint-row counts, solver budget and matmul precision (full
   float32 by default, as the env runs it); ``finite``: the whole batch stayed finite;
+* ``mjx_physics[...,warp]``: the same scene on MJX-Warp (``--mjx-impl jax,warp``): MuJoCo Warp
+  kernels behind the same ``mjx.step`` (warp-lang; the contacts of the batch in one buffer);
 * ``env_reduced`` / ``env_mjx``: the full environment step of ``diffcell/DrillingForce-v0`` with
-  the classical controller (controller, CLIK, delay line, physics -- reduced-order or MJX --,
-  sensor model, observation, reward), ``vmap`` over the batch and ``lax.scan`` over the steps;
+  the classical controller (controller, CLIK, delay line, physics -- reduced-order or MJX, on
+  each ``--mjx-impl`` --, sensor model, observation, reward), ``vmap`` over the batch and
+  ``lax.scan`` over the steps;
 * ``gym_single``: ``gymnasium.make("diffcell/DrillingForce-v0")``, a Python loop of ``env.step``
   (numpy in/out, one jitted step per call), the baseline (reduced physics).
 
@@ -31,6 +34,11 @@ run has used that much wall time. ``--only`` restricts the kinds. On one H100 (a
     XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=. python -u bench/drilling_env.py --no-cpu \\
         --only mjx_physics,env_mjx --scenes current,impratio10,mujoco_budget --mjx-batches "" \\
         --mjx-env-batches "" --repeats 1 --out $OUT/phys.json --budget-s 230
+    # MJX-Warp against MJX-JAX on the same scene (~4 min; needs warp-lang): the physics at 16 384
+    # and 32 768, then the full env step (DrillingConfig(mjx_impl="warp")) at 16 384
+    XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=. python -u bench/drilling_env.py --no-cpu \
+        --only mjx_physics,env_mjx,gym_single --headline 16384,32768 --scenes current --mjx-impl jax,warp \
+        --mjx-batches "" --mjx-env-batches "" --repeats 2 --out $OUT/phys_warp.json --budget-s 300
     # one lever at a time at 16 384 (~2 min; --mjx-precision default: TF32 products on the GPU)
     ... --only mjx_physics --headline 16384 --scenes current,ls10,impratio10,tip,foot3,pyramidal --mjx-batches ""
 
@@ -105,7 +113,7 @@ def _row(kind, device, b, steps, first, best, out, **extra):
     row = {"kind": kind, "device": f"{device.platform}:{device.device_kind}", "batch": b, "steps": steps,
            "seconds": best, "compile_s": max(first - best, 0.0), "steps_per_s": b * steps / best, "finite": finite,
            **extra}
-    tag = f"{kind}[{extra['scene']}]" if "scene" in extra else kind
+    tag = f"{kind}[{extra['scene']}]" if "scene" in extra else kind + (f"[{extra['impl']}]" if "impl" in extra else "")
     print(f"  {tag:<22} {device.platform:<4} batch {b:>6}: {row['steps_per_s']:.3e} steps/s "
           f"({best:.3f} s timed, {row['compile_s']:.1f} s compile){'' if finite else '  NON-FINITE'}", flush=True)
     return row
@@ -208,19 +216,23 @@ def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="curre
             rep.add(_row("mjx_physics", device, b, steps, *_time(f, noise, repeats), **sizes))
 
 
-def bench_env(rep: Report, device, physics, batches, steps, repeats):
+def bench_env(rep: Report, device, physics, batches, steps, repeats, impl="jax"):
     from diffcell.control.drilling import ClassicalController
     from diffcell.envs.drilling import DrillingConfig, DrillingEnv, closed_loop
 
     # Both physics drill the SPEC's misalignment range (the MJX scene has the pressure foot: 7 contacts).
-    cfg = DrillingConfig(misalignment_deg=(0.0, 15.0), force_setpoint=(50.0, 200.0), max_steps=10**9, physics=physics)
+    extra = {"impl": impl} if physics == "mjx" else {}
+    tag = f"env_{physics}" + (f"[{impl}]" if impl != "jax" else "")
     with jax.default_device(device):
-        env = DrillingEnv(cfg)
-        ctrl = ClassicalController.for_env(cfg)
         for b in batches:
             if rep.over_budget():
-                rep.skip(f"env_{physics} {device.platform} {b}")
+                rep.skip(f"{tag} {device.platform} {b}")
                 continue
+            # MJX-Warp's contact buffer holds the batch (mjx_worlds); one env object per size.
+            cfg = DrillingConfig(misalignment_deg=(0.0, 15.0), force_setpoint=(50.0, 200.0), max_steps=10**9,
+                                 physics=physics, mjx_impl=impl if physics == "mjx" else "jax", mjx_worlds=b)
+            env = DrillingEnv(cfg)
+            ctrl = ClassicalController.for_env(cfg)
 
             def program(keys):
                 s = closed_loop(env, ctrl, keys, steps)
@@ -229,7 +241,7 @@ def bench_env(rep: Report, device, physics, batches, steps, repeats):
             f = jax.jit(program)
             keys = lambda r: (jax.random.split(jax.random.PRNGKey(r), b),)
             # The timed call includes one batched reset (30 CLIK iterations), small against the steps.
-            rep.add(_row(f"env_{physics}", device, b, steps, *_time(f, keys, repeats)))
+            rep.add(_row(f"env_{physics}", device, b, steps, *_time(f, keys, repeats), **extra))
 
 
 def bench_gym(rep: Report, steps):
@@ -278,8 +290,9 @@ def main():
                     help="mjx_physics matmul precision: highest (full float32, as the env runs it) or the "
                          "backend default (TF32 on Ampere/Hopper GPUs)")
     ap.add_argument("--mjx-impl", default="jax",
-                    help="mjx_physics implementations, comma list: jax (MJX-JAX, the env's), warp (MJX-Warp, "
-                         "needs warp-lang and, for speed, an NVIDIA GPU); every scene runs with each")
+                    help="MJX implementations of the mjx_physics and env_mjx rows, comma list: jax (MJX-JAX, "
+                         "the env's default), warp (MJX-Warp, DrillingConfig(mjx_impl='warp'); needs warp-lang "
+                         "and, for speed, an NVIDIA GPU); every scene runs with each")
     ap.add_argument("--foot-radius", type=float, default=0.03, help="mjx_physics pressure foot (m; 0: tip only)")
     ap.add_argument("--only", default=None, help="comma list of kinds to run: gym_single,mjx_physics,env_reduced,env_mjx")
     ap.add_argument("--budget-s", type=float, default=None, help="skip remaining rows after this much wall time")
@@ -308,7 +321,7 @@ def main():
     impls = [x for x in args.mjx_impl.split(",") if x]
     if set(impls) - {"jax", "warp"}:
         ap.error(f"--mjx-impl: unknown {sorted(set(impls) - {'jax', 'warp'})}; choose from jax, warp")
-    if "warp" in impls and run("mjx_physics"):
+    if "warp" in impls and (run("mjx_physics") or run("env_mjx")):
         try:
             import warp  # noqa: F401
         except ImportError:
@@ -329,14 +342,16 @@ def main():
     if run("env_reduced"):
         bench_env(rep, dev, "reduced", head, args.steps, args.repeats)
     if run("env_mjx"):
-        bench_env(rep, dev, "mjx", [2] if args.quick else mjx_env_head, args.steps, args.repeats)
+        for im in impls:
+            bench_env(rep, dev, "mjx", [2] if args.quick else mjx_env_head, args.steps, args.repeats, im)
     if cpu is not None and run("env_reduced"):
         bench_env(rep, cpu, "reduced", _ints(args.cpu_batches)[:1], args.cpu_steps, 1)
     physics(dev, _ints(args.mjx_batches), args.steps, args.repeats)
     if run("env_reduced"):
         bench_env(rep, dev, "reduced", _ints(args.batches), args.steps, args.repeats)
     if run("env_mjx"):
-        bench_env(rep, dev, "mjx", _ints(args.mjx_env_batches), args.steps, args.repeats)
+        for im in impls:
+            bench_env(rep, dev, "mjx", _ints(args.mjx_env_batches), args.steps, args.repeats, im)
     if cpu is not None:
         if run("env_reduced"):
             bench_env(rep, cpu, "reduced", _ints(args.cpu_batches)[1:], args.cpu_steps, 1)

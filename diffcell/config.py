@@ -368,6 +368,8 @@ class DrillingEnvSection(StrictModel):
     max_cut_angle_deg: PositiveFloat = 2.0
     max_steps: Annotated[int, Field(ge=1)] = 2000
     physics: Literal["reduced", "mjx"] = Field("reduced", description="reduced-order JAX plant or the MJX scene")
+    mjx_impl: Literal["jax", "warp"] = Field("jax", description="MJX implementation of physics: mjx (warp: MJX-Warp, "
+                                                                "needs warp-lang; faster on NVIDIA GPUs)")
 
     @field_validator("delay_steps")
     @classmethod

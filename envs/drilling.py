@@ -112,6 +112,13 @@ class DrillingConfig:
         (each step advances the MJX scene of :mod:`diffcell.mjcf.cell`, see
         :mod:`diffcell.envs.mjx_plant`: the same panel and pressure foot built from joints and
         contacts, the servo on heavy joint armatures).
+      mjx_impl: MJX's implementation of the ``"mjx"`` physics: ``"jax"`` (default: MJX-JAX,
+        differentiable, any backend) or ``"warp"`` (MJX-Warp: MuJoCo Warp kernels behind the same
+        ``mjx.step``, several times faster on NVIDIA GPUs, not differentiable; needs
+        ``warp-lang``, the ``warp`` extra). mjx_worlds: with ``"warp"``, the most environments
+        stepped together (MJX-Warp stores the contacts of the whole batch in one buffer of
+        ``mjx_worlds`` x the scene's contact pairs; more envs than that overflow it, which Warp
+        reports with a printed warning). The vector env sets it to its ``num_envs``.
     """
 
     tool: str = "pointing"
@@ -154,6 +161,8 @@ class DrillingConfig:
     nominal_stiffness: float = 1.0e5
     nominal_foot_radius: float = 0.03
     physics: str = "reduced"
+    mjx_impl: str = "jax"
+    mjx_worlds: int = 16384
 
     def __post_init__(self):
         d = self.delay_steps
@@ -181,6 +190,11 @@ class DrillingConfig:
             raise ValueError("DrillingConfig: delay_steps >= 0 and max_steps >= 1 required")
         if self.physics not in ("reduced", "mjx"):
             raise ValueError(f"DrillingConfig.physics: expected 'reduced' or 'mjx', got {self.physics!r}")
+        if self.mjx_impl not in ("jax", "warp"):
+            raise ValueError(f"DrillingConfig.mjx_impl: expected 'jax' or 'warp', got {self.mjx_impl!r}")
+        if isinstance(self.mjx_worlds, bool) or not isinstance(self.mjx_worlds, (int, np.integer)) \
+                or self.mjx_worlds < 1:
+            raise ValueError(f"DrillingConfig.mjx_worlds: expected an int >= 1, got {self.mjx_worlds!r}")
         if self.tool not in HOME_Q:
             raise ValueError(f"DrillingConfig.tool: expected 'pointing' or 'hanging', got {self.tool!r}")
 
@@ -578,7 +592,18 @@ class DrillingEnv:
             terminated=terminated, truncated=truncated, step=step, params=params, key=key, ctrl=ctrl,
             metrics=metrics, phase=state.phase, phase_t0=state.phase_t0, physics=physics)
         # A finished episode stays put until it is reset (no stepping past the end).
-        return jax.tree_util.tree_map(lambda old, nw: jnp.where(state.done, old, nw), state, new)
+        return select_states(state.done, state, new)
+
+
+def select_states(done, on_true, on_false):
+    """``where(done, on_true, on_false)`` leaf by leaf over two env states (any pytrees of the
+    same structure) of ONE environment: ``done`` is a () bool (inside ``vmap`` for a batch:
+    ``jax.vmap(select_states)(done (B,), a, b)``). An MJX ``Data`` in the states goes through
+    its own ``Data.where``: MJX-Warp keeps the contacts of the whole batch in shared buffers
+    that a plain ``where`` would mix up; for MJX-JAX it is the plain ``where``."""
+    is_data = lambda x: hasattr(x, "where") and hasattr(x, "qpos")  # noqa: E731  (mjx.Data)
+    pick = lambda t, f: f.where(done, t) if is_data(f) else jnp.where(done, t, f)  # noqa: E731
+    return jax.tree_util.tree_map(pick, on_true, on_false, is_leaf=is_data)
 
 
 def closed_loop(env: DrillingEnv, controller, keys, steps: int) -> DrillingState:

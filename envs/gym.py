@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from diffcell.envs.drilling import ACTION_SIZE, OBS_SIZE, DrillingConfig, DrillingEnv
+from diffcell.envs.drilling import ACTION_SIZE, OBS_SIZE, DrillingConfig, DrillingEnv, select_states
 from diffcell.envs.jig import JigConfig, JigInsertionEnv
 
 __all__ = ["DrillingForceEnv", "DrillingForceVectorEnv", "JigInsertionGymEnv", "JigInsertionVectorEnv",
@@ -61,6 +61,8 @@ class DrillingForceEnv(gym.Env):
         if render_mode is not None:
             raise ValueError(f"{type(self).__name__} has no render modes")
         self.config = make_config(config, self.config_class, **kwargs)
+        if getattr(self.config, "mjx_impl", "jax") == "warp":  # one env: MJX-Warp's contact buffer for one world
+            self.config = dataclasses.replace(self.config, mjx_worlds=1)
         self.core = self.core_class(self.config)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (OBS_SIZE,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_SIZE,), np.float32)
@@ -104,6 +106,8 @@ class DrillingForceVectorEnv(VectorEnv):
             raise ValueError(f"{type(self).__name__} has no render modes")
         kwargs.pop("max_episode_steps", None)  # episode length is the config's max_steps
         self.config = make_config(config, self.config_class, **kwargs)
+        if getattr(self.config, "mjx_impl", "jax") == "warp":  # MJX-Warp's contact buffer: this batch
+            self.config = dataclasses.replace(self.config, mjx_worlds=num_envs)
         self.core = self.core_class(self.config)
         self.num_envs = num_envs
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (OBS_SIZE,), np.float32)
@@ -120,9 +124,7 @@ class DrillingForceVectorEnv(VectorEnv):
             fresh = jax.vmap(core.reset)(keys)
             # NEXT_STEP autoreset: environments that were done before this call restart instead.
             fresh = dataclasses.replace(fresh, reward=jnp.zeros_like(fresh.reward))
-            was_done = state.done
-            return jax.tree_util.tree_map(
-                lambda f, s: jnp.where(was_done.reshape((-1,) + (1,) * (s.ndim - 1)), f, s), fresh, stepped)
+            return jax.vmap(select_states)(state.done, fresh, stepped)
 
         self._reset_all = jax.jit(reset_all)
         self._step_all = jax.jit(step_all)

@@ -47,11 +47,15 @@ from __future__ import annotations
 import dataclasses
 
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from diffcell.calibration import PayloadEstimate
 
 __all__ = ["MjxPlant"]
+
+_CONTACT_ROW_TYPES = tuple(int(getattr(mujoco.mjtConstraint, f"mjCNSTR_CONTACT_{k}"))
+                           for k in ("FRICTIONLESS", "PYRAMIDAL", "ELLIPTIC"))
 
 
 
@@ -85,11 +89,14 @@ class MjxPlant:
     damping_ratio: float
     foot: bool = True
     inertia_compensation: bool = True
+    impl: str = "jax"
+    naconmax: int = 0
+    njmax: int = 0
 
     @classmethod
     def build(cls, config, robot, dtype=jnp.float32, foot: bool = True) -> "MjxPlant":
         """The scene of ``config`` (tool, hole, normal, friction, dt; the pressure foot of
-        ``config.foot_radius`` unless ``foot`` is False)."""
+        ``config.foot_radius`` unless ``foot`` is False; MJX implementation ``config.mjx_impl``)."""
         from mujoco import mjx
 
         from diffcell.mjcf.cell import PANEL_JOINTS, CellScene, cell_model
@@ -111,16 +118,31 @@ class MjxPlant:
         payload = PayloadEstimate(mass=jnp.asarray(m.body_mass[ids["tool_body"]], dtype),
                                   center_of_gravity=jnp.asarray(m.body_ipos[ids["tool_body"]], dtype),
                                   residual_rms=jnp.asarray(0.0, dtype), condition=jnp.asarray(1.0, dtype))
-        return cls(mj_model=m, model=mjx.put_model(m), payload=payload, foot=foot, panel_dofs=dofs,
+        impl = getattr(config, "mjx_impl", "jax")
+        sizes = {}
+        if impl == "warp":
+            from mujoco.mjx.warp import WARP_INSTALLED
+
+            if not WARP_INSTALLED:
+                raise ValueError("DrillingConfig(mjx_impl='warp') needs warp-lang: pip install 'diffcell[warp]'")
+            # MJX-JAX allocates every candidate contact of a world: its counts bound Warp's buffers.
+            d_jax = mjx.put_data(m, mujoco.MjData(m))._impl
+            sizes = dict(naconmax=int(config.mjx_worlds) * int(d_jax.contact.dist.shape[0]),
+                         njmax=int(d_jax.efc_J.shape[0]))
+        return cls(mj_model=m, model=mjx.put_model(m, impl=impl), payload=payload, foot=foot, panel_dofs=dofs,
                    n_force=m.sensor("ft_force").adr[0], tangential_ratio=float(config.tangential_ratio),
-                   mount_radius=float(config.foot_radius), damping_ratio=float(config.damping_ratio), **ids)
+                   mount_radius=float(config.foot_radius), damping_ratio=float(config.damping_ratio), impl=impl,
+                   **sizes, **ids)
 
     # ------------------------------------------------------------------ JAX side
     def reset(self, q):
         """``mjx.Data`` at rest at joints ``q`` (7,), the servo holding them."""
         from mujoco import mjx
 
-        d = mjx.make_data(self.model)
+        if self.impl == "warp":
+            d = mjx.make_data(self.mj_model, impl="warp", naconmax=self.naconmax, njmax=self.njmax)
+        else:
+            d = mjx.make_data(self.model)
         return d.replace(qpos=d.qpos.at[:7].set(q.astype(d.qpos.dtype)), ctrl=d.ctrl.at[:7].set(q.astype(d.ctrl.dtype)))
 
     def episode_model(self, stiffness, friction):
@@ -173,5 +195,11 @@ class MjxPlant:
             reading = self.quasi_static_reading(data)
         else:
             reading = -data.sensordata[a:a + 6]  # the tool's wrench on the sensor = -(flange's wrench on the tool)
-        in_contact = jnp.any(data._impl.contact.dist < 0) if hasattr(data, "_impl") else jnp.any(data.contact.dist < 0)
+        if self.impl == "warp":
+            # MJX-Warp stores the contacts of all worlds in one buffer; a world's constraint rows are
+            # its own. A contact has rows iff it is active (dist < margin = 0): the same test.
+            rows = jnp.arange(data._impl.efc__type.shape[-1]) < data._impl.nefc
+            in_contact = jnp.any(rows & jnp.isin(data._impl.efc__type, jnp.asarray(_CONTACT_ROW_TYPES)))
+        else:
+            in_contact = jnp.any(data._impl.contact.dist < 0) if hasattr(data, "_impl") else jnp.any(data.contact.dist < 0)
         return data, data.qpos[:7], data.qvel[:7], T, R_s, reading, shift, in_contact

@@ -30,6 +30,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from diffcell.envs.drilling import select_states
+
 __all__ = ["Task", "make_task", "JaxVecEnv", "brax_env", "rollout_episodes", "ENV_FAMILY"]
 
 # Which core family each registered id belongs to (how to read its state).
@@ -273,8 +275,7 @@ def _vec_programs(task: Task, n: int):
 
         def fresh():
             new = jax.vmap(task.reset)(jax.random.split(key, n))
-            return jax.tree_util.tree_map(
-                lambda f, x: jnp.where(done.reshape((-1,) + (1,) * (x.ndim - 1)), f, x), new, stepped)
+            return jax.vmap(select_states)(done, new, stepped)  # MJX-Warp data: Data.where
 
         # Episodes are long (hundreds of steps): compute resets only on the steps that need one.
         nxt = jax.lax.cond(jnp.any(done), fresh, lambda: stepped)
@@ -301,6 +302,12 @@ def brax_env(task: Task):
     """``task`` behind ``brax.envs.base.Env`` (``pipeline_state`` is the core's state; ``metrics``
     carries the per-step success flag, so brax's evaluator reports ``eval/episode_success``)."""
     from brax.envs.base import Env, State
+
+    if getattr(getattr(task.core, "config", None), "mjx_impl", "jax") != "jax":
+        # brax's AutoResetWrapper merges states with a plain where, which would mix up
+        # MJX-Warp's batch-wide contact buffers (and Brax's PPO differentiates nothing here anyway).
+        raise ValueError("Brax training needs mjx_impl='jax' (MJX-Warp data cannot go through brax's "
+                         "auto-reset wrapper); SB3 training and evaluation take mjx_impl='warp'")
 
     class DiffcellBraxEnv(Env):
         def __init__(self, task):

@@ -148,10 +148,11 @@ def evaluate(config_path_or_model, controller: str = "classical",
                          f"expected one of {list(CONTROLLERS)}")
     report = lambda stage, done, total: progress and progress(stage, done, total)
     dtype = jnp.float64 if cfg.float64 else jnp.float32
-    env = DrillingEnv(cfg.env.to_env_config(max_steps=max(cfg.steps, cfg.env.max_steps), **_env_overrides(controller)),
-                      dtype=dtype)
     grid = [(f, a) for f in cfg.grid.force_setpoints for a in cfg.grid.misalignments_deg
             for _ in range(cfg.grid.episodes)]
+    # mjx_worlds: MJX-Warp's contact buffer holds the whole grid (one batch)
+    env = DrillingEnv(cfg.env.to_env_config(max_steps=max(cfg.steps, cfg.env.max_steps), mjx_worlds=len(grid),
+                                            **_env_overrides(controller)), dtype=dtype)
     report("episodes", 0, 1)
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), len(grid))
     overrides = {"force_setpoint": jnp.asarray([g[0] for g in grid], dtype),
