@@ -181,7 +181,7 @@ def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="curre
                  "ls_tolerance": float(m.opt.ls_tolerance), "impratio": float(m.opt.impratio),
                  "cone": int(m.opt.cone), "matmul_precision": precision if impl == "jax" else "n/a (warp kernels)"}
         if impl == "warp":
-            mx = mjx.put_model(m, impl="warp")
+            mx = cell.put_mjx_model(m, "warp")  # the env's: solver-budget notices off
         for b in batches:
             if rep.over_budget():
                 rep.skip(f"mjx_physics[{tag}] {device.platform} {b}")
@@ -323,9 +323,10 @@ def main():
         ap.error(f"--mjx-impl: unknown {sorted(set(impls) - {'jax', 'warp'})}; choose from jax, warp")
     if "warp" in impls and (run("mjx_physics") or run("env_mjx")):
         try:
-            import warp  # noqa: F401
+            import warp
         except ImportError:
             ap.error("--mjx-impl warp needs warp-lang (pip install warp-lang)")
+        warp.config.quiet = True  # no line per loaded kernel module in the log
 
     def physics(device, batches, steps, repeats):
         if run("mjx_physics"):

@@ -62,7 +62,7 @@ import numpy as np
 from diffcell.control.force import SERVO_WN, SERVO_ZETA
 from diffcell.robots import SerialRobot, comau_smartsix_track, dh_transform
 
-__all__ = ["CellScene", "cell_mjcf", "cell_model", "LINK_MASSES", "TOOL_MASS", "ARMATURE", "FAST_SOLVER",
+__all__ = ["CellScene", "cell_mjcf", "cell_model", "put_mjx_model", "LINK_MASSES", "TOOL_MASS", "ARMATURE", "FAST_SOLVER",
            "MUJOCO_BUDGET"]
 
 LINK_MASSES = (60.0, 55.0, 40.0, 25.0, 12.0, 5.0, 1.0)  # kg, assumed (see module docstring)
@@ -350,3 +350,23 @@ def cell_mjcf(scene: CellScene = CellScene()) -> str:
 def cell_model(scene: CellScene = CellScene()) -> mujoco.MjModel:
     """Compiled MuJoCo model of :func:`cell_mjcf` (``mjx.put_model`` it for MJX)."""
     return mujoco.MjModel.from_xml_string(cell_mjcf(scene))
+
+
+def put_mjx_model(m: mujoco.MjModel, impl: str = "jax"):
+    """``mjx.put_model(m, impl=impl)``: ``"jax"`` (MJX-JAX) or ``"warp"`` (MJX-Warp, needs
+    warp-lang). For MJX-Warp the notices that a world used its whole Newton or line-search budget
+    are off: the scene's budget is small on purpose (:data:`FAST_SOLVER`, checked on the
+    closed-loop grid) and MJX-JAX stops at the same limits silently; Warp would print them from
+    the kernels at every such step. Buffer overflows (contacts beyond ``naconmax``, rows beyond
+    ``njmax``) still print."""
+    from mujoco import mjx
+
+    if impl not in ("jax", "warp"):
+        raise ValueError(f"put_mjx_model: impl expected 'jax' or 'warp', got {impl!r}")
+    mx = mjx.put_model(m, impl=impl)
+    if impl == "warp":
+        from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
+
+        budget = int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
+        mx = mx.tree_replace({"opt._impl.warn_overflow": int(mx.opt._impl.warn_overflow) & ~budget})
+    return mx
