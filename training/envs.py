@@ -305,7 +305,7 @@ def brax_env(task: Task):
 
     if getattr(getattr(task.core, "config", None), "mjx_impl", "jax") != "jax":
         # brax's AutoResetWrapper merges states with a plain where, which would mix up
-        # MJX-Warp's batch-wide contact buffers (and Brax's PPO differentiates nothing here anyway).
+        # MJX-Warp's batch-wide contact buffers.
         raise ValueError("Brax training needs mjx_impl='jax' (MJX-Warp data cannot go through brax's "
                          "auto-reset wrapper); SB3 training and evaluation take mjx_impl='warp'")
 
