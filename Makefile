@@ -7,6 +7,9 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.diffcell-installed
+# make test also installs the warp extra (warp-lang, for the MJX-Warp tests); make run does not:
+# with warp-lang installed, every `import mujoco.mjx` defines MuJoCo Warp's kernels (~5 s a process).
+WARP_STAMP = $(VENV)/.diffcell-warp-installed
 
 .PHONY: run test setup clean
 
@@ -17,6 +20,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	@touch $(STAMP)
 
+$(WARP_STAMP): $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[test,warp]'
+	@touch $(WARP_STAMP)
+
 setup: $(STAMP)
 
 # The drilling-configuration job, make run's former target:
@@ -24,7 +31,7 @@ setup: $(STAMP)
 run: $(STAMP)
 	$(BIN)/diffcell sweep configs/sweeps/thesis.yaml
 
-test: $(STAMP)
+test: $(WARP_STAMP)
 	$(BIN)/python -m pytest -n auto --maxprocesses 4 --dist loadfile
 
 clean:

@@ -14,7 +14,7 @@ import diffcell.envs  # noqa: F401  (registers the ids)
 from diffcell.control.drilling import ClassicalController
 from diffcell.envs.drilling import DrillingConfig, DrillingEnv, closed_loop
 
-pytest.importorskip("warp", reason="MJX-Warp needs warp-lang (the test extra installs it)")
+pytest.importorskip("warp", reason="MJX-Warp needs warp-lang (`make test` installs the warp extra)")
 pytestmark = pytest.mark.slow  # one MJX-JAX closed loop compiles for ~30 s on a 2-core CPU
 
 STEPS = 600  # 1.2 s: contact, alignment, thrust ramp, the cut's start

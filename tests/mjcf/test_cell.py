@@ -168,7 +168,7 @@ def test_mjx_warp_steps_the_pressed_scene_like_mujoco():
     bench/drilling_env.py ``--mjx-impl warp``) against MuJoCo's C step in float64, the truth:
     the env's scene (drill tip and pressure foot pressed 0.5 mm into the panel on its mount),
     100 steps of 2 ms in float32 through a ``lax.scan``."""
-    pytest.importorskip("warp", reason="MJX-Warp needs warp-lang (the test extra installs it)")
+    pytest.importorskip("warp", reason="MJX-Warp needs warp-lang (`make test` installs the warp extra)")
     import jax
     import warp
 
