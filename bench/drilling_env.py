@@ -36,8 +36,8 @@ run has used that much wall time. ``--only`` restricts the kinds. On one H100 (a
         --mjx-env-batches "" --repeats 1 --out $OUT/phys.json --budget-s 230
     # MJX-Warp against MJX-JAX on the same scene (~4 min; needs warp-lang): the physics at 16 384
     # and 32 768, then the full env step (DrillingConfig(mjx_impl="warp")) at 16 384
-    XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=. python -u bench/drilling_env.py --no-cpu \
-        --only mjx_physics,env_mjx,gym_single --headline 16384,32768 --scenes current --mjx-impl jax,warp \
+    XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=. python -u bench/drilling_env.py --no-cpu \\
+        --only mjx_physics,env_mjx,gym_single --headline 16384,32768 --scenes current --mjx-impl jax,warp \\
         --mjx-batches "" --mjx-env-batches "" --repeats 2 --out $OUT/phys_warp.json --budget-s 300
     # one lever at a time at 16 384 (~2 min; --mjx-precision default: TF32 products on the GPU)
     ... --only mjx_physics --headline 16384 --scenes current,ls10,impratio10,tip,foot3,pyramidal --mjx-batches ""
