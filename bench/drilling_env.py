@@ -188,8 +188,9 @@ def bench_mjx_physics(rep: Report, device, batches, steps, repeats, scene="curre
                 continue
             if impl == "warp":
                 # MJX-Warp allocates contacts for the whole batch (naconmax) and rows per world (njmax).
-                dx0 = mjx.put_data(m, d, impl="warp", naconmax=b * ncon, njmax=nefc)
-                sizes.update(naconmax=b * ncon, njmax=nefc)
+                buffers = cell.warp_buffer_sizes(m, b)
+                dx0 = mjx.put_data(m, d, impl="warp", **buffers)
+                sizes.update(buffers)
 
             def program(noise):
                 start = lambda e: dx0.replace(qpos=dx0.qpos.at[:7].add(e), ctrl=dx0.ctrl.at[:7].add(e))

@@ -99,7 +99,7 @@ class MjxPlant:
         ``config.foot_radius`` unless ``foot`` is False; MJX implementation ``config.mjx_impl``)."""
         from mujoco import mjx
 
-        from diffcell.mjcf.cell import PANEL_JOINTS, CellScene, cell_model, put_mjx_model
+        from diffcell.mjcf.cell import PANEL_JOINTS, CellScene, cell_model, put_mjx_model, warp_buffer_sizes
 
         scene = CellScene(tool=config.tool, panel_point=tuple(config.hole), panel_normal=tuple(config.normal),
                           friction=float(config.friction[0]), timestep=float(config.dt),
@@ -125,10 +125,7 @@ class MjxPlant:
 
             if not WARP_INSTALLED:
                 raise ValueError("DrillingConfig(mjx_impl='warp') needs warp-lang: pip install 'diffcell[warp]'")
-            # MJX-JAX allocates every candidate contact of a world: its counts bound Warp's buffers.
-            d_jax = mjx.put_data(m, mujoco.MjData(m))._impl
-            sizes = dict(naconmax=int(config.mjx_worlds) * int(d_jax.contact.dist.shape[0]),
-                         njmax=int(d_jax.efc_J.shape[0]))
+            sizes = warp_buffer_sizes(m, config.mjx_worlds)
         return cls(mj_model=m, model=put_mjx_model(m, impl), payload=payload, foot=foot, panel_dofs=dofs,
                    n_force=m.sensor("ft_force").adr[0], tangential_ratio=float(config.tangential_ratio),
                    mount_radius=float(config.foot_radius), damping_ratio=float(config.damping_ratio), impl=impl,

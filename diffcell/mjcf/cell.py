@@ -62,7 +62,7 @@ import numpy as np
 from diffcell.control.force import SERVO_WN, SERVO_ZETA
 from diffcell.robots import SerialRobot, comau_smartsix_track, dh_transform
 
-__all__ = ["CellScene", "cell_mjcf", "cell_model", "put_mjx_model", "LINK_MASSES", "TOOL_MASS", "ARMATURE", "FAST_SOLVER",
+__all__ = ["CellScene", "cell_mjcf", "cell_model", "put_mjx_model", "warp_buffer_sizes", "LINK_MASSES", "TOOL_MASS", "ARMATURE", "FAST_SOLVER",
            "MUJOCO_BUDGET"]
 
 LINK_MASSES = (60.0, 55.0, 40.0, 25.0, 12.0, 5.0, 1.0)  # kg, assumed (see module docstring)
@@ -370,3 +370,13 @@ def put_mjx_model(m: mujoco.MjModel, impl: str = "jax"):
         budget = int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
         mx = mx.tree_replace({"opt._impl.warn_overflow": int(mx.opt._impl.warn_overflow) & ~budget})
     return mx
+
+
+def warp_buffer_sizes(m: mujoco.MjModel, worlds: int) -> dict:
+    """MJX-Warp's buffers for ``worlds`` envs stepped together: ``naconmax`` (contacts of the
+    whole batch) = ``worlds`` x the scene's candidate contacts, ``njmax`` (rows per env) = its
+    constraint rows -- the counts MJX-JAX allocates for one world (every candidate, touching or not)."""
+    from mujoco import mjx
+
+    d = mjx.put_data(m, mujoco.MjData(m))._impl
+    return {"naconmax": int(worlds) * int(d.contact.dist.shape[0]), "njmax": int(d.efc_J.shape[0])}
