@@ -803,6 +803,7 @@ def two_stage_ga_run(
     outer_x0=None,
     constraints: Callable | None = None,
     cost_and_constraints: Callable | None = None,
+    inner_map: str = "vmap",
 ):
     """Pure two-stage GA: an outer GA whose individuals are scored by an inner GA.
 
@@ -819,15 +820,20 @@ def two_stage_ga_run(
       cost_and_constraints: optional ``(outer, inner) -> (f (B,), g (B, m))`` replacing
         ``cost`` and ``constraints`` (one model evaluation per inner generation).
 
-    Every outer generation runs the inner GAs of all its new individuals with ``jax.vmap``, so
-    one generation is one batched program: the cost sees ``(B_outer, P_inner)`` designs per
-    inner generation. The inner loops of one outer generation advance together; a finished
-    inner GA idles (masked) until the slowest one ends.
+      inner_map: how one outer generation runs the inner GAs of its new individuals:
+        ``"vmap"`` (default) side by side, one batched program: the cost sees ``(B_outer,
+        P_inner)`` designs per inner generation, and the inner loops advance together (a
+        finished inner GA idles, masked, until the slowest one ends); ``"map"`` one after
+        another (``lax.map``), each to its own stop -- fewer evaluations computed and a
+        smaller program, what a compute-bound CPU wants (:func:`inner_map_for_backend`). The
+        results are the same.
 
     Returns:
       ``(GAOutput of the outer GA, best inner x (ki,), inner evaluations spent on the best
       outer individual ())``; ``GAOutput.evaluations`` counts every inner cost evaluation.
     """
+    if inner_map not in ("vmap", "map"):
+        raise ValueError(f"inner_map must be 'vmap' or 'map', got {inner_map!r}")
     outer_lower = jnp.asarray(outer_lower)
     ko = outer_lower.shape[-1]
     outer_settings = outer_settings.resolve(ko)
@@ -853,7 +859,10 @@ def two_stage_ga_run(
             return _ga_core(_plain_evaluate(cost_i, cons_i, both_i), lo_i, hi_i, key_i, None,
                             inner_settings).out
 
-        res = jax.vmap(inner)(xo, lo, hi, keys)
+        if inner_map == "map":
+            res = jax.lax.map(lambda a: inner(*a), (xo, lo, hi, keys))
+        else:
+            res = jax.vmap(inner)(xo, lo, hi, keys)
         aux = {"inner_x": res.best_x, "inner_evaluations": res.evaluations}
         return res.best_f, res.best_violation, aux, res.evaluations
 
@@ -873,6 +882,19 @@ def two_stage_ga_run(
     return core.out, core.best_aux["inner_x"], core.best_aux["inner_evaluations"]
 
 
+def inner_map_for_backend(inner_map: str = "auto") -> str:
+    """``"map"`` on a CPU, ``"vmap"`` otherwise, for ``inner_map="auto"``; else ``inner_map``.
+
+    Why: on a CPU one inner GA's population already keeps the cores busy, so running the
+    inner GAs one after another (each to its own stop) computes fewer generations and
+    compiles a smaller program; on a GPU one inner population leaves the device idle."""
+    if inner_map == "auto":
+        return "map" if jax.default_backend() == "cpu" else "vmap"
+    if inner_map not in ("vmap", "map"):
+        raise ValueError(f"inner_map must be 'auto', 'vmap' or 'map', got {inner_map!r}")
+    return inner_map
+
+
 def two_stage_ga(
     outer_lower,
     outer_upper,
@@ -885,6 +907,7 @@ def two_stage_ga(
     outer_x0=None,
     constraints: Callable | None = None,
     cost_and_constraints: Callable | None = None,
+    inner_map: str = "auto",
 ) -> Result:
     """Two-stage GA (the source's GD2+6 scheme): outer GA over the outer variables, an inner GA
     over the inner variables within ``inner_bounds_fn(outer)`` for each outer individual.
@@ -892,7 +915,8 @@ def two_stage_ga(
     Defaults: outer as :class:`GASettings` (15 ko, 50 generations, stall 2 / 1e-6); inner
     :func:`default_inner_settings`. An outer budget ``outer_settings.max_evaluations`` counts
     inner cost evaluations; the budget test assumes the worst case of every inner GA running to
-    its generation limit.
+    its generation limit. ``inner_map``: ``"vmap"``, ``"map"`` or ``"auto"``
+    (:func:`inner_map_for_backend`), see :func:`two_stage_ga_run`.
 
     Returns:
       :class:`Result` with ``x = concat(outer, inner)`` (ko + ki,), ``evaluations`` = all inner
@@ -906,17 +930,18 @@ def two_stage_ga(
     outer = _settings_from(outer_settings).resolve(ko)
     inner = (default_inner_settings(ki) if inner_settings is None
              else _settings_from(inner_settings).resolve(ki))
+    inner_map = inner_map_for_backend(inner_map)
     t0 = time.perf_counter()
 
     def run(lower, upper, key, x0):
         return two_stage_ga_run(cost, lower, upper, inner_bounds_fn, key, outer, inner, x0,
-                                constraints, cost_and_constraints)
+                                constraints, cost_and_constraints, inner_map)
 
     x0 = None if outer_x0 is None else jnp.asarray(outer_x0)
     args = (jnp.asarray(lo), jnp.asarray(hi), as_key(key), x0)
     exe, t_compile = _compiled("two_stage_ga", run,
                                (cost, inner_bounds_fn, constraints, cost_and_constraints, outer,
-                                inner), args)
+                                inner, inner_map), args)
     t1 = time.perf_counter()
     out, inner_x, inner_evals = jax.block_until_ready(exe(*args))
     t_run = time.perf_counter() - t1
@@ -936,6 +961,7 @@ def two_stage_ga(
             "best_violation": float(out.best_violation),
             "outer_settings": dataclasses.asdict(outer),
             "inner_settings": dataclasses.asdict(inner),
+            "inner_map": inner_map,
             "compile_time_s": t_compile,
             "run_time_s": t_run,
         },

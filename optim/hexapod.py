@@ -463,14 +463,24 @@ def _jitted(fn: Callable):
 
 
 @functools.lru_cache(maxsize=64)
-def _row_program(evaluate_case: Callable):
+def _row_program(evaluate_case: Callable, batched: bool = True):
     """``evaluate_case`` with every row its own weights and case: ``(x (B, k), k1 (B,),
-    k2 (B,), case_args with leading axis B) -> dict of (B,)``, jitted."""
+    k2 (B,), case_args with leading axis B) -> dict of (B,)``, jitted; with ``batched=False``
+    one design: ``(x (k,), k1 (), k2 (), case_args) -> dict of ()``."""
     def row(x, k1, k2, case_args):
         out = evaluate_case(x[None], k1, k2, case_args)
         return {f: out[f][0] for f in REPORT_FIELDS}
 
-    return jax.jit(jax.vmap(row))
+    return jax.jit(jax.vmap(row) if batched else row)
+
+
+def reevaluate_layout() -> str:
+    """``"per_design"`` on a CPU (one compiled single-design program, called per design),
+    ``"chunked"`` elsewhere (:data:`REEVALUATE_CHUNK` designs per call). Why: on a CPU the
+    batched program buys nothing and costs twice the compile time and the padded rows (the
+    MJX evaluator: 16 instead of 32 CPU-seconds to compile, 0.6 s per design instead of
+    2.2 s per 4-row call)."""
+    return "per_design" if jax.default_backend() == "cpu" else "chunked"
 
 
 @functools.lru_cache(maxsize=64)
@@ -499,7 +509,8 @@ def reevaluate(geometry_name: str, X, case, k1, k2, **model_options) -> dict:
     re-evaluates a family's optima of every case and weighting in one call), and a design's
     numbers do not depend on how many others, or which, are evaluated with it (XLA may
     vectorise a batch of one differently, at the last-bit level). ``feasible`` also requires
-    the family's own bounds.
+    the family's own bounds. On a CPU each design is its own call of a single-design program
+    (:func:`reevaluate_layout`), which keeps that property.
     """
     g = geometry(geometry_name)
     X = np.atleast_2d(np.asarray(X, float))
@@ -515,7 +526,14 @@ def reevaluate(geometry_name: str, X, case, k1, k2, **model_options) -> dict:
     k2 = np.broadcast_to(np.asarray(k2, float), X.shape[:1])
     models = {c: hexapod_model("joints", c, **model_options) for c in dict.fromkeys(cases)}
     out = {f: np.zeros(n, bool if f == "feasible" else float) for f in REPORT_FIELDS}
-    if all(m.evaluate_case is not None for m in models.values()):
+    if all(m.evaluate_case is not None for m in models.values()) and reevaluate_layout() == "per_design":
+        program = _row_program(next(iter(models.values())).evaluate_case, batched=False)
+        for i in range(n):
+            res = program(jnp.asarray(J[i], dtype), jnp.asarray(k1[i], dtype),
+                          jnp.asarray(k2[i], dtype), models[cases[i]].case_args)
+            for f in REPORT_FIELDS:
+                out[f][i] = np.asarray(res[f])
+    elif all(m.evaluate_case is not None for m in models.values()):
         program = _row_program(next(iter(models.values())).evaluate_case)
         for start in range(0, n, REEVALUATE_CHUNK):
             idx = np.arange(start, min(start + REEVALUATE_CHUNK, n))

@@ -39,7 +39,7 @@ from .minimize import minimize
 from .nsga2 import NSGA2Output, NSGA2Settings, nsga2_result, nsga2_run
 from .result import to_jsonable
 
-__all__ = ["RunSpec", "run_id", "batch_groups", "batched_ga", "run_sweep", "run_one", "record_fields",
+__all__ = ["RunSpec", "run_id", "batch_groups", "batched_ga", "ga_layout", "LAYOUTS", "run_sweep", "run_one", "record_fields",
            "RESULT_FIELDS", "default_workers", "summary_rows", "comparison_rows", "markdown_table"]
 
 # result.json fields every run writes (issue 4), in this order; more follow them.
@@ -127,7 +127,7 @@ _PROGRAMS: dict = {}
 
 def batched_ga(evaluate: Callable, lower, upper, x0, settings: GASettings, k1, k2, seeds,
                n_devices: int = 1, batch: int | None = None,
-               case_args=None) -> tuple[dict, float, float]:
+               case_args=None, layout: str = "batched") -> tuple[dict, float, float]:
     """Run one GA per ``(k1[i], k2[i], seeds[i])`` as ONE compiled program: :func:`ga_run`
     vmapped over the runs and, with ``n_devices > 1``, sharded over the local devices
     (:func:`jax.shard_map`; each device runs its slice of the runs independently).
@@ -141,11 +141,15 @@ def batched_ga(evaluate: Callable, lower, upper, x0, settings: GASettings, k1, k
         a multiple of ``n_devices`` with copies of the last run, whose results are dropped.
       case_args: optional pytree with leading axis N: each run's data passed to ``evaluate``
         (the sweep passes each run's case, :func:`~diffcell.optim.hexapod.case_arguments`).
+      layout: ``"batched"`` (the runs vmapped in one program, as above) or ``"per_run"`` (one
+        compiled single-run program called once per run; see :func:`ga_layout`). ``batch``
+        and ``n_devices`` apply to ``"batched"`` only.
 
     Returns:
       ``(outputs, compile_seconds, run_seconds)``: ``outputs`` a dict of (N, ...) NumPy arrays
       (``x``, ``f``, ``violation``, ``evaluations``, ``termination``, ``generations``,
-      ``best``, ``mean``, ``history_evaluations``).
+      ``best``, ``mean``, ``history_evaluations``; with ``"per_run"`` also ``run_seconds``,
+      each run's own time). ``run_seconds`` is the time of all runs.
     """
     def row(evaluate_run, key, lower, upper, x0):
         out = ga_run(None, lower, upper, key, x0, settings, cost_and_constraints=evaluate_run)
@@ -155,30 +159,63 @@ def batched_ga(evaluate: Callable, lower, upper, x0, settings: GASettings, k1, k
                 "mean": out.history["mean"], "history_evaluations": out.history["evaluations"]}
 
     return _batched_runs(("ga", settings), row, evaluate, lower, upper, x0, k1, k2, seeds,
-                         n_devices, batch, case_args)
+                         n_devices, batch, case_args, layout)
 
 
 def batched_nsga2(evaluate: Callable, lower, upper, x0, settings: NSGA2Settings, k1, k2, seeds,
                   n_devices: int = 1, batch: int | None = None,
-                  case_args=None) -> tuple[NSGA2Output, float, float]:
+                  case_args=None, layout: str = "batched") -> tuple[NSGA2Output, float, float]:
     """Run one NSGA-II per ``(k1[i], k2[i], seeds[i])`` (and case, ``case_args``) as ONE
-    compiled program, like :func:`batched_ga`; ``evaluate(x, k1, k2[, case_args_i]) ->
-    (objectives (B, 2), constraints (B, m), cost (B,))``. Returns ``(NSGA2Output with a leading
-    axis N (NumPy), compile_seconds, run_seconds)``."""
+    compiled program, like :func:`batched_ga` (``layout`` likewise); ``evaluate(x, k1, k2[,
+    case_args_i]) -> (objectives (B, 2), constraints (B, m), cost (B,))``. Returns
+    ``(NSGA2Output with a leading axis N (NumPy), compile_seconds, run_seconds)``."""
     def row(evaluate_run, key, lower, upper, x0):
         return nsga2_run(None, lower, upper, key, x0, settings,
                          objectives_and_constraints=evaluate_run)._asdict()
 
     out, t_compile, t_run = _batched_runs(("nsga2", settings), row, evaluate, lower, upper, x0,
-                                          k1, k2, seeds, n_devices, batch, case_args)
+                                          k1, k2, seeds, n_devices, batch, case_args, layout)
+    out.pop("run_seconds", None)
     return NSGA2Output(**out), t_compile, t_run
 
 
+LAYOUTS = ("auto", "batched", "per_run")
+
+
+def ga_layout(layout: str = "auto", n_devices: int = 1) -> str:
+    """How a sweep runs a group of GA / NSGA-II runs: ``"batched"`` or ``"per_run"``.
+
+    ``"auto"`` (the default) picks ``"per_run"`` on a single CPU device and ``"batched"``
+    otherwise. Why: a vmapped ``while_loop`` computes every run until the slowest one stops
+    and vmapping the GA over runs with their own case data doubles XLA's compile time; on a
+    CPU, which is compute-bound at one run's population, neither buys anything (the thesis
+    grid's five family programs: 84 instead of 124 CPU-seconds, compile and run, with the
+    same optima bit for bit). On a GPU one run's population leaves the device idle, so the
+    runs are batched. ``DIFFCELL_GA_LAYOUT`` overrides ``"auto"``.
+    """
+    import os
+
+    if layout == "auto":
+        layout = os.environ.get("DIFFCELL_GA_LAYOUT", "").strip() or "auto"
+    if layout not in LAYOUTS:
+        raise ValueError(f"GA layout must be one of {', '.join(LAYOUTS)}, got {layout!r} "
+                         "(DIFFCELL_GA_LAYOUT?)")
+    if layout == "auto":
+        return "per_run" if jax.default_backend() == "cpu" and n_devices == 1 else "batched"
+    return layout
+
+
 def _batched_runs(tag, row: Callable, evaluate: Callable, lower, upper, x0, k1, k2, seeds,
-                  n_devices: int, batch: int | None, case_args) -> tuple[dict, float, float]:
+                  n_devices: int, batch: int | None, case_args,
+                  layout: str = "batched") -> tuple[dict, float, float]:
     """The shared machinery of :func:`batched_ga` and :func:`batched_nsga2`: ``row(evaluate_run,
     key, lower, upper, x0) -> dict`` (one run, ``evaluate_run(x)`` its model) vmapped over the
-    runs, sharded over ``n_devices``, compiled once per ``tag``, function and shapes."""
+    runs, sharded over ``n_devices``, compiled once per ``tag``, function and shapes; with
+    ``layout="per_run"`` compiled unbatched and called once per run."""
+    if layout not in ("batched", "per_run"):
+        raise ValueError(f"layout must be 'batched' or 'per_run', got {layout!r}")
+    if layout == "per_run":
+        return _per_run(tag, row, evaluate, lower, upper, x0, k1, k2, seeds, case_args)
     n_runs = len(seeds)
     n = -(-max(batch or n_runs, n_runs) // n_devices) * n_devices
     dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
@@ -222,6 +259,48 @@ def _batched_runs(tag, row: Callable, evaluate: Callable, lower, upper, x0, k1, 
     t_run = time.perf_counter() - t0
     return ({k: None if v is None else jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_runs], v)
              for k, v in out.items()}, t_compile, t_run)
+
+
+def _per_run(tag, row: Callable, evaluate: Callable, lower, upper, x0, k1, k2, seeds,
+             case_args) -> tuple[dict, float, float]:
+    """:func:`_batched_runs` with ``layout="per_run"``: ``row`` compiled once, unbatched (the
+    weights, key and case data are arguments), and called run after run; the outputs are
+    stacked as the batched program gives them, plus ``run_seconds`` (N,)."""
+    n_runs = len(seeds)
+    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    lower, upper, x0 = (jnp.asarray(a, dtype) for a in (lower, upper, x0))
+    if case_args is None:
+        datas = [jnp.zeros((), dtype)] * n_runs
+        evaluate_with = lambda x, k1, k2, _: evaluate(x, k1, k2)  # noqa: E731
+    else:
+        datas = [jax.tree_util.tree_map(lambda a: a[i], case_args) for i in range(n_runs)]
+        evaluate_with = evaluate
+    shapes = jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), datas[0])
+    key = (tag, "per_run", evaluate, case_args is None, lower.shape,
+           jax.tree_util.tree_structure(shapes), tuple(jax.tree_util.tree_leaves(shapes)),
+           jax.config.jax_enable_x64)
+    t_compile = 0.0
+    if key not in _PROGRAMS:
+        def one(k1, k2, key, data, lower, upper, x0):
+            return row(lambda x: evaluate_with(x, k1, k2, data), key, lower, upper, x0)
+
+        scalar = jax.ShapeDtypeStruct((), dtype)
+        t0 = time.perf_counter()
+        _PROGRAMS[key] = jax.jit(one).lower(scalar, scalar, jax.ShapeDtypeStruct((2,), jnp.uint32),
+                                            shapes, lower, upper, x0).compile()
+        t_compile = time.perf_counter() - t0
+    exe = _PROGRAMS[key]
+    outs, seconds = [], []
+    for i in range(n_runs):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(exe(jnp.asarray(k1[i], dtype), jnp.asarray(k2[i], dtype),
+                                        jax.random.PRNGKey(int(seeds[i])), datas[i], lower, upper, x0))
+        seconds.append(time.perf_counter() - t0)
+        outs.append(jax.tree_util.tree_map(np.asarray, out))
+    stacked = {k: None if outs[0][k] is None else
+               jax.tree_util.tree_map(lambda *a: np.stack(a), *[o[k] for o in outs]) for k in outs[0]}
+    stacked["run_seconds"] = np.asarray(seconds)
+    return stacked, t_compile, float(sum(seconds))
 
 
 @functools.lru_cache(maxsize=64)
@@ -280,15 +359,20 @@ def _run_nsga2_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> li
     settings = NSGA2Settings(**s0.options_dict())
     evaluate, case_args = _group_evaluator(specs, model, _objectives_constraints_cost_case,
                                            _objectives_constraints_cost)
+    layout = ga_layout("auto", n_devices)
     out, t_compile, t_batch = batched_nsga2(
         evaluate, g.lower, g.upper, g.x0, settings, [s.k1 for s in specs],
-        [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch, case_args)
+        [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch, case_args, layout)
+    per_run = layout == "per_run"
     raws = []
     for i, s in enumerate(specs):
         one = jax.tree_util.tree_map(lambda a: a[i], out)  # with its costs: no problem needed
-        res = nsga2_result(one, settings, None, t_compile, t_batch / len(specs), t_batch)
+        t_own = t_batch / len(specs)
+        res = nsga2_result(one, settings, None, t_compile, t_own, t_batch)
         raw = _raw_from_result(s, res)
-        raw.update(batch_wall_time_s=t_batch, batch_size=len(specs), devices=n_devices)
+        raw.update(batch_wall_time_s=t_batch, batch_size=1 if per_run else len(specs),
+                   devices=1 if per_run else n_devices)
+        raw["extra"]["layout"] = layout
         raws.append(raw)
     return raws
 
@@ -301,9 +385,11 @@ def _run_ga_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> list[
     g = model.geometry
     settings = _ga_settings(s0, g.dim)
     evaluate, case_args = _group_evaluator(specs, model, _cost_and_constraints_case, _cost_and_constraints)
+    layout = ga_layout("auto", n_devices)
     out, t_compile, t_batch = batched_ga(
         evaluate, g.lower, g.upper, g.x0, settings, [s.k1 for s in specs],
-        [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch, case_args)
+        [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch, case_args, layout)
+    per_run = layout == "per_run"
     raws = []
     for i, s in enumerate(specs):
         gens = int(out["generations"][i])
@@ -314,9 +400,10 @@ def _run_ga_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> list[
             "optimizer_feasible": bool(out["violation"][i] <= settings.constraint_tolerance),
             "history": {"best": out["best"][i][:gens + 1], "mean": out["mean"][i][:gens + 1],
                         "evaluations": out["history_evaluations"][i][:gens + 1]},
-            "wall_time_s": t_batch / len(specs), "batch_wall_time_s": t_batch,
-            "compile_time_s": t_compile, "batch_size": len(specs), "devices": n_devices,
-            "extra": {"generations": gens},
+            "wall_time_s": float(out["run_seconds"][i]) if per_run else t_batch / len(specs),
+            "batch_wall_time_s": t_batch, "compile_time_s": t_compile,
+            "batch_size": 1 if per_run else len(specs), "devices": 1 if per_run else n_devices,
+            "extra": {"generations": gens, "layout": layout},
         })
     return raws
 

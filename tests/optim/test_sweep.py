@@ -70,6 +70,48 @@ def test_nsga2_runs_of_a_family_share_a_batch_equal_to_single_runs():
                                    rtol=1e-12)
 
 
+def test_per_run_layout_equals_the_batched_program(monkeypatch):
+    """The CPU layout (one unbatched program called run after run) against the vmapped batch:
+    the same GA and NSGA-II runs, so the same optima, counts and histories."""
+    import jax.numpy as jnp
+
+    from diffcell.optim import GASettings
+    from diffcell.optim.nsga2 import NSGA2Settings
+    from diffcell.optim.sweep import batched_ga, batched_nsga2, ga_layout
+
+    def model(x, k1, k2):  # weighted cost with one constraint, x_0 <= 0.5
+        f = k1 * jnp.sum((x - 1) ** 2, -1) + k2 * jnp.sum((x + 1) ** 2, -1)
+        return f, x[:, :1] - 0.5
+
+    s = GASettings(population=20, generations=40, stall_generations=3).resolve(3)
+    box = (-np.ones(3), np.ones(3), np.zeros(3))
+    k1, k2, seeds = [1.0, 2.0, 0.5], [0.1, 0.1, 0.3], [0, 2, 5]
+    batched, _, _ = batched_ga(model, *box, s, k1, k2, seeds)
+    per_run, _, t_all = batched_ga(model, *box, s, k1, k2, seeds, layout="per_run")
+    assert len(set(batched["generations"].tolist())) > 1  # runs stop at different generations
+    for name in ("x", "f", "violation", "evaluations", "termination", "generations", "best"):
+        np.testing.assert_allclose(per_run[name], batched[name], rtol=1e-12, err_msg=name)
+    assert per_run["run_seconds"].shape == (3,) and t_all == pytest.approx(per_run["run_seconds"].sum())
+
+    def two(x, k1, k2):
+        F = jnp.stack([jnp.sum((x - 1) ** 2, -1), jnp.sum((x + 1) ** 2, -1)], -1)
+        return F, x[:, :1] - 0.5, k1 * F[:, 0] + k2 * F[:, 1]
+
+    n = NSGA2Settings(population=12, generations=6)
+    a, _, _ = batched_nsga2(two, *box, n, [1.0, 2.0], [0.1, 0.5], [0, 1])
+    b, _, _ = batched_nsga2(two, *box, n, [1.0, 2.0], [0.1, 0.5], [0, 1], layout="per_run")
+    np.testing.assert_allclose(b.population, a.population, rtol=1e-12)
+    np.testing.assert_allclose(b.objectives, a.objectives, rtol=1e-12)
+
+    monkeypatch.setenv("DIFFCELL_GA_LAYOUT", "batched")
+    assert ga_layout() == "batched"
+    monkeypatch.setenv("DIFFCELL_GA_LAYOUT", "")
+    assert ga_layout() == "per_run" and ga_layout(n_devices=4) == "batched"  # CPU
+    monkeypatch.setenv("DIFFCELL_GA_LAYOUT", "vmap")
+    with pytest.raises(ValueError, match="GA layout must be one of auto, batched, per_run"):
+        ga_layout()
+
+
 def test_markdown_table_cells():
     text = markdown_table([{"a": 1.23456, "b": None, "c": True}, {"a": 1e-7, "b": "x", "c": False}])
     assert text.splitlines()[0] == "| a | b | c |"

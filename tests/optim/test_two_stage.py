@@ -68,3 +68,18 @@ def test_two_stage_is_one_program():
         assert [e.primitive.name for e in jaxpr.jaxpr.eqns].count("while") == 1
     assert counts[0] == counts[1] == 1
     assert set(traces) == {((9, 1), (9, 1))}  # 10 inner designs - 1 elite, per outer design
+
+
+def test_inner_gas_one_after_another_equal_side_by_side():
+    """``inner_map="map"`` (the CPU's choice: each inner GA to its own stop) against ``"vmap"``
+    (side by side, finished ones masked): the same inner GAs, so the same run."""
+    kw = dict(outer_settings=dict(generations=15, stall_generations=3),
+              inner_settings=dict(population=10, generations=12, stall_generations=2))
+    a = two_stage_ga(np.array([1.0]), np.array([3.0]), inner_bounds, cost, 3, inner_map="map", **kw)
+    b = two_stage_ga(np.array([1.0]), np.array([3.0]), inner_bounds, cost, 3, inner_map="vmap", **kw)
+    assert (a.extra["inner_map"], b.extra["inner_map"]) == ("map", "vmap")
+    np.testing.assert_array_equal(a.x, b.x)
+    assert a.f == b.f and a.evaluations == b.evaluations
+    np.testing.assert_array_equal(a.history["best"], b.history["best"])
+    with pytest.raises(ValueError, match="inner_map must be 'auto', 'vmap' or 'map'"):
+        two_stage_ga(np.array([1.0]), np.array([3.0]), inner_bounds, cost, 3, inner_map="pmap", **kw)
