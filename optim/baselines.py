@@ -36,7 +36,8 @@ from .ga import as_key
 from .problem import Problem, sanitize_cost, total_violation
 from .result import Result
 
-__all__ = ["sqp", "multistart_sqp", "global_search", "LocalFunctions", "local_functions"]
+__all__ = ["sqp", "multistart_sqp", "global_search", "LocalFunctions", "local_functions",
+           "local_solves_mode", "lockstep_program", "LOCKSTEP_ROWS"]
 
 
 class _BudgetExhausted(Exception):
@@ -106,6 +107,149 @@ def local_functions(problem: Problem) -> LocalFunctions:
             return problem.evaluate(X), problem.violation(X), problem.max_constraint(X)
 
     return LocalFunctions(vg, g, gj, batch)
+
+
+LOCKSTEP_ROWS = 32  # rows of the lockstep program: MultiStart's 30 solves side by side (source)
+LOCAL_SOLVES = ("auto", "sequential", "lockstep")
+
+
+def local_solves_mode(mode: str = "auto") -> str:
+    """How the SciPy baselines evaluate their local solves: ``"sequential"`` (the jitted
+    single-design value-and-gradient, constraints and constraint-Jacobian programs, one call
+    each) or ``"lockstep"`` (:class:`_Lockstep`: every function of a design in ONE call of a
+    :data:`LOCKSTEP_ROWS`-row program, and MultiStart's solves side by side in threads whose
+    requests are evaluated together). ``"auto"``: sequential on a CPU, which is compute-bound
+    at one design (the solves are then bit-for-bit those of the sequential code), lockstep
+    elsewhere, where one call of a single design is latency-bound (one launch instead of three
+    per evaluation, one instead of 30 per MultiStart round)."""
+    if mode not in LOCAL_SOLVES:
+        raise ValueError(f"local_solves must be one of {', '.join(LOCAL_SOLVES)}, got {mode!r}")
+    if mode == "auto":
+        return "sequential" if jax.default_backend() == "cpu" else "lockstep"
+    return mode
+
+
+@functools.lru_cache(maxsize=32)
+def lockstep_program(problem: Problem) -> Callable:
+    """``X (LOCKSTEP_ROWS, k) -> (f, grad (., k), g (., m), jac (., m, k))``: cost, its gradient
+    (reverse mode), the constraints and their Jacobian (forward mode, as
+    :func:`local_functions`) of every row in one jitted call. Rows are independent: a row's
+    numbers do not depend on the others."""
+    if problem.cost is None:
+        raise ValueError(f"SQP baselines need a scalar cost; problem {problem.name!r} has none")
+
+    def f1(x):
+        return problem.cost(x[None])[0]
+
+    def g1(x):
+        return problem.constraints(x[None])[0]
+
+    def row(x):
+        f, grad = jax.value_and_grad(f1)(x)
+        if problem.constraints is None:
+            return f, grad, jnp.zeros((0,), x.dtype), jnp.zeros((0, x.shape[0]), x.dtype)
+        return f, grad, g1(x), (jax.jacfwd if problem.dim <= 16 else jax.jacrev)(g1)(x)
+
+    return jax.jit(jax.vmap(row))
+
+
+class _Lockstep:
+    """Evaluates the requests of up to :data:`LOCKSTEP_ROWS` concurrent local solves (threads)
+    together: a request waits until every active solve has one pending (or finished), then ONE
+    call of :func:`lockstep_program` answers them all. Solve ``i`` always sits in row ``i``
+    (the free rows hold a copy of a pending design), so its numbers never depend on which
+    other solves run."""
+
+    def __init__(self, problem: Problem, n_solves: int):
+        import threading
+
+        if n_solves > LOCKSTEP_ROWS:
+            raise ValueError(f"lockstep: at most {LOCKSTEP_ROWS} solves side by side, got {n_solves}")
+        self.program = lockstep_program(problem)
+        self.dim = problem.dim
+        self.cv = threading.Condition()
+        self.active = set(range(n_solves))
+        self.pending: dict[int, np.ndarray] = {}
+        self.answers: dict[int, tuple] = {}
+        self.calls = 0
+        self.error: BaseException | None = None
+
+    def _run(self) -> None:  # holding the lock, with every active solve waiting
+        fill = next(iter(self.pending.values()))
+        X = np.repeat(fill[None], LOCKSTEP_ROWS, axis=0)
+        for i, x in self.pending.items():
+            X[i] = x
+        try:
+            out = [np.asarray(a, dtype=np.float64) for a in self.program(jnp.asarray(X))]
+        except BaseException as exc:  # handed to every waiting solve
+            self.error = exc
+            out = None
+        self.calls += 1
+        for i in self.pending:
+            self.answers[i] = None if out is None else tuple(a[i] for a in out)
+        self.pending.clear()
+        self.cv.notify_all()
+
+    def request(self, i: int, x: np.ndarray) -> tuple:
+        with self.cv:
+            self.pending[i] = np.array(x, dtype=np.float64)
+            if len(self.pending) == len(self.active):
+                self._run()
+            while i not in self.answers:
+                self.cv.wait()
+            answer = self.answers.pop(i)
+            if answer is None:
+                raise self.error
+            return answer
+
+    def finish(self, i: int) -> None:
+        with self.cv:
+            self.active.discard(i)
+            if self.pending and len(self.pending) == len(self.active):
+                self._run()
+
+    def functions(self, i: int, batch: Callable) -> LocalFunctions:
+        """Solve ``i``'s :class:`LocalFunctions`: each design's answer is kept, so SLSQP's
+        constraint calls at the design it just evaluated cost nothing."""
+        last: dict = {}
+
+        def at(x):
+            x = np.asarray(x, dtype=np.float64)
+            if last.get("x") is None or not np.array_equal(last["x"], x):
+                last["x"], last["out"] = x.copy(), self.request(i, x)
+            return last["out"]
+
+        return LocalFunctions(lambda x: at(x)[:2], lambda x: at(x)[2], lambda x: at(x)[3], batch)
+
+
+def _lockstep_solves(problem: Problem, starts, caps, solve_args: tuple) -> list[dict]:
+    """``_sqp_solve`` from every start (cap ``caps[i]``), side by side in threads through one
+    :class:`_Lockstep`; the outputs in the order of ``starts``."""
+    import threading
+
+    batch = local_functions(problem).batch
+    step = _Lockstep(problem, len(starts))
+    outs: list = [None] * len(starts)
+
+    def work(i):
+        try:
+            outs[i] = _sqp_solve(problem, step.functions(i, batch), starts[i], caps[i], *solve_args)
+        except BaseException as exc:  # re-raised below, in the caller's thread
+            outs[i] = exc
+        finally:
+            step.finish(i)
+
+    threads = [threading.Thread(target=work, args=(i,), daemon=True) for i in range(len(starts))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for o in outs:
+        if isinstance(o, BaseException):
+            raise o
+    for o in outs:
+        o["lockstep_calls"] = step.calls
+    return outs
 
 
 def _batch_eval(fns: LocalFunctions, X: np.ndarray):
@@ -212,19 +356,24 @@ def sqp(
     tolerance: float = 1e-6,
     max_iterations: int = 1000,
     constraint_tolerance: float = 1e-6,
+    local_solves: str = "auto",
 ) -> Result:
     """Local SQP (SciPy SLSQP) from ``x0`` (default ``problem.x0``, else the box centre).
+    ``local_solves``: :func:`local_solves_mode`.
 
     Returns:
       :class:`Result`; ``history`` per SLSQP iteration (``best`` running minimum of the
       iterates' costs, ``mean`` the iterate's cost, ``evaluations`` cumulative).
     """
     t0 = time.perf_counter()
-    fns = local_functions(problem)
+    mode = local_solves_mode(local_solves)
     if x0 is None:
         x0 = problem.x0 if problem.x0 is not None else 0.5 * (problem.lower + problem.upper)
-    out = _sqp_solve(problem, fns, x0, int(max_evaluations), tolerance, max_iterations,
-                     constraint_tolerance)
+    args = (tolerance, max_iterations, constraint_tolerance)
+    if mode == "lockstep":
+        out = _lockstep_solves(problem, [np.asarray(x0, dtype=np.float64)], [int(max_evaluations)], args)[0]
+    else:
+        out = _sqp_solve(problem, local_functions(problem), x0, int(max_evaluations), *args)
     tf = out["trace_f"]
     with np.errstate(invalid="ignore"):
         best = np.fmin.accumulate(tf) if tf.size else tf
@@ -233,8 +382,8 @@ def sqp(
         history={"best": best, "mean": tf, "evaluations": out["trace_evaluations"]},
         evaluations=out["evaluations"], wall_time_s=time.perf_counter() - t0,
         termination=out["termination"], method="sqp", feasible=out["feasible"],
-        extra={k: out[k] for k in ("violation", "max_constraint", "constraint_evaluations",
-                                   "message", "status", "start")},
+        extra={**{k: out[k] for k in ("violation", "max_constraint", "constraint_evaluations",
+                                      "message", "status", "start")}, "local_solves": mode},
     )
 
 
@@ -261,6 +410,7 @@ def multistart_sqp(
     tolerance: float = 1e-6,
     max_iterations: int = 1000,
     constraint_tolerance: float = 1e-6,
+    local_solves: str = "auto",
 ) -> Result:
     """MATLAB ``MultiStart``: ``n_points`` SLSQP solves, from ``x0`` (if any) and uniform points.
 
@@ -272,6 +422,10 @@ def multistart_sqp(
       max_evaluations: optional budget over all solves (later solves get what is left).
       local_max_evaluations: cap per local solve.
       tolerance, max_iterations, constraint_tolerance: as :func:`sqp`.
+      local_solves: :func:`local_solves_mode`; ``"lockstep"`` runs the solves side by side
+        (in rounds of :data:`LOCKSTEP_ROWS`), each with the cap it would have had alone (with
+        ``max_evaluations`` set they run one after another, since each later solve gets what
+        the earlier ones left).
 
     Returns:
       :class:`Result`; ``history`` per local solve (``best`` so far, ``mean`` = that solve's
@@ -280,13 +434,21 @@ def multistart_sqp(
     t0 = time.perf_counter()
     if int(n_points) < 1:
         raise ValueError(f"multistart_sqp: n_points must be >= 1, got {n_points}")
-    fns = local_functions(problem)
+    mode = local_solves_mode(local_solves)
     x0 = problem.x0 if x0 is None else np.asarray(x0, dtype=np.float64)
     n_random = int(n_points) - (0 if x0 is None else 1)
     starts = _random_starts(problem, key, max(n_random, 0))
     if x0 is not None:
         starts = np.concatenate([np.asarray(x0, dtype=np.float64)[None], starts], axis=0)
     locals_, used, termination = [], 0, None
+    args = (tolerance, max_iterations, constraint_tolerance)
+    if mode == "lockstep" and max_evaluations is None:
+        for r in range(0, len(starts), LOCKSTEP_ROWS):
+            part = list(starts[r:r + LOCKSTEP_ROWS])
+            locals_ += _lockstep_solves(problem, part, [local_max_evaluations] * len(part), args)
+        used = sum(o["evaluations"] for o in locals_)
+        starts = starts[:0]
+    fns = local_functions(problem) if mode == "sequential" else None
     for start in starts:
         cap = local_max_evaluations
         if max_evaluations is not None:
@@ -294,8 +456,10 @@ def multistart_sqp(
             if cap <= 0:
                 termination = "max_evaluations"
                 break
-        out = _sqp_solve(problem, fns, start, cap, tolerance, max_iterations,
-                         constraint_tolerance)
+        if fns is None:
+            out = _lockstep_solves(problem, [start], [cap], args)[0]
+        else:
+            out = _sqp_solve(problem, fns, start, cap, *args)
         used += out["evaluations"]
         locals_.append(out)
     best, f, v = _summarise_locals(locals_, constraint_tolerance)
@@ -311,7 +475,7 @@ def multistart_sqp(
         evaluations=int(used), wall_time_s=time.perf_counter() - t0,
         termination=termination, method="multistart", feasible=locals_[best]["feasible"],
         extra={"local_solutions": [_public(r) for r in locals_], "n_local_solves": len(locals_),
-               "best_violation": float(v[best])},
+               "best_violation": float(v[best]), "local_solves": mode},
     )
 
 
@@ -337,6 +501,7 @@ def global_search(
     x_tolerance: float = 1e-6,
     max_iterations: int = 1000,
     constraint_tolerance: float = 1e-6,
+    local_solves: str = "auto",
 ) -> Result:
     """A simplified MATLAB ``GlobalSearch`` with SLSQP as the local solver.
 
@@ -359,6 +524,9 @@ def global_search(
        the threshold raise it by ``penalty_threshold_factor * (1 + |threshold|)``; a local
        solve resets all counters.
     6. *``max_local_solves`` (default unlimited) caps the number of local solves.
+
+    The local solves depend on each other (basins, threshold), so they run one after another;
+    ``local_solves`` (:func:`local_solves_mode`) only chooses how each evaluates.
 
     Returns:
       :class:`Result`: ``evaluations`` = trial points + every local solve's evaluations;
@@ -388,9 +556,15 @@ def global_search(
     basin_f: list = []
     basin_wait: list = []
 
+    mode = local_solves_mode(local_solves)
+
     def solve(start):
-        out = _sqp_solve(problem, fns, start, local_max_evaluations, tolerance, max_iterations,
-                         constraint_tolerance)
+        args = (tolerance, max_iterations, constraint_tolerance)
+        if mode == "lockstep":
+            out = _lockstep_solves(problem, [np.asarray(start, dtype=np.float64)],
+                                   [local_max_evaluations], args)[0]
+        else:
+            out = _sqp_solve(problem, fns, start, local_max_evaluations, *args)
         locals_.append(out)
         r = float(np.linalg.norm(out["x"] - start))
         for j, c in enumerate(centers):
@@ -457,5 +631,5 @@ def global_search(
         extra={"local_solutions": [_public(r) for r in locals_],
                "n_local_solves": len(locals_), "trial_evaluations": int(trial_points),
                "local_evaluations": local_evals, "n_basins": len(centers),
-               "best_violation": float(v[best])},
+               "best_violation": float(v[best]), "local_solves": mode},
     )

@@ -55,3 +55,32 @@ def test_global_search(camel, g06):
     assert res.evaluations == 10000 + res.extra["local_evaluations"]
     res = global_search(g06, 0, trial_points=2000, stage_one_points=20)
     assert res.feasible and abs(res.f - G06_F) < 1e-2
+
+
+def test_lockstep_local_solves_equal_the_sequential_ones(camel, g06):
+    """The GPU's way (every function of a design in one call, MultiStart's solves side by side
+    in threads answered together) against the CPU's (three single-design programs, one solve
+    after another): the same SLSQP solves, so the same solutions and evaluation counts."""
+    import pytest
+
+    from diffcell.optim.baselines import local_solves_mode
+
+    assert local_solves_mode() == "sequential"  # the CPU's default
+    seq = multistart_sqp(camel, 0, n_points=12, local_solves="sequential")
+    lock = multistart_sqp(camel, 0, n_points=12, local_solves="lockstep")
+    assert lock.extra["local_solves"] == "lockstep"
+    for a, b in zip(seq.extra["local_solutions"], lock.extra["local_solutions"]):
+        np.testing.assert_allclose(b["x"], a["x"], atol=1e-9)
+        np.testing.assert_array_equal(b["start"], a["start"])
+    assert abs(lock.f - CAMEL_MIN) < 1e-6
+    assert abs(lock.evaluations - seq.evaluations) <= 2  # round-off may move a line search
+    one = sqp(g06, local_solves="lockstep")
+    ref = sqp(g06, local_solves="sequential")
+    np.testing.assert_allclose(one.x, ref.x, atol=1e-7)
+    assert one.feasible and one.extra["constraint_evaluations"] == ref.extra["constraint_evaluations"]
+    capped = sqp(g06, max_evaluations=5, local_solves="lockstep")
+    assert capped.evaluations == 5 and capped.termination == "max_evaluations"
+    res = global_search(g06, 0, trial_points=500, stage_one_points=20, local_solves="lockstep")
+    assert res.feasible and abs(res.f - G06_F) < 1e-2
+    with pytest.raises(ValueError, match="local_solves must be one of auto, sequential, lockstep"):
+        sqp(g06, local_solves="threads")
