@@ -94,12 +94,22 @@ def main(argv=None) -> None:
             parts[f"re-evaluate {evaluator or 'own'}"] += time.perf_counter() - t
         return res
 
+    complete = sweep._complete_other_evaluator
+
+    def timed_complete(pending):
+        t = time.perf_counter()
+        res = complete(pending)
+        if timing["on"]:
+            parts[f"re-evaluate other, deferred ({len(pending)} designs)"] += time.perf_counter() - t
+        return res
+
     sweep._optimise_group, sweep._metrics = timed_optimise, timed_metrics
+    sweep._complete_other_evaluator = timed_complete
 
     def one_pass(label: str, workers: int | None) -> tuple[dict, float]:
         t = time.perf_counter()
         records = {s.id: rec for s, rec in sweep.run_sweep(specs, reevaluate_other=cfg.reevaluate,
-                                                          workers=workers)}
+                                                          workers=workers)}  # the last of a run wins
         t_runs = time.perf_counter() - t
         if cfg.off_task:
             grid = job.studies(cfg, records).get("grid", [])

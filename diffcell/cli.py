@@ -561,7 +561,8 @@ def sweep(
     drawn = set()
 
     def draw(spec, rec):  # a finished run's figures, rendered while the sweep goes on
-        if figs is not None and spec.method != "nsga2":
+        # (a record yielded again with its deferred MJX numbers has its figures already)
+        if figs is not None and spec.method != "nsga2" and spec.id not in drawn:
             _design_figures(figs, "runs", rec, job.figure_data([rec], model)[0])
             drawn.add(spec.id)
 

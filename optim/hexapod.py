@@ -57,6 +57,8 @@ __all__ = [
     "JOINTS",
     "REEVALUATE_CHUNK",
     "case_arguments",
+    "joints_of",
+    "reevaluate_joints",
 ]
 
 CONSTRAINT_NAMES = ("leg_range", "singularity", "bounds")
@@ -512,18 +514,38 @@ def reevaluate(geometry_name: str, X, case, k1, k2, **model_options) -> dict:
     the family's own bounds. On a CPU each design is its own call of a single-design program
     (:func:`reevaluate_layout`), which keeps that property.
     """
-    g = geometry(geometry_name)
+    X = np.atleast_2d(np.asarray(X, float))
+    J, in_bounds = joints_of(geometry_name, X)
+    return reevaluate_joints(J, in_bounds, case, k1, k2, **model_options)
+
+
+def joints_of(geometry_name: str, X) -> tuple[np.ndarray, np.ndarray]:
+    """Designs ``X`` (N, k) of a family as :data:`JOINTS` variables ``(N, 36)`` (``A`` then
+    ``B``, m) with their own bounds test ``in_bounds`` (N,)."""
     X = np.atleast_2d(np.asarray(X, float))
     n = X.shape[0]
+    A, B, in_bounds = host_build(geometry_name)(jnp.asarray(X))
+    J = np.concatenate([np.asarray(A).reshape(n, -1), np.asarray(B).reshape(n, -1)], axis=1)
+    return J, np.asarray(in_bounds)
+
+
+def reevaluate_joints(J, in_bounds, case, k1, k2, chunk: int | None = None,
+                      **model_options) -> dict:
+    """:func:`reevaluate` of designs of ANY families given as joints ``J`` (N, 36) (see
+    :func:`joints_of`) with their own bounds tests ``in_bounds`` (N,): one program and, with
+    ``chunk`` rows per call (default :data:`REEVALUATE_CHUNK`; ignored on a CPU, which
+    evaluates each design alone), few calls -- a sweep on a GPU re-evaluates all its optima with
+    the MJX evaluator in one call of 32 rows (``optim.sweep.run_sweep``)."""
+    J = np.atleast_2d(np.asarray(J, float))
+    n = J.shape[0]
+    in_bounds = np.broadcast_to(np.asarray(in_bounds, bool), (n,))
     cases = [case] * n if isinstance(case, str) else [str(c) for c in case]
     if len(cases) != n:
         raise ValueError(f"reevaluate: {len(cases)} case names for {n} designs")
+    per_call = int(chunk or REEVALUATE_CHUNK)
     dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
-    A, B, in_bounds = host_build(geometry_name)(jnp.asarray(X))
-    J = np.concatenate([np.asarray(A).reshape(n, -1), np.asarray(B).reshape(n, -1)], axis=1)
-    in_bounds = np.asarray(in_bounds)
-    k1 = np.broadcast_to(np.asarray(k1, float), X.shape[:1])
-    k2 = np.broadcast_to(np.asarray(k2, float), X.shape[:1])
+    k1 = np.broadcast_to(np.asarray(k1, float), (n,))
+    k2 = np.broadcast_to(np.asarray(k2, float), (n,))
     models = {c: hexapod_model("joints", c, **model_options) for c in dict.fromkeys(cases)}
     out = {f: np.zeros(n, bool if f == "feasible" else float) for f in REPORT_FIELDS}
     if all(m.evaluate_case is not None for m in models.values()) and reevaluate_layout() == "per_design":
@@ -535,9 +557,9 @@ def reevaluate(geometry_name: str, X, case, k1, k2, **model_options) -> dict:
                 out[f][i] = np.asarray(res[f])
     elif all(m.evaluate_case is not None for m in models.values()):
         program = _row_program(next(iter(models.values())).evaluate_case)
-        for start in range(0, n, REEVALUATE_CHUNK):
-            idx = np.arange(start, min(start + REEVALUATE_CHUNK, n))
-            rows = np.concatenate([idx, np.repeat(idx[-1:], REEVALUATE_CHUNK - idx.size)])
+        for start in range(0, n, per_call):
+            idx = np.arange(start, min(start + per_call, n))
+            rows = np.concatenate([idx, np.repeat(idx[-1:], per_call - idx.size)])
             case_args = jax.tree_util.tree_map(  # stacked on the host: no per-shape programs
                 lambda *a: jnp.asarray(np.stack([np.asarray(v) for v in a])),
                 *[models[cases[i]].case_args for i in rows])
@@ -551,11 +573,11 @@ def reevaluate(geometry_name: str, X, case, k1, k2, **model_options) -> dict:
             of_case = np.asarray([ci == c for ci in cases])
             for w in sorted(set(zip(k1[of_case].tolist(), k2[of_case].tolist()))):
                 rows_w = np.flatnonzero(of_case & (k1 == w[0]) & (k2 == w[1]))
-                for start in range(0, rows_w.size, REEVALUATE_CHUNK):
-                    idx = rows_w[start:start + REEVALUATE_CHUNK]
-                    chunk = jnp.asarray(np.concatenate(
-                        [J[idx], np.repeat(J[idx[-1:]], REEVALUATE_CHUNK - idx.size, 0)]), dtype)
-                    res = fn(chunk, jnp.asarray(w[0], dtype), jnp.asarray(w[1], dtype))
+                for start in range(0, rows_w.size, per_call):
+                    idx = rows_w[start:start + per_call]
+                    rows = jnp.asarray(np.concatenate(
+                        [J[idx], np.repeat(J[idx[-1:]], per_call - idx.size, 0)]), dtype)
+                    res = fn(rows, jnp.asarray(w[0], dtype), jnp.asarray(w[1], dtype))
                     for f in REPORT_FIELDS:
                         out[f][idx] = np.asarray(res[f])[:idx.size]
     out["feasible"] = out["feasible"] & in_bounds

@@ -26,7 +26,7 @@ import functools
 import hashlib
 import json
 import time
-from typing import Any, Callable, Iterable, Iterator, Sequence
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -34,7 +34,7 @@ import numpy as np
 
 from .ga import GASettings, TERMINATION_CODES, ga_run
 from .hexapod import (REPORT_FIELDS, HexapodModel, gd26_inner_bounds, hexapod_model, hexapod_problem,
-                      host_build, reevaluate)
+                      host_build, joints_of, reevaluate, reevaluate_joints, reevaluate_layout)
 from .minimize import minimize
 from .nsga2 import NSGA2Output, NSGA2Settings, nsga2_result, nsga2_run
 from .result import to_jsonable
@@ -491,6 +491,41 @@ def _metrics(group: Sequence[RunSpec], X, evaluator: str | None = None) -> list[
     return [{**tag, **{f: res[f][i] for f in REPORT_FIELDS}} for i in range(len(group))]
 
 
+OTHER_EVALUATOR_CHUNK = 32  # rows of the one deferred re-evaluation call (the thesis sweep: 26)
+
+
+def _other(evaluator: str) -> str:
+    return "mjx" if evaluator == "analytic" else "analytic"
+
+
+def _complete_other_evaluator(pending: Sequence[tuple[RunSpec, dict]]) -> list[tuple[RunSpec, dict]]:
+    """Add ``other_evaluator`` to finished records in as few calls as the designs fill: every
+    family's optima through the joints pseudo-family together (``reevaluate_joints``), in calls
+    of :data:`OTHER_EVALUATOR_CHUNK` rows, per distinct model setting. The sweep defers these
+    re-evaluations to its end where one call costs what one design does (a GPU: the MJX
+    evaluator's 1 ms steps are latency-bound, ~8 s a call whatever its rows)."""
+    by_model: dict = {}
+    for spec, rec in pending:
+        by_model.setdefault(spec.model, []).append((spec, rec))
+    done = []
+    for model_text, items in by_model.items():
+        opts = items[0][0].model_dict()
+        opts["evaluator"] = _other(opts.get("evaluator", "analytic"))
+        J, inb = [], []
+        for spec, rec in items:
+            g = hexapod_model(rec["geometry"], spec.case, **items[0][0].model_dict()).geometry
+            j, b = joints_of(g.name, np.asarray([rec["variables"][n] for n in g.names], float)[None])
+            J.append(j[0])
+            inb.append(b[0])
+        res = reevaluate_joints(np.stack(J), np.asarray(inb), [s.case for s, _ in items],
+                                [s.k1 for s, _ in items], [s.k2 for s, _ in items],
+                                chunk=OTHER_EVALUATOR_CHUNK, **opts)
+        for i, (spec, rec) in enumerate(items):
+            other = {"evaluator": opts["evaluator"], **{f: res[f][i] for f in REPORT_FIELDS}}
+            done.append((spec, {**rec, "other_evaluator": to_jsonable(other)}))
+    return done
+
+
 def _optimise_group(group: Sequence[RunSpec], n_dev: int, batch: int) -> list[dict]:
     """The raw outputs of one batch group (one compiled program, or one :func:`run_one`)."""
     if group[0].method == "ga":
@@ -532,9 +567,17 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
 
     Args:
       specs: the sweep's runs (ids unique).
-      done: ids already stored (skipped).
+      done: ids already stored (skipped), or a mapping id -> stored record: then stored
+        records that lack ``other_evaluator`` (a sweep stopped before its deferred
+        re-evaluation, below) get it, and are yielded again.
       reevaluate_other: also evaluate each optimum with the other evaluator (analytic <-> MJX);
-        the record's ``other_evaluator`` holds its numbers.
+        the record's ``other_evaluator`` holds its numbers. On a CPU each group's records
+        carry them when first yielded. Elsewhere (:func:`~diffcell.optim.hexapod.
+        reevaluate_layout` ``"chunked"``) the records are yielded first without them, and
+        once every group has finished they are yielded a second time, complete, from ONE
+        batched re-evaluation of all optima (:func:`_complete_other_evaluator`): the MJX
+        evaluator on a GPU costs ~8 s a call, whatever its rows. A caller stores every
+        yielded record (the second replaces the first).
       n_devices: devices to shard batched GA runs over (default: all local devices).
       progress: ``progress("runs", finished, total)`` after each run (skipped ones count).
       workers: batch groups optimised concurrently, in threads (default
@@ -551,7 +594,13 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
     import queue
     import threading
 
+    stored = dict(done) if isinstance(done, Mapping) else {}
     done = set(done)
+    defer = reevaluate_other and reevaluate_layout() == "chunked"
+    # stored runs without the other evaluator's numbers: completed at the end
+    incomplete = [(s, stored[s.id]) for s in specs
+                  if reevaluate_other and s.id in stored and stored[s.id].get("other_evaluator") is None]
+    deferred: list = list(incomplete)
     total = len(specs)
     finished = sum(1 for s in specs if s.id in done)
     report = (lambda *a: progress(*a)) if progress else (lambda *a: None)
@@ -572,10 +621,17 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
         X = np.stack([np.asarray(r["x"], float) for r in raws])
         metrics = _metrics(group, X)
         others = [None] * len(group)
-        if reevaluate_other:
+        if reevaluate_other and not defer:
             current = json.loads(group[0].model).get("evaluator", "analytic")
-            others = _metrics(group, X, "mjx" if current == "analytic" else "analytic")
-        return [(s, record_fields(s, raw, m, o)) for s, raw, m, o in zip(group, raws, metrics, others)]
+            others = _metrics(group, X, _other(current))
+        out = [(s, record_fields(s, raw, m, o)) for s, raw, m, o in zip(group, raws, metrics, others)]
+        if reevaluate_other and defer:
+            deferred.extend(out)
+        return out
+
+    def complete():
+        if deferred:
+            yield from _complete_other_evaluator(deferred)
 
     n_workers = default_workers() if workers is None else max(1, int(workers))
     if n_workers == 1 or len(groups) <= 1:
@@ -584,6 +640,7 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
                 finished += 1
                 yield s, rec
                 report("runs", finished, total)
+        yield from complete()
         return
 
     lanes: dict[Any, list] = {}
@@ -624,6 +681,7 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
                 finished += 1
                 yield s, rec
                 report("runs", finished, total)
+        yield from complete()
     finally:
         stop.set()
 

@@ -212,3 +212,38 @@ def test_shipped_sweep_and_optimize_configs_validate():
     assert len({s.id for s in specs}) == len(specs)
     one = load_config(REPO / "configs" / "optimize" / "sg4_case_I.yaml", OptimizeConfig)
     assert len(optimize_specs(one)) == 1
+
+
+def test_deferred_other_evaluator_completes_records_and_resumes(monkeypatch):
+    """Off the CPU the MJX re-evaluation of every optimum is deferred to one call at the end:
+    records come first without ``other_evaluator``, then again with it -- the same numbers as
+    the per-group re-evaluation -- and a sweep stopped in between completes them on resume
+    without optimising again."""
+    import diffcell.optim.sweep as sweep
+
+    model = canonical({"dt": 0.1, "n_slices": 16})
+    specs = [_spec(k2=100.0, model=model, options=canonical({"generations": 2, "population": 12})),
+             _spec(k2=10.0, case="II", model=model, options=canonical({"generations": 2, "population": 12})),
+             _spec(geometry="msp6", model=model, options=canonical({"generations": 2, "population": 12}))]
+    now = {s.id: r for s, r in sweep.run_sweep(specs, reevaluate_other=True, workers=1)}
+    assert all(r["other_evaluator"]["evaluator"] == "mjx" for r in now.values())
+
+    monkeypatch.setattr(sweep, "reevaluate_layout", lambda: "chunked")
+    calls = []
+    complete = sweep._complete_other_evaluator
+    monkeypatch.setattr(sweep, "_complete_other_evaluator", lambda p: calls.append(len(p)) or complete(p))
+    yielded = list(sweep.run_sweep(specs, reevaluate_other=True, workers=1))
+    assert len(yielded) == 6 and calls == [3]  # every optimum of every family in one call
+    first, last = ({s.id: r for s, r in part} for part in (yielded[:3], yielded[3:]))
+    assert all("other_evaluator" not in r for r in first.values())
+    for s in specs:
+        a, b = last[s.id]["other_evaluator"], now[s.id]["other_evaluator"]
+        assert a["evaluator"] == "mjx" and a["feasible"] == b["feasible"]
+        np.testing.assert_allclose([a[f] for f in ("F", "W1", "max_force_manufacturing")],
+                                   [b[f] for f in ("F", "W1", "max_force_manufacturing")], rtol=1e-9)
+        assert last[s.id]["variables"] == first[s.id]["variables"] == now[s.id]["variables"]
+
+    monkeypatch.setattr(sweep, "_optimise_group", lambda *a: pytest.fail("a stored run ran again"))
+    resumed = list(sweep.run_sweep(specs, done=first, reevaluate_other=True, workers=1))
+    assert [s.id for s, _ in resumed] == [s.id for s in specs]
+    assert all(r["other_evaluator"] == last[s.id]["other_evaluator"] for s, r in resumed)
