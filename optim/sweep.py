@@ -205,6 +205,21 @@ def ga_layout(layout: str = "auto", n_devices: int = 1) -> str:
     return layout
 
 
+def _program_key(tag, evaluate, no_case: bool, lower, data_shapes, *layout) -> tuple:
+    """What identifies a compiled GA / NSGA-II program: method and settings (``tag``), model,
+    layout (rows, devices or ``"per_run"``), shapes and dtypes of the data, the x64 flag."""
+    return (tag, evaluate, no_case, *layout, lower.shape, jax.tree_util.tree_structure(data_shapes),
+            tuple(jax.tree_util.tree_leaves(data_shapes)), jax.config.jax_enable_x64)
+
+
+def _one_run(row: Callable, evaluate_with: Callable) -> Callable:
+    """One run of ``row`` with its weights, key and data as arguments."""
+    def one(k1, k2, key, data, lower, upper, x0):
+        return row(lambda x: evaluate_with(x, k1, k2, data), key, lower, upper, x0)
+
+    return one
+
+
 def _batched_runs(tag, row: Callable, evaluate: Callable, lower, upper, x0, k1, k2, seeds,
                   n_devices: int, batch: int | None, case_args,
                   layout: str = "batched") -> tuple[dict, float, float]:
@@ -228,15 +243,10 @@ def _batched_runs(tag, row: Callable, evaluate: Callable, lower, upper, x0, k1, 
             lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], n - n_runs, axis=0)]), case_args)
         evaluate_with = evaluate
     data_shapes = jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), data)
-    key = (tag, evaluate, case_args is None, n, n_devices, lower.shape,
-           jax.tree_util.tree_structure(data_shapes), tuple(jax.tree_util.tree_leaves(data_shapes)),
-           jax.config.jax_enable_x64)
+    key = _program_key(tag, evaluate, case_args is None, lower, data_shapes, n, n_devices)
     t_compile = 0.0
     if key not in _PROGRAMS:
-        def one(k1, k2, key, data, lower, upper, x0):
-            return row(lambda x: evaluate_with(x, k1, k2, data), key, lower, upper, x0)
-
-        batched = jax.vmap(one, in_axes=(0, 0, 0, 0, None, None, None))
+        batched = jax.vmap(_one_run(row, evaluate_with), in_axes=(0, 0, 0, 0, None, None, None))
         if n_devices > 1:
             from jax.sharding import Mesh, PartitionSpec as P
 
@@ -276,17 +286,12 @@ def _per_run(tag, row: Callable, evaluate: Callable, lower, upper, x0, k1, k2, s
         datas = [jax.tree_util.tree_map(lambda a: a[i], case_args) for i in range(n_runs)]
         evaluate_with = evaluate
     shapes = jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), datas[0])
-    key = (tag, "per_run", evaluate, case_args is None, lower.shape,
-           jax.tree_util.tree_structure(shapes), tuple(jax.tree_util.tree_leaves(shapes)),
-           jax.config.jax_enable_x64)
+    key = _program_key(tag, evaluate, case_args is None, lower, shapes, "per_run")
     t_compile = 0.0
     if key not in _PROGRAMS:
-        def one(k1, k2, key, data, lower, upper, x0):
-            return row(lambda x: evaluate_with(x, k1, k2, data), key, lower, upper, x0)
-
         scalar = jax.ShapeDtypeStruct((), dtype)
         t0 = time.perf_counter()
-        _PROGRAMS[key] = jax.jit(one).lower(scalar, scalar, jax.ShapeDtypeStruct((2,), jnp.uint32),
+        _PROGRAMS[key] = jax.jit(_one_run(row, evaluate_with)).lower(scalar, scalar, jax.ShapeDtypeStruct((2,), jnp.uint32),
                                             shapes, lower, upper, x0).compile()
         t_compile = time.perf_counter() - t0
     exe = _PROGRAMS[key]
