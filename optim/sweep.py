@@ -8,15 +8,25 @@ results (every run's PRNG key is ``PRNGKey(seed)``; nothing depends on which run
 
 Batching: GA runs that differ only in ``case``, ``k1``, ``k2`` and ``seed`` have the same shapes
 (the case is a traced argument, every case padded to one length,
-:func:`~diffcell.optim.hexapod.case_arguments`); they run as ONE compiled program, the GA (:func:`diffcell.optim.ga_run`) vmapped over the runs, and, when
-there are several local devices, sharded over them with :func:`jax.shard_map` (each device runs
-its slice of the runs; the batch is padded to a multiple of the device count with copies of its
-last run, whose results are dropped). Other methods run one after another through
-:func:`diffcell.optim.minimize`.
+:func:`~diffcell.optim.hexapod.case_arguments`); they share ONE compiled program. Off the CPU
+(:func:`ga_layout` ``"batched"``) that program is the GA (:func:`diffcell.optim.ga_run`)
+vmapped over the runs, and, when there are several local devices, sharded over them with
+:func:`jax.shard_map` (each device runs its slice of the runs; the batch is padded to a multiple
+of the device count with copies of its last run, whose results are dropped). On a single CPU
+device (``"per_run"``) it is the unbatched GA, called run after run: a CPU is compute-bound at
+one run's population, and a vmapped ``while_loop`` computes every run until the slowest stops
+and compiles twice as long. NSGA-II groups likewise. Other methods run one after another
+through :func:`diffcell.optim.minimize` (the SciPy baselines evaluate their local solves in
+lockstep off the CPU, :func:`diffcell.optim.baselines.local_solves_mode`).
 
-Timing fields of a record: ``wall_time_s`` is the run's share of its batch program after
-compilation (the batch time divided by the runs in it; a batched run cannot be timed alone),
-``batch_wall_time_s`` the whole batch, ``compile_time_s`` the compilation (0 when cached).
+Re-evaluation with the other evaluator (``reevaluate_other``): on a CPU per group as it finishes;
+elsewhere deferred to ONE batched call over every optimum once all groups are done, the
+records yielded twice (see :func:`run_sweep`).
+
+Timing fields of a record: ``wall_time_s`` is the run's own time after compilation with the
+``per_run`` layout, its share of its batch program with ``batched`` (the batch time divided by
+the runs in it; a batched run cannot be timed alone), ``batch_wall_time_s`` the whole group,
+``compile_time_s`` the compilation (0 when cached).
 """
 
 from __future__ import annotations
