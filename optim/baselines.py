@@ -166,7 +166,7 @@ class _Lockstep:
         if n_solves > LOCKSTEP_ROWS:
             raise ValueError(f"lockstep: at most {LOCKSTEP_ROWS} solves side by side, got {n_solves}")
         self.program = lockstep_program(problem)
-        self.dim = problem.dim
+        self.constrained = problem.constraints is not None
         self.cv = threading.Condition()
         self.active = set(range(n_solves))
         self.pending: dict[int, np.ndarray] = {}
@@ -219,6 +219,8 @@ class _Lockstep:
                 last["x"], last["out"] = x.copy(), self.request(i, x)
             return last["out"]
 
+        if not self.constrained:  # as local_functions: SLSQP then gets no constraint at all
+            return LocalFunctions(lambda x: at(x)[:2], None, None, batch)
         return LocalFunctions(lambda x: at(x)[:2], lambda x: at(x)[2], lambda x: at(x)[3], batch)
 
 

@@ -74,6 +74,7 @@ def test_lockstep_local_solves_equal_the_sequential_ones(camel, g06):
         np.testing.assert_array_equal(b["start"], a["start"])
     assert abs(lock.f - CAMEL_MIN) < 1e-6
     assert abs(lock.evaluations - seq.evaluations) <= 2  # round-off may move a line search
+    assert all(r["evaluations"] > 0 for r in lock.extra["local_solutions"])
     one = sqp(g06, local_solves="lockstep")
     ref = sqp(g06, local_solves="sequential")
     np.testing.assert_allclose(one.x, ref.x, atol=1e-7)
