@@ -5,7 +5,8 @@ After compilation the thesis sweep on a GPU spends its time in two latency-bound
 closed-chain hexapod, one call for all optima) and GlobalSearch's local solves (thousands of
 sequential single-design value-gradient-constraint calls). Both launch many small kernels per
 step; XLA can put whole loops into CUDA graphs ("command buffers") when asked to, which this
-measures: each variant in its own process (XLA_FLAGS is read once), float32 as the sweep on a GPU.
+measures: each variant in its own process (XLA_FLAGS is read once), all side by side, float32 as
+the sweep on a GPU.
 
     python -u bench/gpu_command_buffers.py            # GPU; bench/results/gpu_command_buffers_<device>.json
 """
@@ -69,17 +70,29 @@ def main() -> None:
     out = REPO / "bench" / "results" / f"gpu_command_buffers_{dev.platform}.json"
     if len(sys.argv) > 1:
         out = Path(sys.argv[1])
+    # The variants run side by side (their compiles take minutes, the host has the cores),
+    # each with a share of the GPU's memory; the timed calls are latency-bound, so they barely
+    # disturb each other -- but compare the variants of one run only.
+    share = f"{0.9 / len(VARIANTS):.2f}"
+    procs = {}
     for name, flags in VARIANTS.items():
-        env = dict(os.environ, XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " " + flags).strip())
-        t0 = time.perf_counter()
-        r = subprocess.run([sys.executable, "-c", CHILD, str(REPO)], env=env, capture_output=True,
-                           text=True, timeout=400)
+        env = dict(os.environ, XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " " + flags).strip(),
+                   XLA_PYTHON_CLIENT_MEM_FRACTION=share)
+        procs[name] = (time.perf_counter(), flags, subprocess.Popen(
+            [sys.executable, "-c", CHILD, str(REPO)], env=env, stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True))
+    for name, (t0, flags, proc) in procs.items():
+        try:
+            stdout, stderr = proc.communicate(timeout=400)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            stdout, stderr = proc.communicate()
         wall = time.perf_counter() - t0
-        if r.returncode != 0:
-            result["variants"][name] = {"xla_flags": flags, "error": r.stderr[-1500:], "wall_s": wall}
+        if proc.returncode != 0:
+            result["variants"][name] = {"xla_flags": flags, "error": stderr[-1500:], "wall_s": wall}
         else:
             result["variants"][name] = {"xla_flags": flags, "wall_s": wall,
-                                        **json.loads(r.stdout.strip().splitlines()[-1])}
+                                        **json.loads(stdout.strip().splitlines()[-1])}
         print(name, json.dumps(result["variants"][name])[:600], flush=True)
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(result, indent=1) + "\n")
