@@ -73,7 +73,8 @@ def main(argv=None) -> None:
               "overrides": overrides, "device": getattr(dev, "device_kind", str(dev)),
               "platform": dev.platform, "jax": jax.__version__, "host": platform.node(),
               "cpus": os.cpu_count(), "runs": len(specs),
-              "command": "python -u bench/sweep_after_compile.py " + " ".join(sys.argv[1:] if argv is None else argv)}
+              "command": "python -u bench/sweep_after_compile.py "
+                         + " ".join(sys.argv[1:] if argv is None else argv)}
     out = args.out or REPO / "bench" / "results" / f"sweep_after_compile_{dev.platform}.json"
 
     parts: dict = defaultdict(float)
@@ -134,7 +135,8 @@ def main(argv=None) -> None:
         return all(a[i]["x" if "x" in a[i] else "variables"] == b[i]["x" if "x" in b[i] else "variables"]
                    and a[i]["F"] == b[i]["F"] and a[i]["evaluations"] == b[i]["evaluations"] for i in a)
 
-    result["records_identical"] = {"serial_vs_first": same(first, serial), "lanes_vs_first": same(first, lanes)}
+    result["records_identical"] = {"serial_vs_first": same(first, serial),
+                                   "lanes_vs_first": same(first, lanes)}
     result["after_compilation_s"] = result["lanes"]["wall_s"]
     result["compilation_s"] = result["first"]["wall_s"] - result["lanes"]["wall_s"]
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -49,8 +49,8 @@ from .minimize import minimize
 from .nsga2 import NSGA2Output, NSGA2Settings, nsga2_result, nsga2_run
 from .result import to_jsonable
 
-__all__ = ["RunSpec", "run_id", "batch_groups", "batched_ga", "ga_layout", "LAYOUTS", "run_sweep", "run_one", "record_fields",
-           "RESULT_FIELDS", "default_workers", "summary_rows", "comparison_rows", "markdown_table"]
+__all__ = ["RunSpec", "run_id", "batch_groups", "batched_ga", "ga_layout", "LAYOUTS", "run_sweep",
+           "run_one", "record_fields", "RESULT_FIELDS", "default_workers", "summary_rows", "comparison_rows", "markdown_table"]
 
 # result.json fields every run writes (issue 4), in this order; more follow them.
 RESULT_FIELDS = ("geometry", "case", "k1", "k2", "method", "seed", "variables", "A", "B", "F", "W1",
@@ -301,8 +301,9 @@ def _per_run(tag, row: Callable, evaluate: Callable, lower, upper, x0, k1, k2, s
     if key not in _PROGRAMS:
         scalar = jax.ShapeDtypeStruct((), dtype)
         t0 = time.perf_counter()
-        _PROGRAMS[key] = jax.jit(_one_run(row, evaluate_with)).lower(scalar, scalar, jax.ShapeDtypeStruct((2,), jnp.uint32),
-                                            shapes, lower, upper, x0).compile()
+        key_shape = jax.ShapeDtypeStruct((2,), jnp.uint32)
+        _PROGRAMS[key] = jax.jit(_one_run(row, evaluate_with)).lower(
+            scalar, scalar, key_shape, shapes, lower, upper, x0).compile()
         t_compile = time.perf_counter() - t0
     exe = _PROGRAMS[key]
     outs, seconds = [], []
@@ -382,8 +383,7 @@ def _run_nsga2_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> li
     raws = []
     for i, s in enumerate(specs):
         one = jax.tree_util.tree_map(lambda a: a[i], out)  # with its costs: no problem needed
-        t_own = t_batch / len(specs)
-        res = nsga2_result(one, settings, None, t_compile, t_own, t_batch)
+        res = nsga2_result(one, settings, None, t_compile, t_batch / len(specs), t_batch)
         raw = _raw_from_result(s, res)
         raw.update(batch_wall_time_s=t_batch, batch_size=1 if per_run else len(specs),
                    devices=1 if per_run else n_devices)
@@ -523,12 +523,12 @@ def _complete_other_evaluator(pending: Sequence[tuple[RunSpec, dict]]) -> list[t
     for spec, rec in pending:
         by_model.setdefault(spec.model, []).append((spec, rec))
     done = []
-    for model_text, items in by_model.items():
+    for items in by_model.values():
         opts = items[0][0].model_dict()
         opts["evaluator"] = _other(opts.get("evaluator", "analytic"))
         J, inb = [], []
         for spec, rec in items:
-            g = hexapod_model(rec["geometry"], spec.case, **items[0][0].model_dict()).geometry
+            g = hexapod_model(rec["geometry"], spec.case, **spec.model_dict()).geometry
             j, b = joints_of(g.name, np.asarray([rec["variables"][n] for n in g.names], float)[None])
             J.append(j[0])
             inb.append(b[0])
