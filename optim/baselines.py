@@ -64,6 +64,25 @@ class LocalFunctions:
 BATCH_CHUNK = 64  # rows per batched evaluation call: one compiled shape for every batch size
 
 
+def _single_design(problem: Problem):
+    """``(f1, g1, jac)``: the cost ``x (k,) -> ()`` and constraints ``x (k,) -> (m,)`` (None
+    without constraints) of one design, and the Jacobian transform for the constraints:
+    forward mode for a few variables (the hexapod families have 4-12), where k tangents compile
+    and run faster than a reverse pass."""
+    if problem.cost is None:
+        raise ValueError(f"SQP baselines need a scalar cost; problem {problem.name!r} has none")
+
+    def f1(x):
+        return problem.cost(x[None])[0]
+
+    g1 = None
+    if problem.constraints is not None:
+        def g1(x):
+            return problem.constraints(x[None])[0]
+
+    return f1, g1, (jax.jacfwd if problem.dim <= 16 else jax.jacrev)
+
+
 @functools.lru_cache(maxsize=32)
 def local_functions(problem: Problem) -> LocalFunctions:
     """Compile (once per problem) the functions the SciPy solvers call.
@@ -76,23 +95,14 @@ def local_functions(problem: Problem) -> LocalFunctions:
     in MultiStart, cause not found; reverse mode compiled and ran slower than these three
     programs at dt = 0.1 s. So the three stay.)
     """
-    if problem.cost is None:
-        raise ValueError(f"SQP baselines need a scalar cost; problem {problem.name!r} has none")
     from .ga import problem_fused_cost_constraints
 
-    def f1(x):
-        return problem.cost(x[None])[0]
-
+    f1, g1, jac = _single_design(problem)
     vg = jax.jit(jax.value_and_grad(f1))
     g = gj = None
-    if problem.constraints is not None:
-        def g1(x):
-            return problem.constraints(x[None])[0]
-
+    if g1 is not None:
         g = jax.jit(g1)
-        # Forward mode for a few variables (the hexapod families have 4-12): k tangents
-        # through the constraints compile and run faster than a reverse pass.
-        gj = jax.jit((jax.jacfwd if problem.dim <= 16 else jax.jacrev)(g1))
+        gj = jax.jit(jac(g1))
 
     fused = problem_fused_cost_constraints(problem)
     if fused is not None:
@@ -135,20 +145,13 @@ def lockstep_program(problem: Problem) -> Callable:
     (reverse mode), the constraints and their Jacobian (forward mode, as
     :func:`local_functions`) of every row in one jitted call. Rows are independent: a row's
     numbers do not depend on the others."""
-    if problem.cost is None:
-        raise ValueError(f"SQP baselines need a scalar cost; problem {problem.name!r} has none")
-
-    def f1(x):
-        return problem.cost(x[None])[0]
-
-    def g1(x):
-        return problem.constraints(x[None])[0]
+    f1, g1, jac = _single_design(problem)
 
     def row(x):
         f, grad = jax.value_and_grad(f1)(x)
-        if problem.constraints is None:
+        if g1 is None:
             return f, grad, jnp.zeros((0,), x.dtype), jnp.zeros((0, x.shape[0]), x.dtype)
-        return f, grad, g1(x), (jax.jacfwd if problem.dim <= 16 else jax.jacrev)(g1)(x)
+        return f, grad, g1(x), jac(g1)(x)
 
     return jax.jit(jax.vmap(row))
 

@@ -494,7 +494,8 @@ def record_fields(spec: RunSpec, raw: dict, metrics: dict, other: dict | None) -
 
 def _metrics(group: Sequence[RunSpec], X, evaluator: str | None = None) -> list[dict]:
     """:data:`REPORT_FIELDS` of the group's optima ``X`` (N, k), every case and weighting in
-    one batched call (per :data:`~diffcell.optim.hexapod.REEVALUATE_CHUNK` designs)."""
+    one batched call (per :data:`~diffcell.optim.hexapod.REEVALUATE_CHUNK` designs; on a CPU
+    one design per call, :func:`~diffcell.optim.hexapod.reevaluate_layout`)."""
     s0 = group[0]
     opts = s0.model_dict()
     if evaluator is not None:
