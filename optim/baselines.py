@@ -489,6 +489,56 @@ def _public(r: dict) -> dict:
     return {k: r[k] for k in keys}
 
 
+@dataclasses.dataclass
+class _ScanState:
+    """GlobalSearch's stage-two bookkeeping (step 5): basins, their wait counters, the
+    local-solver threshold and its wait counter."""
+
+    centers: list
+    radii: list
+    basin_f: list
+    basin_wait: list
+    threshold: float = np.inf
+    wait_threshold: int = 0
+
+    def copy(self) -> "_ScanState":
+        return _ScanState(list(self.centers), list(self.radii), list(self.basin_f),
+                          list(self.basin_wait), self.threshold, self.wait_threshold)
+
+
+def _scan_point(st: _ScanState, p, score: float, distance_threshold_factor: float,
+                basin_radius_factor: float, max_wait_cycle: int,
+                penalty_threshold_factor: float) -> bool:
+    """One stage-two trial point ``p`` (step 5): True when a local solve starts from it (the
+    threshold then becomes its score and every counter resets; the caller adds the solve's
+    basin), otherwise the counters and radii are updated and False is returned."""
+    if st.centers:
+        dist = np.linalg.norm(np.asarray(st.centers) - p, axis=1)
+        inside = dist <= distance_threshold_factor * np.asarray(st.radii)
+    else:
+        inside = np.zeros((0,), dtype=bool)
+    if score < st.threshold and not inside.any():
+        st.threshold = float(score)
+        st.wait_threshold = 0
+        st.basin_wait = [0] * len(st.basin_wait)
+        return True
+    # counters count *consecutive* points: a basin not containing p, or a point scored below
+    # the threshold, resets its counter (MATLAB's rules)
+    for j in range(len(st.basin_wait)):
+        st.basin_wait[j] = st.basin_wait[j] + 1 if inside[j] else 0
+        if st.basin_wait[j] >= max_wait_cycle:
+            st.radii[j] *= 1.0 - basin_radius_factor
+            st.basin_wait[j] = 0
+    if score >= st.threshold:
+        st.wait_threshold += 1
+        if st.wait_threshold >= max_wait_cycle:
+            st.threshold += penalty_threshold_factor * (1.0 + abs(st.threshold))
+            st.wait_threshold = 0
+    else:
+        st.wait_threshold = 0
+    return False
+
+
 def global_search(
     problem: Problem,
     key=None,
@@ -507,6 +557,7 @@ def global_search(
     max_iterations: int = 1000,
     constraint_tolerance: float = 1e-6,
     local_solves: str = "auto",
+    speculative_solves: int | None = None,
 ) -> Result:
     """A simplified MATLAB ``GlobalSearch`` with SLSQP as the local solver.
 
@@ -530,95 +581,135 @@ def global_search(
        solve resets all counters.
     6. *``max_local_solves`` (default unlimited) caps the number of local solves.
 
-    The local solves depend on each other (basins, threshold), so they run one after another;
-    ``local_solves`` (:func:`local_solves_mode`) only chooses how each evaluates.
+    Each local solve depends on the ones before it (basins, threshold). ``local_solves``
+    (:func:`local_solves_mode`) chooses how each evaluates; in ``"lockstep"`` mode the solves
+    also run *speculatively*, ``speculative_solves`` (default :data:`LOCKSTEP_ROWS`; 1 = one
+    after another) side by side: when the algorithm needs a solve it has not got, the scan
+    goes on past it as if that solve added no basin, and the next start points it would
+    then pick are solved together with it. The algorithm itself then goes on exactly as one
+    after another, taking each solve it reaches from those already made (a solve's outcome
+    depends only on its start point) and speculating afresh where the guess was wrong: the
+    same local solves in the same order, in far fewer rounds of launches. Unused speculative
+    solves are reported in ``extra`` only.
 
     Returns:
       :class:`Result`: ``evaluations`` = trial points + every local solve's evaluations;
       ``history`` per local solve; ``extra["local_solutions"]`` lists every solve,
-      ``extra["trial_evaluations"]`` the batched ones.
+      ``extra["trial_evaluations"]`` the batched ones, ``extra["speculative_evaluations"]``
+      the evaluations of speculative solves the algorithm did not use and
+      ``extra["solve_rounds"]`` the rounds of side-by-side solves.
     """
     t0 = time.perf_counter()
     if int(trial_points) < 1 or int(stage_one_points) < 1:
         raise ValueError("global_search: trial_points and stage_one_points must be >= 1")
     stage_one_points = min(int(stage_one_points), int(trial_points))
+    mode = local_solves_mode(local_solves)
+    if speculative_solves is None:
+        speculative_solves = LOCKSTEP_ROWS if mode == "lockstep" else 1
+    speculative_solves = int(speculative_solves)
+    if not 1 <= speculative_solves <= LOCKSTEP_ROWS or (mode == "sequential" and speculative_solves > 1):
+        raise ValueError(f"global_search: speculative_solves must be 1..{LOCKSTEP_ROWS} in "
+                         f"lockstep mode and 1 in sequential mode, got {speculative_solves} "
+                         f"({mode})")
     fns = local_functions(problem)
     lower, upper = problem.lower, problem.upper
     x0 = problem.x0 if x0 is None else np.asarray(x0, dtype=np.float64)
     if x0 is None:
         x0 = 0.5 * (lower + upper)
+    x0 = np.asarray(x0, dtype=np.float64)
 
     trials = _random_starts(problem, key, int(trial_points))
     f_t, v_t, _ = _batch_eval(fns, np.asarray(trials))
     score = np.where(np.isnan(f_t), np.inf, f_t) + penalty_factor * np.nan_to_num(v_t,
                                                                                 nan=np.inf)
-    f_0, v_0, _ = _batch_eval(fns, np.asarray(x0, dtype=np.float64)[None])
+    f_0, v_0, _ = _batch_eval(fns, x0[None])
     score_x0 = float(f_0[0] + penalty_factor * v_0[0])  # x0's score: bookkeeping, not counted
-
-    locals_: list = []
-    centers: list = []
-    radii: list = []
-    basin_f: list = []
-    basin_wait: list = []
-
-    mode = local_solves_mode(local_solves)
-
-    def solve(start):
-        args = (tolerance, max_iterations, constraint_tolerance)
-        if mode == "lockstep":
-            out = _lockstep_solves(problem, [np.asarray(start, dtype=np.float64)],
-                                   [local_max_evaluations], args)[0]
-        else:
-            out = _sqp_solve(problem, fns, start, local_max_evaluations, *args)
-        locals_.append(out)
-        r = float(np.linalg.norm(out["x"] - start))
-        for j, c in enumerate(centers):
-            if (np.linalg.norm(out["x"] - c) <= x_tolerance * max(1.0, float(np.linalg.norm(c)))
-                    and abs(out["f"] - basin_f[j]) <= tolerance * max(1.0, abs(basin_f[j]))):
-                radii[j] = max(radii[j], r)
-                return
-        centers.append(out["x"])
-        radii.append(r)
-        basin_f.append(out["f"])
-        basin_wait.append(0)
-
-    solve(x0)
     first = int(np.argmin(score[:stage_one_points]))
-    solve(trials[first])
-    threshold = min(score_x0, float(score[first]))
-    wait_threshold = 0
-    budget_hit = False
-    for i in range(stage_one_points, len(trials)):
-        if max_local_solves is not None and len(locals_) >= int(max_local_solves):
-            budget_hit = True
-            break
-        p = trials[i]
-        dist = np.linalg.norm(np.asarray(centers) - p, axis=1)
-        inside = dist <= distance_threshold_factor * np.asarray(radii)
-        if score[i] < threshold and not inside.any():
-            solve(p)
-            threshold = float(score[i])
-            wait_threshold = 0
-            for j in range(len(basin_wait)):
-                basin_wait[j] = 0
-            continue
-        # counters count *consecutive* points: a basin not containing p, or a point scored
-        # below the threshold, resets its counter (MATLAB's rules)
-        for j in range(len(basin_wait)):
-            basin_wait[j] = basin_wait[j] + 1 if inside[j] else 0
-            if basin_wait[j] >= max_wait_cycle:
-                radii[j] *= 1.0 - basin_radius_factor
-                basin_wait[j] = 0
-        if score[i] >= threshold:
-            wait_threshold += 1
-            if wait_threshold >= max_wait_cycle:
-                threshold += penalty_threshold_factor * (1.0 + abs(threshold))
-                wait_threshold = 0
-        else:
-            wait_threshold = 0
+    cap = None if max_local_solves is None else int(max_local_solves)
+    rules = (distance_threshold_factor, basin_radius_factor, max_wait_cycle,
+             penalty_threshold_factor)
+    args = (tolerance, max_iterations, constraint_tolerance)
 
+    def start_of(k):
+        return x0 if k == "x0" else trials[first] if k == "stage_one" else trials[k]
+
+    def machine():
+        """The algorithm, one local solve after another: yields (key, scan state after the
+        trigger, next trial index, local solves so far) for each solve and is sent its
+        outcome; returns (solve keys in order, state, whether the cap stopped it)."""
+        st = _ScanState([], [], [], [])
+        order: list = []
+
+        def add_basin(k, out):
+            order.append(k)
+            r = float(np.linalg.norm(out["x"] - start_of(k)))
+            for j, c in enumerate(st.centers):
+                if (np.linalg.norm(out["x"] - c) <= x_tolerance * max(1.0, float(np.linalg.norm(c)))
+                        and abs(out["f"] - st.basin_f[j]) <= tolerance * max(1.0, abs(st.basin_f[j]))):
+                    st.radii[j] = max(st.radii[j], r)
+                    return
+            st.centers.append(out["x"])
+            st.radii.append(r)
+            st.basin_f.append(out["f"])
+            st.basin_wait.append(0)
+
+        add_basin("x0", (yield "x0", None, None, 0))
+        add_basin("stage_one", (yield "stage_one", None, None, 1))
+        st.threshold = min(score_x0, float(score[first]))
+        for i in range(stage_one_points, len(trials)):
+            if cap is not None and len(order) >= cap:
+                return order, st, True
+            if _scan_point(st, trials[i], score[i], *rules):
+                add_basin(i, (yield i, st.copy(), i + 1, len(order)))
+        return order, st, False
+
+    def speculate(st, i_next, n_solves, room):
+        """Up to ``room`` more start points (trial indices) the scan would pick from trial
+        ``i_next`` on, given ``st`` and ``n_solves`` solves made, if no pending solve added a
+        basin."""
+        if st is None:  # before stage one: its threshold with no basin known yet
+            picks = ["stage_one"] if room > 0 else []
+            st = _ScanState([], [], [], [], min(score_x0, float(score[first])))
+            i_next, n_solves = stage_one_points, 2
+        else:
+            st, picks = st.copy(), []
+        for i in range(i_next, len(trials)):
+            if len(picks) >= room or (cap is not None and n_solves + len(picks) >= cap):
+                break
+            if _scan_point(st, trials[i], score[i], *rules):
+                picks.append(i)
+        return picks
+
+    solved: dict = {}
+    rounds = 0
+
+    def run_solves(keys):
+        nonlocal rounds
+        rounds += 1
+        starts = [start_of(k) for k in keys]
+        if mode == "lockstep":
+            outs = _lockstep_solves(problem, starts, [local_max_evaluations] * len(keys), args)
+        else:
+            outs = [_sqp_solve(problem, fns, s, local_max_evaluations, *args) for s in starts]
+        solved.update(zip(keys, outs))
+
+    gen = machine()
+    request = next(gen)
+    try:
+        while True:
+            k, st, i_next, n_solves = request
+            if k not in solved:
+                more = speculate(st, i_next, n_solves + 1, speculative_solves - 1)
+                run_solves([k] + [m for m in more if m != k and m not in solved])
+            request = gen.send(solved[k])
+    except StopIteration as stop:
+        order, st, budget_hit = stop.value
+
+    locals_ = [solved[k] for k in order]
     best, f, v = _summarise_locals(locals_, constraint_tolerance)
     local_evals = int(sum(r["evaluations"] for r in locals_))
+    used = set(order)
+    wasted = int(sum(o["evaluations"] for k, o in solved.items() if k not in used))
     evals = int(trial_points) + np.cumsum([r["evaluations"] for r in locals_])
     running = np.minimum.accumulate(np.where(v <= constraint_tolerance, f, np.inf))
     if budget_hit:
@@ -635,6 +726,9 @@ def global_search(
         termination=termination, method="global_search", feasible=locals_[best]["feasible"],
         extra={"local_solutions": [_public(r) for r in locals_],
                "n_local_solves": len(locals_), "trial_evaluations": int(trial_points),
-               "local_evaluations": local_evals, "n_basins": len(centers),
-               "best_violation": float(v[best]), "local_solves": mode},
+               "local_evaluations": local_evals, "n_basins": len(st.centers),
+               "best_violation": float(v[best]), "local_solves": mode,
+               "speculative_solves": speculative_solves, "solve_rounds": rounds,
+               "speculative_evaluations": wasted,
+               "unused_speculative_solves": len(solved) - len(order)},
     )

@@ -85,3 +85,34 @@ def test_lockstep_local_solves_equal_the_sequential_ones(camel, g06):
     assert res.feasible and abs(res.f - G06_F) < 1e-2
     with pytest.raises(ValueError, match="local_solves must be one of auto, sequential, lockstep"):
         sqp(g06, local_solves="threads")
+
+
+def test_global_search_speculative_solves_are_the_one_at_a_time_solves(camel, g06):
+    """Speculation (the GPU's default: up to 32 local solves side by side, guessing the start
+    points the scan would pick next) must give exactly the algorithm run one solve after
+    another: the same starts in the same order, the same solutions and evaluation counts."""
+    import pytest
+
+    for problem, n in ((camel, 3000), (g06, 800)):
+        one = global_search(problem, 0, trial_points=n, stage_one_points=20,
+                            local_solves="lockstep", speculative_solves=1)
+        spec = global_search(problem, 0, trial_points=n, stage_one_points=20,
+                             local_solves="lockstep")
+        seq = global_search(problem, 0, trial_points=n, stage_one_points=20,
+                            local_solves="sequential")
+        assert one.extra["solve_rounds"] == one.extra["n_local_solves"] >= 3
+        assert one.extra["speculative_evaluations"] == 0
+        assert spec.extra["speculative_solves"] == 32
+        assert spec.extra["solve_rounds"] < one.extra["solve_rounds"]
+        for ref in (one, seq):
+            assert len(spec.extra["local_solutions"]) == len(ref.extra["local_solutions"])
+            for a, b in zip(ref.extra["local_solutions"], spec.extra["local_solutions"]):
+                np.testing.assert_array_equal(b["start"], a["start"])
+                np.testing.assert_allclose(b["x"], a["x"], atol=1e-9)
+        assert spec.evaluations == one.evaluations
+        assert abs(spec.evaluations - seq.evaluations) <= 2 * spec.extra["n_local_solves"]
+        np.testing.assert_array_equal(spec.x, one.x)
+    capped = global_search(camel, 0, trial_points=3000, max_local_solves=3, local_solves="lockstep")
+    assert capped.extra["n_local_solves"] == 3 and capped.termination == "max_iterations"
+    with pytest.raises(ValueError, match="speculative_solves must be 1..32"):
+        global_search(camel, 0, trial_points=100, local_solves="sequential", speculative_solves=4)
