@@ -72,7 +72,9 @@ def main(argv=None) -> None:
     result = {"benchmark": "sweep_after_compile", "config": str(config.relative_to(REPO)),
               "overrides": overrides, "device": getattr(dev, "device_kind", str(dev)),
               "platform": dev.platform, "jax": jax.__version__, "host": platform.node(),
-              "cpus": os.cpu_count(), "runs": len(specs),
+              "cpus": os.cpu_count(), "runs": len(specs), "workers": sweep.default_workers(),
+              "environment": {k: v for k, v in os.environ.items()
+                              if k.startswith("DIFFCELL_") or k == "XLA_FLAGS"},
               "command": "python -u bench/sweep_after_compile.py "
                          + " ".join(sys.argv[1:] if argv is None else argv)}
     out = args.out or REPO / "bench" / "results" / f"sweep_after_compile_{dev.platform}.json"

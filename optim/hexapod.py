@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -476,13 +476,50 @@ def _row_program(evaluate_case: Callable, batched: bool = True):
     return jax.jit(jax.vmap(row) if batched else row)
 
 
-def reevaluate_layout() -> str:
-    """``"per_design"`` on a CPU (one compiled single-design program, called per design),
-    ``"chunked"`` elsewhere (:data:`REEVALUATE_CHUNK` designs per call). Why: on a CPU the
-    batched program buys nothing and costs twice the compile time and the padded rows (the
-    MJX evaluator: 16 instead of 32 CPU-seconds to compile, 0.6 s per design instead of
-    2.2 s per 4-row call)."""
-    return "per_design" if jax.default_backend() == "cpu" else "chunked"
+REEVALUATE_LAYOUTS = ("auto", "per_design", "chunked", "host")
+
+
+def reevaluate_layout(layout: str = "auto") -> str:
+    """How :func:`reevaluate_joints` evaluates designs: ``"per_design"`` (one compiled
+    single-design program, called per design), ``"chunked"`` (:data:`REEVALUATE_CHUNK` designs
+    per call on the default device) or ``"host"`` (the single-design program on the host's CPU
+    device, the designs spread over a thread per core). ``"auto"``: ``per_design`` on a CPU,
+    ``chunked`` elsewhere; ``DIFFCELL_REEVALUATE_LAYOUT`` overrides it. Why per design on a
+    CPU: the batched program buys nothing there and costs twice the compile time and the
+    padded rows (the MJX evaluator: 16 instead of 32 CPU-seconds to compile, 0.6 s per design
+    instead of 2.2 s per 4-row call)."""
+    import os
+
+    if layout == "auto":
+        layout = os.environ.get("DIFFCELL_REEVALUATE_LAYOUT", "").strip() or "auto"
+    if layout not in REEVALUATE_LAYOUTS:
+        raise ValueError(f"re-evaluation layout must be one of {', '.join(REEVALUATE_LAYOUTS)}, "
+                         f"got {layout!r} (DIFFCELL_REEVALUATE_LAYOUT?)")
+    if layout == "auto":
+        return "per_design" if jax.default_backend() == "cpu" else "chunked"
+    return layout
+
+
+def _on_host_threads(program: Callable, calls: Sequence[tuple]) -> list:
+    """``program(*args)`` for every ``args`` of ``calls`` on the host's CPU device, spread over
+    a thread per core (XLA releases the GIL while it runs); the first call alone first, so
+    that it compiles once. Outputs as NumPy, in the order of ``calls``."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    cpu = jax.local_devices(backend="cpu")[0]
+
+    def one(args):
+        with jax.default_device(cpu):
+            res = program(*jax.device_put(args, cpu))
+            return jax.tree_util.tree_map(np.asarray, res)
+
+    if not calls:
+        return []
+    first = one(calls[0])
+    workers = max(1, min(len(calls) - 1, os.cpu_count() or 1))
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        return [first] + list(pool.map(one, calls[1:]))
 
 
 @functools.lru_cache(maxsize=64)
@@ -530,12 +567,13 @@ def joints_of(geometry_name: str, X) -> tuple[np.ndarray, np.ndarray]:
 
 
 def reevaluate_joints(J, in_bounds, case, k1, k2, chunk: int | None = None,
-                      **model_options) -> dict:
+                      layout: str = "auto", **model_options) -> dict:
     """:func:`reevaluate` of designs of ANY families given as joints ``J`` (N, 36) (see
     :func:`joints_of`) with their own bounds tests ``in_bounds`` (N,): one program and, with
     ``chunk`` rows per call (default :data:`REEVALUATE_CHUNK`; ignored on a CPU, which
     evaluates each design alone), few calls -- a sweep on a GPU re-evaluates all its optima with
-    the MJX evaluator in one call of 32 rows (``optim.sweep.run_sweep``)."""
+    the MJX evaluator in one call of 32 rows (``optim.sweep.run_sweep``). ``layout``:
+    :func:`reevaluate_layout`."""
     J = np.atleast_2d(np.asarray(J, float))
     n = J.shape[0]
     in_bounds = np.broadcast_to(np.asarray(in_bounds, bool), (n,))
@@ -548,11 +586,17 @@ def reevaluate_joints(J, in_bounds, case, k1, k2, chunk: int | None = None,
     k2 = np.broadcast_to(np.asarray(k2, float), (n,))
     models = {c: hexapod_model("joints", c, **model_options) for c in dict.fromkeys(cases)}
     out = {f: np.zeros(n, bool if f == "feasible" else float) for f in REPORT_FIELDS}
-    if all(m.evaluate_case is not None for m in models.values()) and reevaluate_layout() == "per_design":
+    layout = reevaluate_layout(layout)
+    if all(m.evaluate_case is not None for m in models.values()) and layout in ("per_design", "host"):
         program = _row_program(next(iter(models.values())).evaluate_case, batched=False)
-        for i in range(n):
-            res = program(jnp.asarray(J[i], dtype), jnp.asarray(k1[i], dtype),
-                          jnp.asarray(k2[i], dtype), models[cases[i]].case_args)
+        np_dtype = np.dtype(dtype)
+        calls = [(J[i].astype(np_dtype), np_dtype.type(k1[i]), np_dtype.type(k2[i]),
+                  models[cases[i]].case_args) for i in range(n)]
+        if layout == "host":
+            results = _on_host_threads(program, calls)
+        else:
+            results = [program(*(jnp.asarray(a) for a in c[:3]), c[3]) for c in calls]
+        for i, res in enumerate(results):
             for f in REPORT_FIELDS:
                 out[f][i] = np.asarray(res[f])
     elif all(m.evaluate_case is not None for m in models.values()):

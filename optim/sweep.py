@@ -612,7 +612,7 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
 
     stored = dict(done) if isinstance(done, Mapping) else {}
     done = set(done)
-    defer = reevaluate_other and reevaluate_layout() == "chunked"
+    defer = reevaluate_other and reevaluate_layout() != "per_design"
     # stored runs without the other evaluator's numbers: completed at the end
     incomplete = [(s, stored[s.id]) for s in specs
                   if reevaluate_other and s.id in stored and stored[s.id].get("other_evaluator") is None]

@@ -72,6 +72,20 @@ def test_mjx_evaluator_agrees_with_the_analytic_models():
     np.testing.assert_allclose(sim["W1"], ana["W1"], rtol=3e-3)
     np.testing.assert_allclose(sim["max_force_positioning"], ana["max_force_positioning"], rtol=1e-2)
     np.testing.assert_array_equal(sim["feasible"], ana["feasible"])
+    # the host layout (a GPU machine's CPU cores, a thread per design) runs the same
+    # single-design program: the same numbers, bit for bit, whatever the threads' order
+    X3 = np.concatenate([X, g.lower + 0.6 * (g.upper - g.lower)[None]])
+    host = reevaluate("sg4", X3, ["I", "II", "I"], 0.1, [100.0, 10.0, 10.0], evaluator="mjx",
+                      layout="host", **FAST)
+    alone = reevaluate("sg4", X3, ["I", "II", "I"], 0.1, [100.0, 10.0, 10.0], evaluator="mjx",
+                       layout="per_design", **FAST)
+    for f in alone:
+        np.testing.assert_array_equal(host[f], alone[f])
+    np.testing.assert_array_equal(host["W1"][0], sim["W1"][0])
+    import pytest
+
+    with pytest.raises(ValueError, match="re-evaluation layout must be one of"):
+        reevaluate("sg4", X, "I", 0.1, 100.0, layout="gpu", **FAST)
 
 
 def test_sqp_constraints_from_the_kinematics_equal_the_fused_ones_and_their_jacobian_is_exact():
