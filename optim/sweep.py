@@ -542,6 +542,37 @@ def _complete_other_evaluator(pending: Sequence[tuple[RunSpec, dict]]) -> list[t
     return done
 
 
+def _warm_other_evaluator(specs: Sequence[RunSpec]) -> Callable[[], None]:
+    """Compile the deferred re-evaluation programs (:func:`_complete_other_evaluator`) while
+    the optimisers run: one re-evaluation of each model setting's first design (its family's
+    ``x0``), in a daemon thread. Returns a function that waits for it. Why: deferred to the
+    end, the program's compilation would be the last thing the sweep waits for (the MJX
+    evaluator: tens of seconds), when it can overlap the optimisers' compilation instead. Its
+    numbers are thrown away; an error here is left to the real call to report."""
+    import threading
+
+    firsts: dict = {}
+    for s in specs:
+        firsts.setdefault(s.model, s)
+
+    def warm():
+        for spec in firsts.values():
+            try:
+                opts = spec.model_dict()
+                opts["evaluator"] = _other(opts.get("evaluator", "analytic"))
+                g = hexapod_model("gd26" if spec.method == "two_stage_ga" else spec.geometry,
+                                  spec.case, **spec.model_dict()).geometry
+                J, inb = joints_of(g.name, np.asarray(g.x0, float)[None])
+                reevaluate_joints(J, inb, [spec.case], [spec.k1], [spec.k2],
+                                  chunk=OTHER_EVALUATOR_CHUNK, **opts)
+            except Exception:  # the deferred call itself raises it, with the sweep's context
+                pass
+
+    thread = threading.Thread(target=warm, name="sweep-warm-reevaluation", daemon=True)
+    thread.start()
+    return thread.join
+
+
 def _optimise_group(group: Sequence[RunSpec], n_dev: int, batch: int) -> list[dict]:
     """The raw outputs of one batch group (one compiled program, or one :func:`run_one`)."""
     if group[0].method == "ga":
@@ -645,7 +676,11 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
             deferred.extend(out)
         return out
 
+    wait_warm = (_warm_other_evaluator([s for g in groups for s in g]) if defer and groups
+                 else (lambda: None))
+
     def complete():
+        wait_warm()
         if deferred:
             yield from _complete_other_evaluator(deferred)
 
