@@ -573,6 +573,44 @@ def _warm_other_evaluator(specs: Sequence[RunSpec]) -> Callable[[], None]:
     return thread.join
 
 
+BASELINES = ("sqp", "multistart", "global_search")
+
+
+def _warm_baseline_batches(specs: Sequence[RunSpec]) -> Callable[[], None]:
+    """In lockstep mode (off the CPU) compile the SciPy baselines' batched evaluation
+    (``baselines.local_functions(problem).batch``) in a daemon thread while their lane
+    compiles the lockstep program: the baselines' lane (:func:`_lane`) would otherwise compile
+    the two one after the other on the sweep's longest path. Errors are left to the real
+    calls. Returns a function that waits for the thread."""
+    import threading
+
+    from .baselines import BATCH_CHUNK, local_functions, local_solves_mode
+
+    problems = {}
+    for s in specs:
+        if s.method in BASELINES and local_solves_mode(s.options_dict().get("local_solves", "auto")) == "lockstep":
+            key = (s.geometry, s.case, s.k1, s.k2, s.model)
+            if key not in problems:  # built here, before the lanes: they share the cached one
+                problems[key] = hexapod_problem(s.geometry, s.case, s.k1, s.k2, **s.model_dict())
+    if not problems:
+        return lambda: None
+    batches = {key: local_functions(p).batch for key, p in problems.items()}  # shared, as above
+
+    def warm():
+        for key, problem in problems.items():
+            try:
+                X = np.repeat(np.asarray(problem.x0 if problem.x0 is not None else problem.lower,
+                                         float)[None], BATCH_CHUNK, axis=0)
+                dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+                jax.block_until_ready(batches[key](jnp.asarray(X, dtype)))
+            except Exception:
+                pass
+
+    thread = threading.Thread(target=warm, name="sweep-warm-baselines", daemon=True)
+    thread.start()
+    return thread.join
+
+
 def _optimise_group(group: Sequence[RunSpec], n_dev: int, batch: int) -> list[dict]:
     """The raw outputs of one batch group (one compiled program, or one :func:`run_one`)."""
     if group[0].method == "ga":
@@ -678,6 +716,7 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
 
     wait_warm = (_warm_other_evaluator([s for g in groups for s in g]) if defer and groups
                  else (lambda: None))
+    _warm_baseline_batches([s for g in groups for s in g])
 
     def complete():
         wait_warm()

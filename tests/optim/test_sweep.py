@@ -247,3 +247,24 @@ def test_deferred_other_evaluator_completes_records_and_resumes(monkeypatch):
     resumed = list(sweep.run_sweep(specs, done=first, reevaluate_other=True, workers=1))
     assert [s.id for s, _ in resumed] == [s.id for s in specs]
     assert all(r["other_evaluator"] == last[s.id]["other_evaluator"] for s, r in resumed)
+
+
+def test_warm_baseline_batch_compiles_the_program_the_baseline_then_uses():
+    """Off the CPU the sweep compiles the SciPy baselines' batched evaluation in a thread while
+    their lane compiles the lockstep program: the warm-up must hit the very program (shape,
+    dtype, cached problem) the baseline calls, or it is wasted work."""
+    import diffcell.optim.sweep as sweep
+    from diffcell.optim.baselines import local_functions
+    from diffcell.optim.hexapod import hexapod_problem
+
+    model = canonical({"dt": 0.1, "n_slices": 16})
+    spec = _spec(method="sqp", model=model, options=canonical({"local_solves": "lockstep",
+                                                              "max_evaluations": 3}))
+    assert sweep._warm_baseline_batches([_spec(method="sqp", model=model)])() is None  # CPU: no warm-up
+    sweep._warm_baseline_batches([spec])()
+    problem = hexapod_problem("sg4", "I", 0.1, 100.0, dt=0.1, n_slices=16)
+    batch = local_functions(problem).batch
+    assert batch._cache_size() == 1
+    raw = sweep.run_one(spec)
+    assert raw["extra"]["local_solves"] == "lockstep" and raw["evaluations"] == 3
+    assert batch._cache_size() == 1  # the run compiled no second batch program
