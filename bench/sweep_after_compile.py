@@ -139,6 +139,12 @@ def main(argv=None) -> None:
 
     result["records_identical"] = {"serial_vs_first": same(first, serial),
                                    "lanes_vs_first": same(first, lanes)}
+    result["baselines"] = {  # the SciPy baselines' counts (GlobalSearch: its speculation)
+        r["method"]: {"F": r["F"], "evaluations": r["evaluations"],
+                      **{k: v for k, v in r.get("extra", {}).items()
+                         if k in ("local_solves", "n_local_solves", "solve_rounds",
+                                  "speculative_evaluations", "constraint_evaluations")}}
+        for r in lanes.values() if r.get("method") in ("sqp", "multistart", "global_search")}
     result["after_compilation_s"] = result["lanes"]["wall_s"]
     result["compilation_s"] = result["first"]["wall_s"] - result["lanes"]["wall_s"]
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -445,7 +445,8 @@ def _raw_from_result(spec: RunSpec, res) -> dict:
     """A run's raw output (x, counts, history, timing, extra) from its :class:`Result`."""
     extra = {k: v for k, v in res.extra.items()
              if k in ("generations", "outer_evaluations", "outer_x", "inner_x", "selection",
-                      "constraint_evaluations", "message", "local_solves", "n_local")}
+                      "constraint_evaluations", "message", "local_solves", "n_local",
+                      "n_local_solves", "solve_rounds", "speculative_evaluations")}
     if spec.method == "nsga2":
         extra["pareto_x"] = res.extra["pareto_x"]
         extra["pareto_W1"] = res.extra["pareto_f"][:, 0]
