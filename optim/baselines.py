@@ -2,8 +2,11 @@
 
 MATLAB's ``fmincon`` (SQP), ``MultiStart`` and ``GlobalSearch`` are re-done with SciPy's SLSQP
 as the local solver and JAX for values and exact gradients (one jitted value-and-gradient of a
-single design; constraint Jacobians by ``jax.jacrev``). These run on the host, one local solve
-after another: they are the reference, not the fast path.
+single design; constraint Jacobians by forward mode). SLSQP runs on the host; the evaluations go
+one design per call on a CPU, and off it (``local_solves="lockstep"``, :func:`local_solves_mode`)
+through one 32-row program that answers up to 32 concurrent local solves per call: MultiStart's
+solves side by side, GlobalSearch's speculatively (see :func:`global_search`). They are the
+reference, not the fast path.
 
 * :func:`sqp`: one SLSQP solve from ``x0`` with the box as bounds and the constraints
   ``g(x) <= 0`` passed to SciPy as ``-g(x) >= 0``; ``tolerance`` (source: 1e-6) is SLSQP's
@@ -92,8 +95,10 @@ def local_functions(problem: Problem) -> LocalFunctions:
     always called in chunks of :data:`BATCH_CHUNK` rows (one compiled shape). (One program for
     value, gradient, constraints and their Jacobian was tried: forward mode compiled and ran
     fastest at a coarse sampling (dt = 0.1 s), but a thesis sweep with it spent over 25 minutes
-    in MultiStart, cause not found; reverse mode compiled and ran slower than these three
-    programs at dt = 0.1 s. So the three stay.)
+    in MultiStart; the cause: at the thesis sampling (dt = 0.02 s, SG4, float64, 2-core CPU)
+    a forward-mode value and gradient (the cost's JVPs along the k unit vectors, vmapped)
+    takes 1.29 s a call against 4.8 ms in reverse mode. Reverse mode for everything compiled
+    and ran slower than these three programs at dt = 0.1 s. So the three stay.)
     """
     from .ga import problem_fused_cost_constraints
 
