@@ -659,11 +659,12 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
       reevaluate_other: also evaluate each optimum with the other evaluator (analytic <-> MJX);
         the record's ``other_evaluator`` holds its numbers. On a CPU each group's records
         carry them when first yielded. Elsewhere (:func:`~diffcell.optim.hexapod.
-        reevaluate_layout` ``"chunked"``) the records are yielded first without them, and
-        once every group has finished they are yielded a second time, complete, from ONE
-        batched re-evaluation of all optima (:func:`_complete_other_evaluator`): the MJX
-        evaluator on a GPU costs ~8 s a call, whatever its rows. A caller stores every
-        yielded record (the second replaces the first).
+        reevaluate_layout` ``"chunked"`` or ``"host"``) the records are yielded first without
+        them, and once every group has finished they are yielded a second time, complete,
+        from ONE re-evaluation of all optima (:func:`_complete_other_evaluator`, its program
+        compiled meanwhile by :func:`_warm_other_evaluator`): the MJX evaluator on a GPU costs
+        ~8 s a call, whatever its rows. A caller stores every yielded record (the second
+        replaces the first).
       n_devices: devices to shard batched GA runs over (default: all local devices).
       progress: ``progress("runs", finished, total)`` after each run (skipped ones count).
       workers: batch groups optimised concurrently, in threads (default
