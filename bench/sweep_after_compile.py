@@ -144,7 +144,7 @@ def main(argv=None) -> None:
                       **{k: v for k, v in r.get("extra", {}).items()
                          if k in ("local_solves", "n_local_solves", "solve_rounds",
                                   "speculative_evaluations", "constraint_evaluations")}}
-        for r in lanes.values() if r.get("method") in ("sqp", "multistart", "global_search")}
+        for r in lanes.values() if r.get("method") in sweep.BASELINES}
     result["after_compilation_s"] = result["lanes"]["wall_s"]
     result["compilation_s"] = result["first"]["wall_s"] - result["lanes"]["wall_s"]
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -543,35 +543,46 @@ def _complete_other_evaluator(pending: Sequence[tuple[RunSpec, dict]]) -> list[t
     return done
 
 
+def _in_background(name: str, jobs: Sequence[Callable[[], Any]]) -> Callable[[], None]:
+    """Run ``jobs`` one after another in a daemon thread (the sweep's warm-ups); returns a
+    function that waits for them. A job's error is dropped: the warm-ups only compile ahead,
+    and the real call raises the same error with the sweep's context."""
+    import threading
+
+    def run():
+        for job in jobs:
+            try:
+                job()
+            except Exception:
+                pass
+
+    thread = threading.Thread(target=run, name=name, daemon=True)
+    thread.start()
+    return thread.join
+
+
 def _warm_other_evaluator(specs: Sequence[RunSpec]) -> Callable[[], None]:
     """Compile the deferred re-evaluation programs (:func:`_complete_other_evaluator`) while
     the optimisers run: one re-evaluation of each model setting's first design (its family's
     ``x0``), in a daemon thread. Returns a function that waits for it. Why: deferred to the
     end, the program's compilation would be the last thing the sweep waits for (the MJX
     evaluator: tens of seconds), when it can overlap the optimisers' compilation instead. Its
-    numbers are thrown away; an error here is left to the real call to report."""
-    import threading
-
+    numbers are thrown away."""
     firsts: dict = {}
     for s in specs:
         firsts.setdefault(s.model, s)
 
-    def warm():
-        for spec in firsts.values():
-            try:
-                opts = spec.model_dict()
-                opts["evaluator"] = _other(opts.get("evaluator", "analytic"))
-                g = hexapod_model("gd26" if spec.method == "two_stage_ga" else spec.geometry,
-                                  spec.case, **spec.model_dict()).geometry
-                J, inb = joints_of(g.name, np.asarray(g.x0, float)[None])
-                reevaluate_joints(J, inb, [spec.case], [spec.k1], [spec.k2],
-                                  chunk=OTHER_EVALUATOR_CHUNK, **opts)
-            except Exception:  # the deferred call itself raises it, with the sweep's context
-                pass
+    def warm(spec):
+        opts = spec.model_dict()
+        opts["evaluator"] = _other(opts.get("evaluator", "analytic"))
+        g = hexapod_model("gd26" if spec.method == "two_stage_ga" else spec.geometry,
+                          spec.case, **spec.model_dict()).geometry
+        J, inb = joints_of(g.name, np.asarray(g.x0, float)[None])
+        reevaluate_joints(J, inb, [spec.case], [spec.k1], [spec.k2],
+                          chunk=OTHER_EVALUATOR_CHUNK, **opts)
 
-    thread = threading.Thread(target=warm, name="sweep-warm-reevaluation", daemon=True)
-    thread.start()
-    return thread.join
+    return _in_background("sweep-warm-reevaluation",
+                          [functools.partial(warm, spec) for spec in firsts.values()])
 
 
 BASELINES = ("sqp", "multistart", "global_search")
@@ -581,10 +592,8 @@ def _warm_baseline_batches(specs: Sequence[RunSpec]) -> Callable[[], None]:
     """In lockstep mode (off the CPU) compile the SciPy baselines' batched evaluation
     (``baselines.local_functions(problem).batch``) in a daemon thread while their lane
     compiles the lockstep program: the baselines' lane (:func:`_lane`) would otherwise compile
-    the two one after the other on the sweep's longest path. Errors are left to the real
-    calls. Returns a function that waits for the thread."""
-    import threading
-
+    the two one after the other on the sweep's longest path. Returns a function that waits
+    for the thread."""
     from .baselines import BATCH_CHUNK, local_functions, local_solves_mode
 
     problems = {}
@@ -596,20 +605,15 @@ def _warm_baseline_batches(specs: Sequence[RunSpec]) -> Callable[[], None]:
     if not problems:
         return lambda: None
     batches = {key: local_functions(p).batch for key, p in problems.items()}  # shared, as above
+    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
 
-    def warm():
-        for key, problem in problems.items():
-            try:
-                X = np.repeat(np.asarray(problem.x0 if problem.x0 is not None else problem.lower,
-                                         float)[None], BATCH_CHUNK, axis=0)
-                dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
-                jax.block_until_ready(batches[key](jnp.asarray(X, dtype)))
-            except Exception:
-                pass
+    def warm(key):
+        problem = problems[key]
+        x = problem.x0 if problem.x0 is not None else problem.lower
+        X = np.repeat(np.asarray(x, float)[None], BATCH_CHUNK, axis=0)
+        jax.block_until_ready(batches[key](jnp.asarray(X, dtype)))
 
-    thread = threading.Thread(target=warm, name="sweep-warm-baselines", daemon=True)
-    thread.start()
-    return thread.join
+    return _in_background("sweep-warm-baselines", [functools.partial(warm, k) for k in problems])
 
 
 def _optimise_group(group: Sequence[RunSpec], n_dev: int, batch: int) -> list[dict]:
