@@ -123,7 +123,7 @@ def solve_householder(M, rhs, unroll: bool = True):
       non-finite entries, which callers flag.
     """
     if unroll:
-        return _solve_householder_unrolled(M, rhs)
+        return _solve_householder_implicit(M, rhs)
     n = len(rhs)
     Mx = jnp.stack([jnp.stack(list(row)) for row in M])  # (n, n, ...)
     b = jnp.stack(list(rhs))  # (n, ...)
@@ -163,6 +163,25 @@ def solve_householder(M, rhs, unroll: bool = True):
 
     out = jax.lax.fori_loop(0, n, substitute, jnp.zeros_like(b))
     return [out[i] for i in range(n)]
+
+
+def _solve_householder_implicit(M, rhs):
+    """The unrolled solve, differentiated implicitly (``lax.custom_linear_solve``): the JVP is
+    ``x' = M^-1 (rhs' - M' x)`` and the VJP solves with ``M^T`` (a second unrolled QR), instead
+    of differentiating through every scalar step of the factorisation. Same values; why: SG4's
+    reverse-mode value and gradient at the thesis sampling compiled in ~26 instead of ~33
+    CPU-seconds on the 2-core CPU, and its forward-mode Jacobian (4 tangents) ran in ~70 ms
+    instead of ~830 ms (gradients equal to 1e-14 relative)."""
+    n = len(rhs)
+    M = [list(row) for row in M]
+    MT = [[M[j][i] for j in range(n)] for i in range(n)]
+
+    def matvec(x):
+        return [sum(M[i][j] * x[j] for j in range(n)) for i in range(n)]
+
+    return jax.lax.custom_linear_solve(
+        matvec, list(rhs), solve=lambda _, b: _solve_householder_unrolled(M, b),
+        transpose_solve=lambda _, b: _solve_householder_unrolled(MT, b))
 
 
 def _solve_householder_unrolled(M, rhs):

@@ -58,6 +58,25 @@ def test_householder_solve_and_jacobi_singular_values_match_numpy(rng):
     assert np.all(~np.isfinite(np.asarray(x)).all(-1) | (np.abs(np.asarray(x)).max(-1) > 1e10))
 
 
+def test_householder_solve_derivatives_in_both_modes_match_a_dense_solve(rng):
+    """The unrolled solve is differentiated implicitly (custom_linear_solve): its forward- and
+    reverse-mode derivatives in the matrix and the right-hand side are those of LAPACK's solve."""
+    M = rng.normal(size=(6, 6)) + 3.0 * np.eye(6)
+    b = rng.normal(size=6)
+
+    def ours(m, v):
+        return jnp.stack(ne.solve_householder([[m[r, c] for c in range(6)] for r in range(6)],
+                                              [v[r] for r in range(6)]))
+
+    def dense(m, v):
+        return jnp.linalg.solve(m, v)
+
+    args = (jnp.asarray(M), jnp.asarray(b))
+    for transform in (jax.jacfwd, jax.jacrev):
+        for got, ref in zip(transform(ours, argnums=(0, 1))(*args), transform(dense, argnums=(0, 1))(*args)):
+            np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-12)
+
+
 def test_elementwise_conditioning_matches_svd(rng):
     g = geometry("oa12")
     A, B = g.build(jnp.asarray(rng.uniform(g.lower, g.upper)))
