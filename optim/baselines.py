@@ -97,7 +97,8 @@ def local_functions(problem: Problem) -> LocalFunctions:
     fastest at a coarse sampling (dt = 0.1 s), but a thesis sweep with it spent over 25 minutes
     in MultiStart; the cause: at the thesis sampling (dt = 0.02 s, SG4, float64, 2-core CPU)
     a forward-mode value and gradient (the cost's JVPs along the k unit vectors, vmapped)
-    takes 1.29 s a call against 4.8 ms in reverse mode. Reverse mode for everything compiled
+    took 1.29 s a call against 4.8 ms in reverse mode -- 42 ms against 4.4 ms since the leg-force
+    solve is differentiated implicitly (``bench/implicit_solve.py``). Reverse mode for everything compiled
     and ran slower than these three programs at dt = 0.1 s. So the three stay.)
     """
     from .ga import problem_fused_cost_constraints

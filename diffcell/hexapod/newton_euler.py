@@ -168,10 +168,10 @@ def solve_householder(M, rhs, unroll: bool = True):
 def _solve_householder_implicit(M, rhs):
     """The unrolled solve, differentiated implicitly (``lax.custom_linear_solve``): the JVP is
     ``x' = M^-1 (rhs' - M' x)`` and the VJP solves with ``M^T`` (a second unrolled QR), instead
-    of differentiating through every scalar step of the factorisation. Same values; why: SG4's
-    reverse-mode value and gradient at the thesis sampling compiled in ~26 instead of ~33
-    CPU-seconds on the 2-core CPU, and its forward-mode Jacobian (4 tangents) ran in ~70 ms
-    instead of ~830 ms (gradients equal to 1e-14 relative)."""
+    of differentiating through every scalar step of the factorisation. The same values (bit for
+    bit) and gradients equal to 2e-14 relative; why: SG4's cost at the thesis sampling
+    (``bench/implicit_solve.py``, 2-core CPU, float64) compiles its value and gradient in 0.71
+    of the time and runs it in 0.86, and its forward-mode gradient runs 11x faster."""
     n = len(rhs)
     M = [list(row) for row in M]
     MT = [[M[j][i] for j in range(n)] for i in range(n)]
