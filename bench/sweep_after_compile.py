@@ -12,6 +12,8 @@ every program is compiled and traced already.
    (``parts``): where the time after compilation goes.
 3. ``lanes``: the same again with the CLI's lanes: the sweep after compilation.
 
+``--no-serial`` skips pass 2 (a shorter run when device time is short).
+
 The records of the three passes are compared (``x``, ``F`` and evaluation counts equal: the
 sweep is deterministic whatever its order). Run from the repository root::
 
@@ -46,6 +48,8 @@ def main(argv=None) -> None:
     ap.add_argument("--quick", action="store_true", help="configs/sweeps/smoke.yaml")
     ap.add_argument("--config", type=Path, default=None)
     ap.add_argument("--float32", action="store_true", help="--set float64=false (GPU speed)")
+    ap.add_argument("--no-serial", action="store_true",
+                    help="skip the serial pass (its per-part times): first pass and lanes only")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--out", type=Path, default=None,
                     help="JSON output (default bench/results/sweep_after_compile_<platform>.json)")
@@ -127,18 +131,21 @@ def main(argv=None) -> None:
         return records, wall
 
     first, _ = one_pass("first", None)
-    timing["on"] = True
-    serial, _ = one_pass("serial", 1)
-    timing["on"] = False
-    result["serial"]["parts"] = dict(sorted(parts.items(), key=lambda kv: -kv[1]))
+    if args.no_serial:
+        serial = first
+    else:
+        timing["on"] = True
+        serial, _ = one_pass("serial", 1)
+        timing["on"] = False
+        result["serial"]["parts"] = dict(sorted(parts.items(), key=lambda kv: -kv[1]))
     lanes, _ = one_pass("lanes", None)
 
     def same(a: dict, b: dict) -> bool:
         return all(a[i]["x" if "x" in a[i] else "variables"] == b[i]["x" if "x" in b[i] else "variables"]
                    and a[i]["F"] == b[i]["F"] and a[i]["evaluations"] == b[i]["evaluations"] for i in a)
 
-    result["records_identical"] = {"serial_vs_first": same(first, serial),
-                                   "lanes_vs_first": same(first, lanes)}
+    result["records_identical"] = {"lanes_vs_first": same(first, lanes),
+                                   **({} if args.no_serial else {"serial_vs_first": same(first, serial)})}
     result["baselines"] = {  # the SciPy baselines' counts (GlobalSearch: its speculation)
         r["method"]: {"F": r["F"], "evaluations": r["evaluations"],
                       **{k: v for k, v in r.get("extra", {}).items()
@@ -149,7 +156,7 @@ def main(argv=None) -> None:
     result["compilation_s"] = result["first"]["wall_s"] - result["lanes"]["wall_s"]
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1) + "\n")
-    for name, s in result["serial"]["parts"].items():
+    for name, s in result.get("serial", {}).get("parts", {}).items():
         log(f"  {name:42s} {s:8.3f} s")
     log(f"wrote {out}: after compilation {result['after_compilation_s']:.2f} s (lanes), "
         f"first pass {result['first']['wall_s']:.1f} s, identical {result['records_identical']}")
