@@ -6,9 +6,10 @@ every scalar step of the Householder factorisation. This script compiles the sam
 with both in one process -- the SG4 cost at the thesis sampling (case I, dt = 0.02 s, 48
 slices): a batched value (a GA generation), a value and gradient (SLSQP's), a vmapped value
 and gradient (the lockstep program's shape) and a forward-mode Jacobian -- and reports each
-program's median compile CPU-seconds (``--compile-repeats``, alternating) and its median run time, the two variants' calls interleaved so
-that a drifting machine affects both alike, plus the largest relative difference of the
-outputs. Run from the repository root::
+program's median compile CPU-seconds (``--compile-repeats`` compiles, alternating between the
+two) and its median run time (the two variants' calls interleaved, so that a drifting machine
+affects both alike), plus the largest relative difference of the outputs. Run from the
+repository root::
 
     python -u bench/implicit_solve.py                    # float64 (the CPU sweep's precision)
     python -u bench/implicit_solve.py --float32          # the GPU sweep's precision
