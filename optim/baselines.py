@@ -175,6 +175,7 @@ class _Lockstep:
         if n_solves > LOCKSTEP_ROWS:
             raise ValueError(f"lockstep: at most {LOCKSTEP_ROWS} solves side by side, got {n_solves}")
         self.program = lockstep_program(problem)
+        self.dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
         self.constrained = problem.constraints is not None
         self.cv = threading.Condition()
         self.active = set(range(n_solves))
@@ -189,7 +190,7 @@ class _Lockstep:
         for i, x in self.pending.items():
             X[i] = x
         try:
-            out = [np.asarray(a, dtype=np.float64) for a in self.program(jnp.asarray(X))]
+            out = [np.asarray(a, dtype=np.float64) for a in jax.device_get(self.program(X))]
         except BaseException as exc:  # handed to every waiting solve
             self.error = exc
             out = None
@@ -223,7 +224,9 @@ class _Lockstep:
         last: dict = {}
 
         def at(x):
-            x = np.asarray(x, dtype=np.float64)
+            # rounded as the program will see it, so that designs equal in its precision
+            # share one answer
+            x = np.asarray(x, dtype=self.dtype).astype(np.float64)
             if last.get("x") is None or not np.array_equal(last["x"], x):
                 last["x"], last["out"] = x.copy(), self.request(i, x)
             return last["out"]
@@ -295,7 +298,7 @@ def _sqp_solve(problem: Problem, fns: LocalFunctions, x0, max_evaluations: int,
     def fun(x):
         if len(visited_f) >= max_evaluations:
             raise _BudgetExhausted
-        f, grad = fns.value_and_grad(jnp.asarray(x))
+        f, grad = fns.value_and_grad(x)  # host array: jit moves it; no eager dispatch
         f = float(f)
         visited_x.append(np.array(x, dtype=np.float64))
         visited_f.append(f)
@@ -305,10 +308,10 @@ def _sqp_solve(problem: Problem, fns: LocalFunctions, x0, max_evaluations: int,
     if fns.constraints is not None:
         def cfun(x):
             n_cons[0] += 1
-            return -np.asarray(fns.constraints(jnp.asarray(x)), dtype=np.float64)
+            return -np.asarray(fns.constraints(x), dtype=np.float64)
 
         def cjac(x):
-            return -np.asarray(fns.constraints_jac(jnp.asarray(x)), dtype=np.float64)
+            return -np.asarray(fns.constraints_jac(x), dtype=np.float64)
 
         constraints = [{"type": "ineq", "fun": cfun, "jac": cjac}]
 

@@ -484,10 +484,13 @@ def reevaluate_layout(layout: str = "auto") -> str:
     single-design program, called per design), ``"chunked"`` (:data:`REEVALUATE_CHUNK` designs
     per call on the default device) or ``"host"`` (the single-design program on the host's CPU
     device, the designs spread over a thread per core). ``"auto"``: ``per_design`` on a CPU,
-    ``chunked`` elsewhere; ``DIFFCELL_REEVALUATE_LAYOUT`` overrides it. Why per design on a
+    ``host`` elsewhere; ``DIFFCELL_REEVALUATE_LAYOUT`` overrides it. Why per design on a
     CPU: the batched program buys nothing there and costs twice the compile time and the
     padded rows (the MJX evaluator: 16 instead of 32 CPU-seconds to compile, 0.6 s per design
-    instead of 2.2 s per 4-row call)."""
+    instead of 2.2 s per 4-row call). Why the host's cores next to a GPU: the MJX evaluator's
+    8 000 sequential 1 ms steps are latency-bound there (one call ~8 s whatever its rows),
+    and on one H100's 16-core host the thesis sweep after compilation took 15.9 s with
+    ``host`` and 8 lanes against 20.3 s with ``chunked`` and 4 (BENCHMARKS.md)."""
     import os
 
     if layout == "auto":
@@ -496,7 +499,7 @@ def reevaluate_layout(layout: str = "auto") -> str:
         raise ValueError(f"re-evaluation layout must be one of {', '.join(REEVALUATE_LAYOUTS)}, "
                          f"got {layout!r} (DIFFCELL_REEVALUATE_LAYOUT?)")
     if layout == "auto":
-        return "per_design" if jax.default_backend() == "cpu" else "chunked"
+        return "per_design" if jax.default_backend() == "cpu" else "host"
     return layout
 
 

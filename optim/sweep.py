@@ -20,7 +20,8 @@ through :func:`diffcell.optim.minimize` (the SciPy baselines evaluate their loca
 lockstep off the CPU, :func:`diffcell.optim.baselines.local_solves_mode`).
 
 Re-evaluation with the other evaluator (``reevaluate_other``): on a CPU per group as it finishes;
-elsewhere deferred to ONE batched call over every optimum once all groups are done, the
+elsewhere in the background on the host's cores as each group finishes (or, with the
+``chunked`` layout, in ONE batched call over every optimum once all groups are done), the
 records yielded twice (see :func:`run_sweep`).
 
 Timing fields of a record: ``wall_time_s`` is the run's own time after compilation with the
@@ -636,8 +637,10 @@ def _lane(group: Sequence[RunSpec]):
 
 def default_workers() -> int:
     """Concurrent groups of :func:`run_sweep`: ``DIFFCELL_SWEEP_WORKERS`` when set (1: one group
-    after another), else the host's cores, at most 4 (compilation is one thread per program; on
-    the 2-core CPU two lanes keep both cores busy)."""
+    after another), else the host's cores, at most 4 on a CPU and 8 next to an accelerator
+    (compilation is one thread per program; on the 2-core CPU two lanes keep both cores busy;
+    with 8, the thesis sweep's eight lanes all compile at once: on one H100 its first pass took
+    85.7 s instead of 100.6 s with 4, BENCHMARKS.md)."""
     import os
 
     env = os.environ.get("DIFFCELL_SWEEP_WORKERS", "").strip()
@@ -646,7 +649,7 @@ def default_workers() -> int:
             return max(1, int(env))
         except ValueError:
             raise ValueError(f"DIFFCELL_SWEEP_WORKERS must be a positive integer, got {env!r}") from None
-    return max(1, min(4, os.cpu_count() or 1))
+    return max(1, min(4 if jax.default_backend() == "cpu" else 8, os.cpu_count() or 1))
 
 
 def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_other: bool = False,
@@ -664,11 +667,14 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
         the record's ``other_evaluator`` holds its numbers. On a CPU each group's records
         carry them when first yielded. Elsewhere (:func:`~diffcell.optim.hexapod.
         reevaluate_layout` ``"chunked"`` or ``"host"``) the records are yielded first without
-        them, and once every group has finished they are yielded a second time, complete,
-        from ONE re-evaluation of all optima (:func:`_complete_other_evaluator`, its program
-        compiled meanwhile by :func:`_warm_other_evaluator`): the MJX evaluator on a GPU costs
-        ~8 s a call, whatever its rows. A caller stores every yielded record (the second
-        replaces the first).
+        them, and once every group has finished they are yielded a second time, complete
+        (its program compiled meanwhile by :func:`_warm_other_evaluator`). With ``chunked``
+        they come from ONE re-evaluation of all optima at the end
+        (:func:`_complete_other_evaluator`): the MJX evaluator on a GPU costs ~8 s a call,
+        whatever its rows. With ``host`` (the default next to an accelerator) each group's
+        re-evaluation runs on the host's cores in the background as the group finishes, while
+        the other groups go on. A caller stores every yielded record (the second replaces the
+        first).
       n_devices: devices to shard batched GA runs over (default: all local devices).
       progress: ``progress("runs", finished, total)`` after each run (skipped ones count).
       workers: batch groups optimised concurrently, in threads (default
@@ -682,12 +688,21 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
     (records are yielded as their group finishes; ``wall_time_s`` and ``compile_time_s`` are
     then measured under the other lanes' load).
     """
+    import os
     import queue
     import threading
+    from concurrent.futures import ThreadPoolExecutor
 
     stored = dict(done) if isinstance(done, Mapping) else {}
     done = set(done)
-    defer = reevaluate_other and reevaluate_layout() != "per_design"
+    layout = reevaluate_layout() if reevaluate_other else None
+    defer = reevaluate_other and layout != "per_design"
+    # On the host's cores (layout "host") a group's re-evaluation does not wait for the GPU's
+    # other work: it starts in the background as the group finishes, so that only the last
+    # group's is left when the optimisers are done (the records are still yielded twice).
+    early = (ThreadPoolExecutor(min(4, os.cpu_count() or 1), thread_name_prefix="sweep-reevaluate")
+             if defer and layout == "host" else None)
+    early_groups: list = []
     # stored runs without the other evaluator's numbers: completed at the end
     incomplete = [(s, stored[s.id]) for s in specs
                   if reevaluate_other and s.id in stored and stored[s.id].get("other_evaluator") is None]
@@ -716,7 +731,9 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
             current = json.loads(group[0].model).get("evaluator", "analytic")
             others = _metrics(group, X, _other(current))
         out = [(s, record_fields(s, raw, m, o)) for s, raw, m, o in zip(group, raws, metrics, others)]
-        if reevaluate_other and defer:
+        if early is not None:
+            early_groups.append(early.submit(lambda: (wait_warm(), _complete_other_evaluator(out))[1]))
+        elif defer:
             deferred.extend(out)
         return out
 
@@ -728,15 +745,22 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
         wait_warm()
         if deferred:
             yield from _complete_other_evaluator(deferred)
+        if early is not None:
+            for future in early_groups:
+                yield from future.result()
 
     n_workers = default_workers() if workers is None else max(1, int(workers))
     if n_workers == 1 or len(groups) <= 1:
-        for group in groups:
-            for s, rec in finish(group, _optimise_group(group, n_dev, size[group[0].id])):
-                finished += 1
-                yield s, rec
-                report("runs", finished, total)
-        yield from complete()
+        try:
+            for group in groups:
+                for s, rec in finish(group, _optimise_group(group, n_dev, size[group[0].id])):
+                    finished += 1
+                    yield s, rec
+                    report("runs", finished, total)
+            yield from complete()
+        finally:
+            if early is not None:
+                early.shutdown(wait=False, cancel_futures=True)
         return
 
     lanes: dict[Any, list] = {}
@@ -780,6 +804,8 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
         yield from complete()
     finally:
         stop.set()
+        if early is not None:
+            early.shutdown(wait=False, cancel_futures=True)
 
 
 # Rough relative cost of a group by method (CPU, thesis sweep), to start the longest lanes first.

@@ -236,12 +236,27 @@ def test_deferred_other_evaluator_completes_records_and_resumes(monkeypatch):
     assert len(yielded) == 6 and calls == [3]  # every optimum of every family in one call
     first, last = ({s.id: r for s, r in part} for part in (yielded[:3], yielded[3:]))
     assert all("other_evaluator" not in r for r in first.values())
-    for s in specs:
-        a, b = last[s.id]["other_evaluator"], now[s.id]["other_evaluator"]
+    def same_as_per_group(rec, spec):
+        a, b = rec["other_evaluator"], now[spec.id]["other_evaluator"]
         assert a["evaluator"] == "mjx" and a["feasible"] == b["feasible"]
         np.testing.assert_allclose([a[f] for f in ("F", "W1", "max_force_manufacturing")],
                                    [b[f] for f in ("F", "W1", "max_force_manufacturing")], rtol=1e-9)
-        assert last[s.id]["variables"] == first[s.id]["variables"] == now[s.id]["variables"]
+        assert rec["variables"] == now[spec.id]["variables"]
+
+    for s in specs:
+        same_as_per_group(last[s.id], s)
+        assert first[s.id]["variables"] == now[s.id]["variables"]
+
+    # "host" (the default next to an accelerator): each group's re-evaluation starts as the
+    # group finishes, in the background; the records are yielded twice all the same, with the
+    # numbers of the one call at the end
+    monkeypatch.setattr(sweep, "reevaluate_layout", lambda: "host")
+    calls.clear()
+    hosted = list(sweep.run_sweep(specs, reevaluate_other=True, workers=2))
+    assert sorted(calls) == [1, 2]  # one call per group: SG4's two runs, MSP6's one
+    assert all("other_evaluator" not in r for _, r in hosted[:3])
+    for s, r in hosted[3:]:
+        same_as_per_group(r, s)
 
     monkeypatch.setattr(sweep, "_optimise_group", lambda *a: pytest.fail("a stored run ran again"))
     resumed = list(sweep.run_sweep(specs, done=first, reevaluate_other=True, workers=1))
