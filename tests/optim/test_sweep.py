@@ -249,7 +249,7 @@ def test_deferred_other_evaluator_completes_records_and_resumes(monkeypatch):
 
     # "host" (the default next to an accelerator): each group's re-evaluation starts as the
     # group finishes, in the background; the records are yielded twice all the same, with the
-    # numbers of the one call at the end
+    # per-group re-evaluation's numbers
     monkeypatch.setattr(sweep, "reevaluate_layout", lambda: "host")
     calls.clear()
     hosted = list(sweep.run_sweep(specs, reevaluate_other=True, workers=2))
