@@ -47,6 +47,12 @@ class _BudgetExhausted(Exception):
     """Raised inside the objective to stop SLSQP at the evaluation cap."""
 
 
+class _NonFinite(Exception):
+    """Raised inside the objective to stop SLSQP at a non-finite cost or gradient (e.g. the
+    hexapod cost's gradient at a singular design): SLSQP would otherwise step on with NaNs and
+    stop with a misleading message."""
+
+
 @dataclasses.dataclass(frozen=True)
 class LocalFunctions:
     """Jitted single-design functions of a problem (host NumPy in and out).
@@ -300,9 +306,12 @@ def _sqp_solve(problem: Problem, fns: LocalFunctions, x0, max_evaluations: int,
             raise _BudgetExhausted
         f, grad = fns.value_and_grad(x)  # host array: jit moves it; no eager dispatch
         f = float(f)
+        grad = np.asarray(grad, dtype=np.float64)
         visited_x.append(np.array(x, dtype=np.float64))
         visited_f.append(f)
-        return f, np.asarray(grad, dtype=np.float64)
+        if not (np.isfinite(f) and np.all(np.isfinite(grad))):
+            raise _NonFinite
+        return f, grad
 
     constraints = []
     if fns.constraints is not None:
@@ -340,6 +349,10 @@ def _sqp_solve(problem: Problem, fns: LocalFunctions, x0, max_evaluations: int,
             termination = "failed"
     except _BudgetExhausted:
         x_end, termination, message = None, "max_evaluations", "evaluation cap reached"
+    except _NonFinite:
+        x_end, termination = None, "failed"
+        message = (f"non-finite cost or gradient at x = {visited_x[-1].tolist()} (a singular "
+                   "design?): stopped at the best design evaluated")
 
     # A converged run reports SLSQP's solution; an aborted or failed one its best evaluated
     # design by Deb's rules (never a worse final iterate). The re-evaluation of these points
@@ -377,7 +390,10 @@ def sqp(
 
     Returns:
       :class:`Result`; ``history`` per SLSQP iteration (``best`` running minimum of the
-      iterates' costs, ``mean`` the iterate's cost, ``evaluations`` cumulative).
+      iterates' costs, ``mean`` the iterate's cost, ``evaluations`` cumulative). A solve that
+      meets a non-finite cost or gradient (the hexapod cost's gradient is NaN at a singular
+      design) stops there: termination ``"failed"``, ``extra["message"]`` says so, and the
+      result is the best design it evaluated (so are MultiStart's and GlobalSearch's solves).
     """
     t0 = time.perf_counter()
     mode = local_solves_mode(local_solves)

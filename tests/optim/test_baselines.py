@@ -1,9 +1,10 @@
 """SQP / MultiStart / GlobalSearch baselines (SciPy SLSQP with JAX gradients)."""
 
+import jax.numpy as jnp
 import numpy as np
 from optim_benchmarks import CAMEL_MIN, DISK_X, G06_F, G06_X
 
-from diffcell.optim import global_search, multistart_sqp, sqp
+from diffcell.optim import Problem, global_search, multistart_sqp, sqp
 
 
 def test_sqp_rosenbrock(rosenbrock2):
@@ -30,6 +31,25 @@ def test_sqp_evaluation_cap(rosenbrock2):
     assert res.evaluations == 10
     assert res.termination == "max_evaluations"
     assert res.f <= 24.2 + 1e-9  # never worse than x0's cost: the best evaluated design
+
+
+def test_sqp_stops_clearly_at_a_non_finite_gradient():
+    """The cone's gradient is NaN at its apex (0/0, as the hexapod cost's at a singular
+    design): the solve stops there with a message that says so and the best design evaluated,
+    not with SLSQP's "Inequality constraints incompatible" after NaN steps; a start elsewhere
+    converges as before, and MultiStart over both kinds of start completes."""
+    apex = np.array([0.5, 0.5])
+    cone = Problem(lambda x: jnp.sqrt(jnp.sum((x - apex) ** 2, axis=-1)), -np.ones(2), np.ones(2),
+                   x0=apex, name="cone")
+    res = sqp(cone)
+    assert res.termination == "failed" and "non-finite" in res.extra["message"]
+    assert res.evaluations == 1 and res.f == 0.0
+    np.testing.assert_array_equal(res.x, apex)
+    res = sqp(cone, x0=np.array([0.9, -0.3]))
+    assert res.termination == "converged" and res.f < 1e-5
+    res = multistart_sqp(cone, 0, n_points=4)
+    assert np.all(np.isfinite(res.x)) and res.f < 1e-5
+    assert [r["termination"] for r in res.extra["local_solutions"]][0] == "failed"  # x0 first
 
 
 def test_multistart_sqp_camel(camel):
