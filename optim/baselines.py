@@ -181,7 +181,7 @@ class _Lockstep:
         if n_solves > LOCKSTEP_ROWS:
             raise ValueError(f"lockstep: at most {LOCKSTEP_ROWS} solves side by side, got {n_solves}")
         self.program = lockstep_program(problem)
-        self.dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
+        self.dtype = jax.dtypes.canonicalize_dtype(np.float64)  # the precision the program runs in
         self.constrained = problem.constraints is not None
         self.cv = threading.Condition()
         self.active = set(range(n_solves))
