@@ -43,6 +43,45 @@ def log(msg: str) -> None:
     print(f"[bench/sweep_after_compile {time.perf_counter() - T0:7.1f} s] {msg}", flush=True)
 
 
+class _JaxEvents:
+    """JAX's trace / lowering / XLA-compile durations during a pass (``jax.monitoring``): per
+    kind the count, the summed seconds (threads and nested traces counted twice), the seconds in
+    which at least one was going on (the union of the intervals) and when the last one ended,
+    from the pass's start. Tracing holds the GIL, so its union is a floor on the pass."""
+
+    KINDS = {"/jax/core/compile/jaxpr_trace_duration": "trace",
+             "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
+             "/jax/core/compile/backend_compile_duration": "compile"}
+
+    def __init__(self):
+        import jax
+
+        self.t0, self.on, self.intervals = time.perf_counter(), True, []
+
+        def listen(name, duration, **_):
+            if self.on and name in self.KINDS:
+                end = time.perf_counter() - self.t0
+                self.intervals.append((self.KINDS[name], end - duration, end))
+
+        jax.monitoring.register_event_duration_secs_listener(listen)
+
+    def stop(self) -> None:
+        self.on = False
+
+    def summary(self) -> dict:
+        out = {}
+        for kind in self.KINDS.values():
+            spans = sorted((a, b) for k, a, b in self.intervals if k == kind)
+            busy, reach = 0.0, float("-inf")
+            for a, b in spans:  # union of the intervals
+                if b > reach:
+                    busy += b - max(a, reach)
+                    reach = b
+            out[kind] = {"count": len(spans), "summed_s": sum(b - a for a, b in spans),
+                         "busy_s": busy, "last_end_s": max((b for _, b in spans), default=0.0)}
+        return out
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="configs/sweeps/smoke.yaml")
@@ -130,7 +169,13 @@ def main(argv=None) -> None:
         result[label] = {"wall_s": wall, "runs_s": t_runs}
         return records, wall
 
+    events = _JaxEvents()
     first, _ = one_pass("first", None)
+    result["first"]["jax_events"] = events.summary()
+    events.stop()
+    for kind, e in result["first"]["jax_events"].items():
+        log(f"  first pass {kind:8s} {e['count']:4d} events, {e['summed_s']:7.1f} s summed, "
+            f"{e['busy_s']:6.1f} s with one or more going on, the last ending at {e['last_end_s']:.1f} s")
     if args.no_serial:
         serial = first
     else:

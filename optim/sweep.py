@@ -8,14 +8,14 @@ results (every run's PRNG key is ``PRNGKey(seed)``; nothing depends on which run
 
 Batching: GA runs that differ only in ``case``, ``k1``, ``k2`` and ``seed`` have the same shapes
 (the case is a traced argument, every case padded to one length,
-:func:`~diffcell.optim.hexapod.case_arguments`); they share ONE compiled program. Off the CPU
-(:func:`ga_layout` ``"batched"``) that program is the GA (:func:`diffcell.optim.ga_run`)
-vmapped over the runs, and, when there are several local devices, sharded over them with
-:func:`jax.shard_map` (each device runs its slice of the runs; the batch is padded to a multiple
-of the device count with copies of its last run, whose results are dropped). On a single CPU
-device (``"per_run"``) it is the unbatched GA, called run after run: a CPU is compute-bound at
-one run's population, and a vmapped ``while_loop`` computes every run until the slowest stops
-and compiles twice as long. NSGA-II groups likewise. Other methods run one after another
+:func:`~diffcell.optim.hexapod.case_arguments`); they share ONE compiled program. On a single
+device (:func:`ga_layout` ``"per_run"``, CPU or GPU) it is the unbatched GA
+(:func:`diffcell.optim.ga_run`), called run after run: a vmapped ``while_loop`` computes every
+run until the slowest stops, compiles twice as long and traces longer, and the runs take
+milliseconds each. With several local devices (``"batched"``) it is the GA vmapped over the
+runs and sharded over the devices with :func:`jax.shard_map` (each device runs its slice of
+the runs; the batch is padded to a multiple of the device count with copies of its last run,
+whose results are dropped). NSGA-II groups likewise. Other methods run one after another
 through :func:`diffcell.optim.minimize` (the SciPy baselines evaluate their local solves in
 lockstep off the CPU, :func:`diffcell.optim.baselines.local_solves_mode`).
 
@@ -196,13 +196,15 @@ LAYOUTS = ("auto", "batched", "per_run")
 def ga_layout(layout: str = "auto", n_devices: int = 1) -> str:
     """How a sweep runs a group of GA / NSGA-II runs: ``"batched"`` or ``"per_run"``.
 
-    ``"auto"`` (the default) picks ``"per_run"`` on a single CPU device and ``"batched"``
-    otherwise. Why: a vmapped ``while_loop`` computes every run until the slowest one stops
-    and vmapping the GA over runs with their own case data doubles XLA's compile time; on a
-    CPU, which is compute-bound at one run's population, neither buys anything (the thesis
-    grid's five family programs: 84 instead of 124 CPU-seconds, compile and run, with the
-    same optima bit for bit). On a GPU one run's population leaves the device idle, so the
-    runs are batched. ``DIFFCELL_GA_LAYOUT`` overrides ``"auto"``.
+    ``"auto"`` (the default) picks ``"per_run"`` on a single device and ``"batched"`` when the
+    runs are sharded over several (``n_devices > 1``). Why: a vmapped ``while_loop`` computes
+    every run until the slowest one stops, and vmapping the GA over runs with their own case
+    data doubles XLA's compile time and traces longer. On a CPU, which is compute-bound at one
+    run's population, batching buys nothing (the thesis grid's five family programs: 84
+    instead of 124 CPU-seconds, compile and run, with the same optima bit for bit). On one
+    H100 it buys nothing either: the thesis sweep after compilation took 6.05 s per run against
+    6.07 s batched, and its first pass 59.0 instead of 73.0 s (less tracing under the GIL, which
+    the sweep's lanes share; BENCHMARKS.md). ``DIFFCELL_GA_LAYOUT`` overrides ``"auto"``.
     """
     import os
 
@@ -212,7 +214,7 @@ def ga_layout(layout: str = "auto", n_devices: int = 1) -> str:
         raise ValueError(f"GA layout must be one of {', '.join(LAYOUTS)}, got {layout!r} "
                          "(DIFFCELL_GA_LAYOUT?)")
     if layout == "auto":
-        return "per_run" if jax.default_backend() == "cpu" and n_devices == 1 else "batched"
+        return "per_run" if n_devices == 1 else "batched"
     return layout
 
 
