@@ -584,7 +584,7 @@ def reevaluate_joints(J, in_bounds, case, k1, k2, chunk: int | None = None,
     if len(cases) != n:
         raise ValueError(f"reevaluate: {len(cases)} case names for {n} designs")
     per_call = int(chunk or REEVALUATE_CHUNK)
-    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    dtype = jax.dtypes.canonicalize_dtype(jnp.float64)  # float32 unless x64 is on
     k1 = np.broadcast_to(np.asarray(k1, float), (n,))
     k2 = np.broadcast_to(np.asarray(k2, float), (n,))
     models = {c: hexapod_model("joints", c, **model_options) for c in dict.fromkeys(cases)}

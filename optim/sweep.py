@@ -246,7 +246,7 @@ def _batched_runs(tag, row: Callable, evaluate: Callable, lower, upper, x0, k1, 
         return _per_run(tag, row, evaluate, lower, upper, x0, k1, k2, seeds, case_args)
     n_runs = len(seeds)
     n = -(-max(batch or n_runs, n_runs) // n_devices) * n_devices
-    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    dtype = jax.dtypes.canonicalize_dtype(jnp.float64)  # float32 unless x64 is on
     lower, upper, x0 = (jnp.asarray(a, dtype) for a in (lower, upper, x0))
     pad = lambda v: list(v) + [v[-1]] * (n - n_runs)  # noqa: E731
     if case_args is None:
@@ -290,7 +290,7 @@ def _per_run(tag, row: Callable, evaluate: Callable, lower, upper, x0, k1, k2, s
     weights, key and case data are arguments), and called run after run; the outputs are
     stacked as the batched program gives them, plus ``run_seconds`` (N,)."""
     n_runs = len(seeds)
-    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    dtype = jax.dtypes.canonicalize_dtype(jnp.float64)  # float32 unless x64 is on
     lower, upper, x0 = (jnp.asarray(a, dtype) for a in (lower, upper, x0))
     if case_args is None:
         datas = [jnp.zeros((), dtype)] * n_runs
@@ -608,7 +608,7 @@ def _warm_baseline_batches(specs: Sequence[RunSpec]) -> Callable[[], None]:
     if not problems:
         return lambda: None
     batches = {key: local_functions(p).batch for key, p in problems.items()}  # shared, as above
-    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    dtype = jax.dtypes.canonicalize_dtype(jnp.float64)  # float32 unless x64 is on
 
     def warm(key):
         problem = problems[key]

@@ -15,6 +15,7 @@ rank them; nothing returns NaN.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -113,11 +114,51 @@ def evaluate(geometry: Geometry, params, case: Case, k1: float = 0.1, k2: float 
         raise ValueError(f"unknown inverse-dynamics method {method!r}: expected one of {', '.join(METHODS)}")
     params = jnp.asarray(params)
     A, B = geometry.build(params)
+    if compress:
+        case = _compressed(case)
+    try:  # a payload of arrays (differentiated in) cannot be a static argument
+        hash(payload)
+        of_joints = _evaluate_joints
+    except TypeError:
+        of_joints = _evaluate_joints_traced
+    F, W1, volume, max_pos, max_man, margin, inv_cond = of_joints(
+        A, B, case, k1, k2, condition_poses, payload=payload,
+        leg_range=(float(leg_range[0]), float(leg_range[1])), n_slices=int(n_slices),
+        condition_stride=int(condition_stride), force_cap=float(force_cap), method=method,
+        time_chunk=int(time_chunk), slice_batch=int(slice_batch))
+    in_bounds = geometry.in_bounds(params)
+    legs_ok = margin >= 0
+    regular = inv_cond >= min_inverse_condition
+    return DesignEvaluation(
+        F=F,
+        W1=W1,
+        W2=-volume,
+        V_W=volume,
+        max_force_positioning=max_pos,
+        max_force_manufacturing=max_man,
+        min_leg_margin=margin,
+        min_inverse_condition=inv_cond,
+        in_bounds=in_bounds,
+        legs_in_range=legs_ok,
+        away_from_singularity=regular,
+        feasible=in_bounds & legs_ok & regular,
+    )
+
+
+# Why a jit of its own: everything after ``geometry.build`` depends on the joints alone, and
+# JAX caches a jitted function's trace per argument shapes. The sweep traces the cost inside a
+# dozen programs (a GA per family, NSGA-II, the two-stage GA, the SLSQP baselines' value,
+# gradient and batch, the re-evaluations): with this the user-level Python of the cost (~10^4
+# element-wise operations) is traced once per shape, and every other program transforms
+# (vmap, grad) the cached trace. XLA inlines the call, so the compiled programs are the same.
+def _evaluate_joints_traced(A, B, case: Case, k1, k2, condition_poses, *, payload: Payload,
+                     leg_range: tuple, n_slices: int, condition_stride: int, force_cap: float,
+                     method: str, time_chunk: int, slice_batch: int):
+    """:func:`evaluate` from the joint centres ``A``, ``B`` (6, 3) m on: ``(F, W1, V_W,
+    max_force_positioning, max_force_manufacturing, min_leg_margin, min_inverse_condition)``."""
     bodies = hexapod_bodies(A, B, payload)
     R0 = leg_home_frames(A, B, jnp.asarray(INITIAL_POSE, A.dtype))
     l_min, l_max = leg_range
-    if compress:
-        case = _compressed(case)
 
     # Samples are processed in chunks of ``time_chunk``: vectorised inside a chunk (wide, fused
     # kernels), scanned over chunks (memory of one chunk per design).
@@ -170,20 +211,9 @@ def evaluate(geometry: Geometry, params, case: Case, k1: float = 0.1, k2: float 
     else:
         inv_cond = jnp.min(jax.vmap(lambda x: inverse_condition_number(A, B, x))(sampled))
     volume = workspace_volume(A, B, l_min, l_max, n_slices=n_slices, slice_batch=slice_batch)
-    in_bounds = geometry.in_bounds(params)
-    legs_ok = margin >= 0
-    regular = inv_cond >= min_inverse_condition
-    return DesignEvaluation(
-        F=k1 * W1 - k2 * volume,
-        W1=W1,
-        W2=-volume,
-        V_W=volume,
-        max_force_positioning=max_pos,
-        max_force_manufacturing=max_man,
-        min_leg_margin=margin,
-        min_inverse_condition=inv_cond,
-        in_bounds=in_bounds,
-        legs_in_range=legs_ok,
-        away_from_singularity=regular,
-        feasible=in_bounds & legs_ok & regular,
-    )
+    return k1 * W1 - k2 * volume, W1, volume, max_pos, max_man, margin, inv_cond
+
+
+_evaluate_joints = jax.jit(_evaluate_joints_traced, static_argnames=(
+    "payload", "leg_range", "n_slices", "condition_stride", "force_cap", "method", "time_chunk",
+    "slice_batch"))

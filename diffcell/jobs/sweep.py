@@ -201,7 +201,7 @@ def _forces_fn(case_name: str, dt: float):
     off), and A, B are arguments too, so every family and design shares it."""
     key = (dt, jax.config.jax_enable_x64)
     if key not in _FORCES:
-        dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+        dtype = jax.dtypes.canonicalize_dtype(jnp.float64)  # float32 unless x64 is on
         cases = {c: jax.tree_util.tree_map(
             lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x,
             case_study(c, dt)) for c in FIGURE_CASES}
@@ -245,7 +245,7 @@ def figure_data(records: Sequence[dict], model_options: dict) -> list[dict[str, 
     fixed-size chunks, so every family shares it)."""
     if not records:
         return []
-    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    dtype = jax.dtypes.canonicalize_dtype(jnp.float64)  # float32 unless x64 is on
     A = np.stack([np.asarray(r["A"], float) for r in records])
     B = np.stack([np.asarray(r["B"], float) for r in records])
     n, chunk = len(records), REEVALUATE_CHUNK
