@@ -103,7 +103,7 @@ def main(argv=None) -> None:
     config = args.config or REPO / "configs" / "sweeps" / ("smoke.yaml" if args.quick else "thesis.yaml")
     overrides = list(args.overrides) + (["float64=false"] if args.float32 else []) + ["figures=false"]
     cfg = load_config(config, SweepConfig, overrides)
-    _setup_jax(cfg.float64)  # float64 before anything builds arrays (docs/optim.md's pitfall)
+    _setup_jax(cfg.float64, gpu_autotune=False)  # as `diffcell sweep`: before anything builds arrays
     import jax
 
     import diffcell.optim.sweep as sweep
@@ -197,6 +197,9 @@ def main(argv=None) -> None:
                          if k in ("local_solves", "n_local_solves", "solve_rounds",
                                   "speculative_evaluations", "constraint_evaluations")}}
         for r in lanes.values() if r.get("method") in sweep.BASELINES}
+    # every run's optimum and counts, to compare processes (e.g. two GPU processes: the same?)
+    result["records"] = {i: {"x": r["x" if "x" in r else "variables"], "F": r["F"],
+                             "evaluations": r["evaluations"]} for i, r in sorted(lanes.items())}
     result["after_compilation_s"] = result["lanes"]["wall_s"]
     result["compilation_s"] = result["first"]["wall_s"] - result["lanes"]["wall_s"]
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -42,10 +42,21 @@ def main(
     """diffcell: robotised drilling, Stewart-platform design, thermographic monitoring."""
 
 
-def _setup_jax(float64: bool) -> None:
+def _setup_jax(float64: bool, gpu_autotune: bool = True) -> None:
+    """x64 and the persistent compilation cache; ``gpu_autotune=False`` (the design searches)
+    also turns XLA's GPU autotuning off unless ``XLA_FLAGS`` already sets its level."""
     import jax
 
     jax.config.update("jax_enable_x64", bool(float64))
+    flags = os.environ.get("XLA_FLAGS", "")
+    if not gpu_autotune and "xla_gpu_autotune_level" not in flags:
+        # Why, for the sweeps: XLA times candidate kernels of every program while compiling it.
+        # The thesis sweep compiles ~200 programs, eight lanes at once, and on an H100 the
+        # autotuning took 17 of its 83 s first pass (BENCHMARKS.md) for no gain after compilation
+        # (the cost is element-wise; 7.74 s against 8.09 s); and timing-based choices can pick
+        # other kernels in another process, i.e. other float32 round-off. Read when the backend
+        # starts, so this must run before any array exists (as the float64 switch).
+        os.environ["XLA_FLAGS"] = (flags + " --xla_gpu_autotune_level=0").strip()
     # Compiles dominate short runs: keep them across invocations.
     cache = os.environ.get("DIFFCELL_CACHE_DIR", str(Path.home() / ".cache" / "diffcell" / "jax"))
     try:
@@ -89,14 +100,14 @@ class _Stages:
         self.progress.update(self.tasks[stage], completed=done, total=total)
 
 
-def _start(config: Path, model, command: str, overrides, out_dir):
+def _start(config: Path, model, command: str, overrides, out_dir, gpu_autotune: bool = True):
     """Load and validate the config, create the run directory, write config.yaml, set up JAX."""
     try:
         cfg = load_config(config, model, overrides or [])
         run = RunDir.create(command, out_dir)
     except (ConfigError, RunDirError) as exc:
         _fail(str(exc))
-    _setup_jax(getattr(cfg, "float64", False))
+    _setup_jax(getattr(cfg, "float64", False), gpu_autotune)
     run.write_text("config.yaml", dump_config(cfg))
     return cfg, run
 
@@ -503,7 +514,7 @@ def optimize(
     quiet: bool = QuietOption,
 ):
     """Optimise one hexapod design problem (family, case study, weights) with one method."""
-    cfg, run = _start(config, OptimizeConfig, "optimize", set_, out_dir)
+    cfg, run = _start(config, OptimizeConfig, "optimize", set_, out_dir, gpu_autotune=False)
     from diffcell.jobs.sweep import figure_data, optimize_specs
 
     specs = optimize_specs(cfg)
@@ -547,7 +558,7 @@ def sweep(
         run = RunDir.resume("sweep", out_dir or Path("runs") / f"sweep-{cfg.name}")
     except (ConfigError, RunDirError) as exc:
         _fail(str(exc))
-    _setup_jax(cfg.float64)
+    _setup_jax(cfg.float64, gpu_autotune=False)
     run.write_text("config.yaml", dump_config(cfg))
     from diffcell import plots
     from diffcell.jobs import sweep as job

@@ -112,6 +112,37 @@ def test_evaluate_drilling_writes_metrics_and_figures(tmp_path):
     assert r.returncode == 2 and "unknown controller" in r.stderr
 
 
+def test_setup_jax_turns_gpu_autotuning_off_for_the_design_searches_only(tmp_path, monkeypatch):
+    """``diffcell sweep`` / ``optimize`` ask for ``--xla_gpu_autotune_level=0``, keeping the
+    user's other XLA flags and never overriding a level the user chose; other commands keep
+    XLA's default. (The variable is read when a backend starts; here one has already.)"""
+    import os
+
+    import jax
+
+    from diffcell.cli import _setup_jax
+
+    names = ("jax_enable_x64", "jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+             "jax_persistent_cache_min_entry_size_bytes")
+    before = {n: getattr(jax.config, n) for n in names}
+    monkeypatch.setenv("DIFFCELL_CACHE_DIR", str(tmp_path / "cache"))
+    try:
+        monkeypatch.setenv("XLA_FLAGS", "--xla_dump_to=/tmp/x")
+        _setup_jax(True)
+        assert os.environ["XLA_FLAGS"] == "--xla_dump_to=/tmp/x"
+        _setup_jax(True, gpu_autotune=False)
+        assert os.environ["XLA_FLAGS"] == "--xla_dump_to=/tmp/x --xla_gpu_autotune_level=0"
+        monkeypatch.setenv("XLA_FLAGS", "--xla_gpu_autotune_level=4")
+        _setup_jax(True, gpu_autotune=False)
+        assert os.environ["XLA_FLAGS"] == "--xla_gpu_autotune_level=4"
+        monkeypatch.delenv("XLA_FLAGS")
+        _setup_jax(True, gpu_autotune=False)
+        assert os.environ["XLA_FLAGS"] == "--xla_gpu_autotune_level=0"
+    finally:
+        for n, v in before.items():
+            jax.config.update(n, v)
+
+
 def test_setup_jax_keeps_every_compiled_program(tmp_path, monkeypatch):
     """The persistent cache settings of every CLI run: the cache directory from
     DIFFCELL_CACHE_DIR, and neither a compile-time nor a size floor (JAX's defaults, 1 s and a
