@@ -217,8 +217,8 @@ def _profile_child(out_path: str, cli_args: list[str]) -> None:
 
     setup = cli._setup_jax
 
-    def setup_then_install(float64):
-        setup(float64)
+    def setup_then_install(float64, **options):  # options: e.g. gpu_autotune (diffcell.cli)
+        setup(float64, **options)
         install_phases()
 
     cli._setup_jax = setup_then_install

@@ -57,6 +57,7 @@ rows, once per run: ``children - elites`` with the default fractions).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from typing import Any, Callable, NamedTuple
@@ -73,6 +74,7 @@ __all__ = [
     "GAOutput",
     "TERMINATION_CODES",
     "ga_run",
+    "ga_host_loop",
     "ga",
     "two_stage_ga_run",
     "two_stage_ga",
@@ -385,6 +387,18 @@ def _plain_evaluate(cost, constraints, cost_and_constraints=None):
     return evaluate
 
 
+class _GASteps(NamedTuple):
+    """One GA run cut at its evaluation (:func:`_ga_steps`): ``init`` the loop state,
+    ``propose(s) -> (s, kids (B, k), key)`` the designs to evaluate next, ``absorb(s, kids, f,
+    v, aux, counts) -> s`` their costs taken in (ranking, history, termination), ``finish(s)
+    -> _Core``. :func:`_ga_core` runs them in a ``lax.while_loop``; :func:`ga_host_loop`
+    calls them as compiled programs from the host, the evaluation between them."""
+    init: dict
+    propose: Callable
+    absorb: Callable
+    finish: Callable
+
+
 def _ga_core(evaluate, lower, upper, key, x0, settings: GASettings, batch_cost: int | None = None):
     """The GA loop over a generic ``evaluate(x (B, k), key) -> (f, v, aux, counts)``.
 
@@ -399,6 +413,19 @@ def _ga_core(evaluate, lower, upper, key, x0, settings: GASettings, batch_cost: 
     population before the loop would compile the cost -- or, for the two-stage GA, a whole
     inner GA -- twice.
     """
+    steps = _ga_steps(evaluate, lower, upper, key, x0, settings, batch_cost)
+
+    def body(s):
+        s, kids, k_eval = steps.propose(s)
+        return steps.absorb(s, kids, *evaluate(kids, k_eval))
+
+    return steps.finish(jax.lax.while_loop(lambda s: s["term"] == _RUNNING, body, steps.init))
+
+
+def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
+              batch_cost: int | None = None) -> _GASteps:
+    """The pieces of :func:`_ga_core` (see :class:`_GASteps`); ``evaluate`` only gives the
+    shapes of its ``aux`` output (``evaluate.aux_shape``, else traced)."""
     lower = jnp.asarray(lower)
     upper = jnp.asarray(upper)
     dtype = jnp.result_type(lower.dtype, upper.dtype, float)
@@ -566,7 +593,7 @@ def _ga_core(evaluate, lower, upper, key, x0, settings: GASettings, batch_cost: 
                     step=step, n_evals=n_evals, hist=hist,
                     term=termination(gen, hist, n_evals))
 
-    def body(s):
+    def propose(s):
         key, k_u, k_eval = jax.random.split(s["key"], 3)
         u = _draws(k_u, {**_selection_sizes(2 * n_xover + n_mut, settings),
                          "cross": (n_xover, k), "mutate": (n_mut, k)}, dtype)
@@ -574,23 +601,28 @@ def _ga_core(evaluate, lower, upper, key, x0, settings: GASettings, batch_cost: 
         chunk = jnp.minimum(s["it"], n_chunks - 1) * n_children
         kids = jnp.where(initial, jax.lax.dynamic_slice_in_dim(padded0, chunk, n_children, 0),
                          make_children(s, u))
-        fk, vk, auxk, counts = evaluate(kids, k_eval)
+        return dict(s, key=key), kids, k_eval
+
+    def absorb(s, kids, fk, vk, auxk, counts):
+        initial = s["it"] < n_chunks
+        chunk = jnp.minimum(s["it"], n_chunks - 1) * n_children
         real = jnp.where(initial, jax.lax.dynamic_slice_in_dim(real0, chunk, n_children, 0),
                          True)
         n_evals = s["n_evals"] + jnp.sum(jnp.where(real, counts, 0)).astype(jnp.int32)
-        s = dict(s, key=key)
         s = jax.lax.cond(initial,
                          lambda s: absorb_initial(s, fk, vk, auxk, n_evals),
                          lambda s: absorb_generation(s, kids, fk, vk, auxk, n_evals), s)
         return dict(s, it=s["it"] + 1)
 
-    s = jax.lax.while_loop(lambda s: s["term"] == _RUNNING, body, init)
-    out = GAOutput(
-        best_x=s["best_x"], best_f=s["best_f"], history=s["hist"], evaluations=s["n_evals"],
-        termination=s["term"], best_violation=s["best_v"], generations=s["gen"],
-        population=s["pop"], population_f=s["f"], population_violation=s["v"],
-    )
-    return _Core(out=out, best_aux=s["best_aux"])
+    def finish(s):
+        out = GAOutput(
+            best_x=s["best_x"], best_f=s["best_f"], history=s["hist"], evaluations=s["n_evals"],
+            termination=s["term"], best_violation=s["best_v"], generations=s["gen"],
+            population=s["pop"], population_f=s["f"], population_violation=s["v"],
+        )
+        return _Core(out=out, best_aux=s["best_aux"])
+
+    return _GASteps(init=init, propose=propose, absorb=absorb, finish=finish)
 
 
 def ga_run(cost: Callable, lower, upper, key, x0=None, settings: GASettings = GASettings(),
@@ -616,6 +648,59 @@ def ga_run(cost: Callable, lower, upper, key, x0=None, settings: GASettings = GA
     """
     return _ga_core(_plain_evaluate(cost, constraints, cost_and_constraints), lower, upper,
                     key, x0, settings).out
+
+
+class _NoAux:
+    aux_shape = None  # a plain cost: no aux carried (see _plain_evaluate)
+
+
+@functools.lru_cache(maxsize=64)
+def _host_loop_programs(settings: GASettings):
+    """The compiled pieces of :func:`ga_host_loop` for ``settings`` (each jitted, so compiled
+    once per shapes): the loop state, the next designs, their costs taken in, the output."""
+    def steps(lower, upper, key, x0):
+        return _ga_steps(_NoAux, lower, upper, key, x0, settings)
+
+    def absorb(s, kids, f, g, lower, upper, key, x0):
+        # the operations of _plain_evaluate on the host's (f, g)
+        f = sanitize_cost(f)
+        v = total_violation(g).astype(f.dtype)
+        return steps(lower, upper, key, x0).absorb(s, kids, f, v, None,
+                                                   jnp.ones(kids.shape[:1], jnp.int32))
+
+    return (jax.jit(lambda *a: steps(*a).init),
+            jax.jit(lambda s, *a: steps(*a).propose(s)[:2]),
+            jax.jit(absorb),
+            jax.jit(lambda s, *a: steps(*a).finish(s).out))
+
+
+def ga_host_loop(cost_and_constraints: Callable, lower, upper, key, x0=None,
+                 settings: GASettings = GASettings()) -> GAOutput:
+    """:func:`ga_run` with the generations driven from the host: ``cost_and_constraints(x)``
+    is any host function, ``x (B, k) NumPy -> (f (B,), g (B, m))`` (e.g. a call of a compiled
+    program that several GAs share), called between compiled programs that hold the GA's
+    logic (the same :func:`_ga_steps` as :func:`ga_run`'s loop, so the same algorithm, draws
+    and counts; with the same costs, the same run). ``x0`` is required to be (k,) or (n, k)
+    or ``None``; ``settings`` static. Returns a :class:`GAOutput` of NumPy arrays.
+
+    Why: :func:`ga_run` compiles the cost into the GA's program; a sweep of several families
+    on a CPU, where compiling the hexapod cost is most of each program's compile time, runs
+    them all through one compiled evaluation this way (``optim.sweep.ga_layout``
+    ``"host_loop"``). (A ``jax.pure_callback`` inside :func:`ga_run` would keep one program,
+    but a compiled program called from a callback waits for a thread of XLA's CPU pool that
+    the calling programs hold: it deadlocked with two GAs on two cores, and with one on one.)
+    """
+    settings = settings.resolve(jnp.asarray(lower).shape[-1])
+    init, propose, absorb, finish = _host_loop_programs(settings)
+    dtype = jnp.result_type(jnp.asarray(lower).dtype, jnp.asarray(upper).dtype, float)
+    args = (jnp.asarray(lower, dtype), jnp.asarray(upper, dtype), as_key(key),
+            None if x0 is None else jnp.asarray(x0, dtype))
+    s = init(*args)
+    while int(s["term"]) == _RUNNING:
+        s, kids = propose(s, *args)
+        f, g = cost_and_constraints(np.asarray(kids))
+        s = absorb(s, kids, jnp.asarray(f, dtype), jnp.asarray(g, dtype), *args)
+    return jax.tree_util.tree_map(np.asarray, finish(s, *args))
 
 
 # ---------------------------------------------------------------------------------------------

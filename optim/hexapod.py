@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import threading
 from typing import Any, Callable, Sequence
 
 import jax
@@ -59,6 +60,12 @@ __all__ = [
     "case_arguments",
     "joints_of",
     "reevaluate_joints",
+    "EVALUATION_LAYOUTS",
+    "SHARED_ROWS",
+    "evaluation_layout",
+    "shared_joints_runner",
+    "shared_cost_and_constraints",
+    "host_constraints",
 ]
 
 CONSTRAINT_NAMES = ("leg_range", "singularity", "bounds")
@@ -124,6 +131,10 @@ class HexapodModel:
     depend on -- the same operations as ``evaluate_case``'s, so the same numbers. The SQP
     baselines differentiate it (a Jacobian of the whole evaluation was the sweep's slowest
     compile).
+
+    ``joints_runner`` (analytic evaluator only): the host-side runner of the same evaluation
+    for designs of any family given as joints (:func:`shared_joints_runner`, one compiled
+    program for every family; :func:`shared_cost_and_constraints`).
     """
 
     geometry: Geometry
@@ -135,6 +146,7 @@ class HexapodModel:
     evaluate_case: Callable | None = None
     case_args: Any = None
     constraints_case: Callable | None = None
+    joints_runner: Any = None
 
 
 def _pad_case(case: Case, n: int) -> Case:
@@ -205,7 +217,6 @@ def hexapod_model(geometry_name: str, case: str = "I", *, evaluator: str = "anal
       float64: dtype of the case samples (default: JAX's x64 flag).
       mjx_options: ``(name, value)`` pairs for the MJCF builder (e.g. ``(("timestep", 0.002),)``)
         when ``evaluator="mjx"``.
-
     Cached: the same arguments give the same object, so compiled programs are reused.
     """
     if evaluator not in EVALUATORS:
@@ -227,7 +238,8 @@ def hexapod_model(geometry_name: str, case: str = "I", *, evaluator: str = "anal
         return HexapodModel(geometry=g, case=c, evaluator=evaluator, evaluate=batch,
                             leg_range=leg_range, min_inverse_condition=c_min,
                             evaluate_case=batch_case, case_args=args,
-                            constraints_case=_analytic_constraints(geometry_name, leg_range, c_min))
+                            constraints_case=_analytic_constraints(geometry_name, leg_range, c_min),
+                            joints_runner=shared_joints_runner(n_slices, leg_range, c_min, payload))
     batch_case = _mjx_batch(geometry_name, float(dt), payload, leg_range, c_min, n_slices,
                             tuple(mjx_options))
     args = _mjx_case_arguments(case, float(dt), payload, x64)
@@ -279,6 +291,144 @@ def _analytic_batch(geometry_name: str, n_slices: int, leg_range: tuple, c_min: 
         return out
 
     return batch_case
+
+
+EVALUATION_LAYOUTS = ("auto", "fused", "shared")
+SHARED_ROWS = 19
+"""Rows of one call of the shared program (:func:`shared_joints_runner`): a divisor of the SG4
+GA's 57 children, and on the 2-core CPU within 7 % of the per-row time of 57- and 114-row
+blocks (0.72 against 0.67 ms, SG4 case I at the thesis sampling), so a batch of any size wastes
+at most 18 padded rows."""
+_SHARED_FIELDS = ("F", "W1", "V_W", "max_force_positioning", "max_force_manufacturing",
+                  "min_leg_margin", "min_inverse_condition")
+
+
+def evaluation_layout(layout: str = "auto") -> str:
+    """Where host-driven code (a sweep's GA on a CPU, :func:`reevaluate`) gets the analytic
+    evaluation: ``"fused"`` (the evaluator traced into the caller's own program, one per
+    family and shape) or ``"shared"`` (ONE compiled program of the :data:`JOINTS`
+    pseudo-family for every family, called from the host in blocks of :data:`SHARED_ROWS`
+    rows: :func:`shared_joints_runner`). ``"auto"``: ``shared`` on a CPU, ``fused``
+    elsewhere; ``DIFFCELL_EVALUATION_LAYOUT`` overrides it.
+
+    Why shared on a CPU: compiling the evaluation (~10 CPU-seconds) is most of a program's
+    compile time there (a family's GA: 15-19 CPU-seconds with it, ~3 without), and the thesis
+    sweep compiled it into a program per family; a cold sweep spends ~40 % of its CPU-seconds
+    compiling. On a GPU the whole GA stays one program (host round trips per generation would
+    leave the device idle)."""
+    return _by_backend(layout, EVALUATION_LAYOUTS, "DIFFCELL_EVALUATION_LAYOUT",
+                       "evaluation layout", on_cpu="shared", elsewhere="fused")
+
+
+def _by_backend(choice: str, choices: tuple, env: str, what: str, on_cpu: str, elsewhere: str) -> str:
+    """``choice`` checked against ``choices``; ``"auto"`` is the environment variable ``env``
+    when set, else ``on_cpu`` on a CPU backend and ``elsewhere`` otherwise."""
+    import os
+
+    if choice == "auto":
+        choice = os.environ.get(env, "").strip() or "auto"
+    if choice not in choices:
+        raise ValueError(f"{what} must be one of {', '.join(choices)}, got {choice!r} ({env}?)")
+    if choice == "auto":
+        return on_cpu if jax.default_backend() == "cpu" else elsewhere
+    return choice
+
+
+class _SharedJoints:
+    """The shared analytic evaluation on the host: designs given as joints ``J`` (N, 36), each
+    row with its own weights, one case per call, evaluated in blocks of :data:`SHARED_ROWS`
+    rows by one compiled program per dtype and case shape (compiled once, under a lock: the
+    sweep's lanes call it from several threads). A row's numbers do not depend on the other
+    rows of its block (checked in tests)."""
+
+    def __init__(self, n_slices: int, leg_range: tuple, c_min: float, payload: Payload):
+        batch_case = _analytic_batch("joints", n_slices, leg_range, c_min, payload)
+
+        def block(J, k1, k2, case_args):
+            def row(j, a, b):
+                out = batch_case(j[None], a, b, case_args)
+                return tuple(out[f][0] for f in _SHARED_FIELDS)
+            return jax.vmap(row)(J, k1, k2)
+
+        self.block = block
+        self._programs: dict = {}
+        self._lock = threading.Lock()
+
+    def program(self, dtype, case_args) -> Callable:
+        leaves, tree = jax.tree_util.tree_flatten(case_args)
+        key = (np.dtype(dtype), tree, tuple((np.shape(a), np.dtype(a.dtype)) for a in leaves))
+        exe = self._programs.get(key)
+        if exe is None:
+            with self._lock:
+                exe = self._programs.get(key)
+                if exe is None:
+                    rows = jax.ShapeDtypeStruct((SHARED_ROWS,), dtype)
+                    shapes = jax.tree_util.tree_map(
+                        lambda a: jax.ShapeDtypeStruct(np.shape(a), a.dtype), case_args)
+                    exe = jax.jit(self.block).lower(
+                        jax.ShapeDtypeStruct((SHARED_ROWS, 36), dtype), rows, rows, shapes).compile()
+                    self._programs[key] = exe
+        return exe
+
+    def __call__(self, J, k1, k2, case_args) -> tuple[np.ndarray, ...]:
+        """``J`` (N, 36), ``k1``, ``k2`` (N,) or scalars, one case -> the fields of
+        ``_SHARED_FIELDS``, each (N,) NumPy in ``J``'s dtype."""
+        J = np.asarray(J)
+        n = J.shape[0]
+        k1 = np.broadcast_to(np.asarray(k1, J.dtype), (n,))
+        k2 = np.broadcast_to(np.asarray(k2, J.dtype), (n,))
+        exe = self.program(J.dtype, case_args)
+        m = -(-n // SHARED_ROWS) * SHARED_ROWS
+        pad = lambda a: np.concatenate([a, np.repeat(a[-1:], m - n, axis=0)])  # noqa: E731
+        J, k1, k2 = pad(J), pad(k1), pad(k2)
+        outs = [exe(J[i:i + SHARED_ROWS], k1[i:i + SHARED_ROWS], k2[i:i + SHARED_ROWS], case_args)
+                for i in range(0, m, SHARED_ROWS)]
+        return tuple(np.concatenate([np.asarray(o[f]) for o in outs])[:n]
+                     for f in range(len(_SHARED_FIELDS)))
+
+
+@functools.lru_cache(maxsize=16)
+def shared_joints_runner(n_slices: int = 48, leg_range: tuple = LEG_LENGTH_RANGE,
+                         min_inverse_condition: float = 1e-3,
+                         payload: Payload = WORKOBJECT) -> _SharedJoints:
+    """The host-side runner of the shared analytic evaluation (:func:`evaluation_layout`) for
+    these settings: ``runner(J (N, 36), k1, k2, case_args) -> (F, W1, V_W,
+    max_force_positioning, max_force_manufacturing, min_leg_margin, min_inverse_condition)``,
+    each (N,) NumPy (``case_args``: :func:`case_arguments`). One per settings, so every caller
+    shares its compiled program."""
+    return _SharedJoints(int(n_slices), (float(leg_range[0]), float(leg_range[1])),
+                         float(min_inverse_condition), payload)
+
+
+@functools.lru_cache(maxsize=64)
+def host_constraints(geometry_name: str, leg_range: tuple, c_min: float) -> Callable:
+    """``(X (N, k), min_leg_margin (N,), min_inverse_condition (N,)) -> constraints (N, 3)``
+    of family ``geometry_name``, jitted: the constraints of :attr:`HexapodModel.evaluate`
+    from the shared evaluation's numbers (:func:`shared_cost_and_constraints`)."""
+    g = _family(geometry_name)
+    return jax.jit(lambda X, margin, inv: _constraints(g, X, margin, inv, leg_range, c_min))
+
+
+def shared_cost_and_constraints(model: HexapodModel, k1, k2, case_args) -> Callable:
+    """A host function ``X (N, k) NumPy -> (F (N,), constraints (N, 3))`` NumPy: the cost
+    and constraints of :attr:`HexapodModel.evaluate_case` (analytic evaluator) through the
+    shared program (:func:`shared_joints_runner`), for one weighting and case -- what
+    :func:`~diffcell.optim.ga.ga_host_loop` calls each generation on a CPU."""
+    if model.joints_runner is None:
+        raise ValueError(f"the shared evaluation needs the analytic evaluator, not {model.evaluator!r}")
+    g = model.geometry
+    build = host_build(g.name)
+    constraints = host_constraints(g.name, model.leg_range, model.min_inverse_condition)
+
+    def evaluate(X):
+        X = np.asarray(X)
+        A, B, _ = build(X)
+        n = X.shape[0]
+        J = np.concatenate([np.asarray(A).reshape(n, -1), np.asarray(B).reshape(n, -1)], axis=1)
+        F, _, _, _, _, margin, inv_cond = model.joints_runner(J, k1, k2, case_args)
+        return F, np.asarray(constraints(X, margin, inv_cond))
+
+    return evaluate
 
 
 @jax.custom_jvp
@@ -491,16 +641,8 @@ def reevaluate_layout(layout: str = "auto") -> str:
     8 000 sequential 1 ms steps are latency-bound there (one call ~8 s whatever its rows),
     and on one H100's 16-core host the thesis sweep after compilation took 15.9 s with
     ``host`` and 8 lanes against 20.3 s with ``chunked`` and 4 (BENCHMARKS.md)."""
-    import os
-
-    if layout == "auto":
-        layout = os.environ.get("DIFFCELL_REEVALUATE_LAYOUT", "").strip() or "auto"
-    if layout not in REEVALUATE_LAYOUTS:
-        raise ValueError(f"re-evaluation layout must be one of {', '.join(REEVALUATE_LAYOUTS)}, "
-                         f"got {layout!r} (DIFFCELL_REEVALUATE_LAYOUT?)")
-    if layout == "auto":
-        return "per_design" if jax.default_backend() == "cpu" else "host"
-    return layout
+    return _by_backend(layout, REEVALUATE_LAYOUTS, "DIFFCELL_REEVALUATE_LAYOUT",
+                       "re-evaluation layout", on_cpu="per_design", elsewhere="host")
 
 
 def _on_host_threads(program: Callable, calls: Sequence[tuple]) -> list:
@@ -570,13 +712,16 @@ def joints_of(geometry_name: str, X) -> tuple[np.ndarray, np.ndarray]:
 
 
 def reevaluate_joints(J, in_bounds, case, k1, k2, chunk: int | None = None,
-                      layout: str = "auto", **model_options) -> dict:
+                      layout: str = "auto", evaluation: str = "auto", **model_options) -> dict:
     """:func:`reevaluate` of designs of ANY families given as joints ``J`` (N, 36) (see
     :func:`joints_of`) with their own bounds tests ``in_bounds`` (N,): one program and, with
     ``chunk`` rows per call (default :data:`REEVALUATE_CHUNK`; ignored on a CPU, which
     evaluates each design alone), few calls -- a sweep on a GPU re-evaluates all its optima with
     the MJX evaluator in one call of 32 rows (``optim.sweep.run_sweep``). ``layout``:
-    :func:`reevaluate_layout`."""
+    :func:`reevaluate_layout`. With the analytic evaluator and ``evaluation``
+    (:func:`evaluation_layout`) ``"shared"`` (a CPU's default) the designs go through the
+    shared program instead, a call per case: a GA that ran through the same program then
+    gets the same numbers bit for bit."""
     J = np.atleast_2d(np.asarray(J, float))
     n = J.shape[0]
     in_bounds = np.broadcast_to(np.asarray(in_bounds, bool), (n,))
@@ -590,6 +735,23 @@ def reevaluate_joints(J, in_bounds, case, k1, k2, chunk: int | None = None,
     models = {c: hexapod_model("joints", c, **model_options) for c in dict.fromkeys(cases)}
     out = {f: np.zeros(n, bool if f == "feasible" else float) for f in REPORT_FIELDS}
     layout = reevaluate_layout(layout)
+    if (model_options.get("evaluator", "analytic") == "analytic"
+            and evaluation_layout(evaluation) == "shared"):
+        m0 = next(iter(models.values()))
+        runner = shared_joints_runner(model_options.get("n_slices", 48), m0.leg_range,
+                                      m0.min_inverse_condition,
+                                      model_options.get("payload", WORKOBJECT))
+        for c, model in models.items():
+            rows = np.flatnonzero(np.asarray([ci == c for ci in cases]))
+            res = dict(zip(_SHARED_FIELDS, runner(J[rows].astype(np.dtype(dtype)), k1[rows],
+                                                  k2[rows], model.case_args)))
+            res["W2"] = -res["V_W"]
+            res["feasible"] = ((res["min_leg_margin"] >= 0)
+                               & (res["min_inverse_condition"] >= m0.min_inverse_condition))
+            for f in REPORT_FIELDS:
+                out[f][rows] = res[f]
+        out["feasible"] = out["feasible"] & in_bounds
+        return out
     if all(m.evaluate_case is not None for m in models.values()) and layout in ("per_design", "host"):
         program = _row_program(next(iter(models.values())).evaluate_case, batched=False)
         np_dtype = np.dtype(dtype)

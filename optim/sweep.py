@@ -12,7 +12,10 @@ Batching: GA runs that differ only in ``case``, ``k1``, ``k2`` and ``seed`` have
 device (:func:`ga_layout` ``"per_run"``, CPU or GPU) it is the unbatched GA
 (:func:`diffcell.optim.ga_run`), called run after run: a vmapped ``while_loop`` computes every
 run until the slowest stops, compiles twice as long and traces longer, and the runs take
-milliseconds each. With several local devices (``"batched"``) it is the GA vmapped over the
+milliseconds each. On a CPU (``"host_loop"``) the GA's generations are driven from the host
+(:func:`diffcell.optim.ga.ga_host_loop`) and every family's designs go through ONE compiled
+evaluation program (:func:`~diffcell.optim.hexapod.evaluation_layout` ``"shared"``), which
+compiles once per sweep instead of once per family. With several local devices (``"batched"``) it is the GA vmapped over the
 runs and sharded over the devices with :func:`jax.shard_map` (each device runs its slice of
 the runs; the batch is padded to a multiple of the device count with copies of its last run,
 whose results are dropped). NSGA-II groups likewise. Other methods run one after another
@@ -43,9 +46,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .ga import GASettings, TERMINATION_CODES, ga_run
-from .hexapod import (REPORT_FIELDS, HexapodModel, gd26_inner_bounds, hexapod_model, hexapod_problem,
-                      host_build, joints_of, reevaluate, reevaluate_joints, reevaluate_layout)
+from .ga import GASettings, TERMINATION_CODES, ga_host_loop, ga_run
+from .hexapod import (REPORT_FIELDS, HexapodModel, evaluation_layout, gd26_inner_bounds,
+                      hexapod_model, hexapod_problem, host_build, joints_of, reevaluate,
+                      reevaluate_joints, reevaluate_layout, shared_cost_and_constraints)
 from .minimize import minimize
 from .nsga2 import NSGA2Output, NSGA2Settings, nsga2_result, nsga2_run
 from .result import to_jsonable
@@ -190,14 +194,19 @@ def batched_nsga2(evaluate: Callable, lower, upper, x0, settings: NSGA2Settings,
     return NSGA2Output(**out), t_compile, t_run
 
 
-LAYOUTS = ("auto", "batched", "per_run")
+LAYOUTS = ("auto", "batched", "per_run", "host_loop")
 
 
 def ga_layout(layout: str = "auto", n_devices: int = 1) -> str:
     """How a sweep runs a group of GA / NSGA-II runs: ``"batched"`` or ``"per_run"``.
 
-    ``"auto"`` (the default) picks ``"per_run"`` on a single device and ``"batched"`` when the
-    runs are sharded over several (``n_devices > 1``). Why: a vmapped ``while_loop`` computes
+    ``"host_loop"`` (GA groups of the analytic evaluator): each run is
+    :func:`~diffcell.optim.ga.ga_host_loop`, the GA's logic compiled per family and the
+    evaluation ONE program shared by every family (:func:`~diffcell.optim.hexapod.
+    evaluation_layout` ``"shared"``); elsewhere (NSGA-II, the MJX evaluator) it means
+    ``"per_run"``. ``"auto"`` (the default) picks ``"host_loop"`` where the evaluation layout
+    is shared (a CPU), else ``"per_run"`` on a single device, and ``"batched"`` when the runs
+    are sharded over several (``n_devices > 1``). Why: a vmapped ``while_loop`` computes
     every run until the slowest one stops, and vmapping the GA over runs with their own case
     data doubles XLA's compile time and traces longer. On a CPU, which is compute-bound at one
     run's population, batching buys nothing (the thesis grid's five family programs: 84
@@ -214,7 +223,9 @@ def ga_layout(layout: str = "auto", n_devices: int = 1) -> str:
         raise ValueError(f"GA layout must be one of {', '.join(LAYOUTS)}, got {layout!r} "
                          "(DIFFCELL_GA_LAYOUT?)")
     if layout == "auto":
-        return "per_run" if n_devices == 1 else "batched"
+        if n_devices > 1:
+            return "batched"
+        return "host_loop" if evaluation_layout() == "shared" else "per_run"
     return layout
 
 
@@ -379,6 +390,7 @@ def _run_nsga2_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> li
     evaluate, case_args = _group_evaluator(specs, model, _objectives_constraints_cost_case,
                                            _objectives_constraints_cost)
     layout = ga_layout("auto", n_devices)
+    layout = "per_run" if layout == "host_loop" else layout
     out, t_compile, t_batch = batched_nsga2(
         evaluate, g.lower, g.upper, g.x0, settings, [s.k1 for s in specs],
         [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch, case_args, layout)
@@ -402,12 +414,18 @@ def _run_ga_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> list[
     model = hexapod_model(s0.geometry, s0.case, **s0.model_dict())
     g = model.geometry
     settings = _ga_settings(s0, g.dim)
-    evaluate, case_args = _group_evaluator(specs, model, _cost_and_constraints_case, _cost_and_constraints)
     layout = ga_layout("auto", n_devices)
-    out, t_compile, t_batch = batched_ga(
-        evaluate, g.lower, g.upper, g.x0, settings, [s.k1 for s in specs],
-        [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch, case_args, layout)
-    per_run = layout == "per_run"
+    if layout == "host_loop" and model.joints_runner is None:
+        layout = "per_run"
+    if layout == "host_loop":
+        out, t_compile, t_batch = _host_loop_ga(specs, model, settings)
+    else:
+        evaluate, case_args = _group_evaluator(specs, model, _cost_and_constraints_case,
+                                               _cost_and_constraints)
+        out, t_compile, t_batch = batched_ga(
+            evaluate, g.lower, g.upper, g.x0, settings, [s.k1 for s in specs],
+            [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch, case_args, layout)
+    per_run = layout in ("per_run", "host_loop")
     raws = []
     for i, s in enumerate(specs):
         gens = int(out["generations"][i])
@@ -424,6 +442,29 @@ def _run_ga_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> list[
             "extra": {"generations": gens, "layout": layout},
         })
     return raws
+
+
+def _host_loop_ga(specs: Sequence[RunSpec], model: HexapodModel,
+                  settings: GASettings) -> tuple[dict, float, float]:
+    """The runs of a GA group one after another as :func:`~diffcell.optim.ga.ga_host_loop`,
+    each generation evaluated by the shared program (:func:`~diffcell.optim.hexapod.
+    shared_cost_and_constraints`); outputs stacked as :func:`_per_run` gives them. Compilation
+    happens inside the first run (``compile_seconds`` 0: it is in that run's time)."""
+    outs, seconds = [], []
+    for s in specs:
+        case_args = hexapod_model(s.geometry, s.case, **s.model_dict()).case_args
+        evaluate = shared_cost_and_constraints(model, s.k1, s.k2, case_args)
+        g = model.geometry
+        t0 = time.perf_counter()
+        out = ga_host_loop(evaluate, g.lower, g.upper, jax.random.PRNGKey(int(s.seed)), g.x0, settings)
+        seconds.append(time.perf_counter() - t0)
+        outs.append({"x": out.best_x, "f": out.best_f, "violation": out.best_violation,
+                     "evaluations": out.evaluations, "termination": out.termination,
+                     "generations": out.generations, "best": out.history["best"],
+                     "mean": out.history["mean"], "history_evaluations": out.history["evaluations"]})
+    stacked = {k: np.stack([o[k] for o in outs]) for k in outs[0]}
+    stacked["run_seconds"] = np.asarray(seconds)
+    return stacked, 0.0, float(sum(seconds))
 
 
 def run_one(spec: RunSpec) -> dict:

@@ -106,7 +106,10 @@ def test_per_run_layout_equals_the_batched_program(monkeypatch):
     monkeypatch.setenv("DIFFCELL_GA_LAYOUT", "batched")
     assert ga_layout() == "batched"
     monkeypatch.setenv("DIFFCELL_GA_LAYOUT", "")
-    assert ga_layout() == "per_run" and ga_layout(n_devices=4) == "batched"  # CPU
+    # a CPU: the GA driven from the host around the shared evaluation (test_shared_evaluation.py)
+    assert ga_layout() == "host_loop" and ga_layout(n_devices=4) == "batched"
+    monkeypatch.setenv("DIFFCELL_EVALUATION_LAYOUT", "fused")
+    assert ga_layout() == "per_run"
     monkeypatch.setenv("DIFFCELL_GA_LAYOUT", "vmap")
     with pytest.raises(ValueError, match="GA layout must be one of auto, batched, per_run"):
         ga_layout()

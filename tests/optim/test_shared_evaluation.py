@@ -1,0 +1,137 @@
+"""The shared analytic evaluation (a CPU's default for host-driven code): ONE compiled program
+of the joints pseudo-family for every family, called from the host; and the GA driven from the
+host around it (``ga_host_loop``, the sweep's ``host_loop`` layout). Checked against the fused
+evaluation (the evaluator traced into the caller's program) and against ``ga_run``."""
+
+import dataclasses
+import threading
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from diffcell.hexapod.geometry import geometry
+from diffcell.optim import hexapod as hx
+from diffcell.optim import sweep as sw
+from diffcell.optim.ga import GASettings, ga_host_loop, ga_run
+
+FAST = dict(dt=0.1, n_slices=16)
+
+
+def _designs(name, n, seed=0):
+    g = geometry(name)
+    return g.lower + (g.upper - g.lower) * np.random.default_rng(seed).random((n, g.dim))
+
+
+@pytest.mark.parametrize("family,case", [("sg4", "I"), ("msp6", "II")])
+def test_shared_evaluation_gives_the_fused_cost_constraints_and_report(family, case):
+    model = hx.hexapod_model(family, case, **FAST)
+    X = _designs(family, 23)  # not a multiple of the 19-row blocks
+    fused = jax.jit(lambda x: model.evaluate(x, 0.1, 10.0))(jnp.asarray(X))
+    F, g = hx.shared_cost_and_constraints(model, 0.1, 10.0, model.case_args)(X)
+    np.testing.assert_allclose(F, fused["F"], rtol=1e-12)
+    np.testing.assert_allclose(g, fused["constraints"], rtol=1e-12, atol=1e-12)
+    rec = hx.reevaluate(family, X, case, 0.1, 10.0, evaluation="shared", **FAST)
+    ref = hx.reevaluate(family, X, case, 0.1, 10.0, evaluation="fused", **FAST)
+    for f in hx.REPORT_FIELDS:
+        np.testing.assert_allclose(np.asarray(rec[f], float), np.asarray(ref[f], float),
+                                   rtol=1e-12, atol=1e-12, err_msg=f)
+        np.testing.assert_allclose(np.asarray(rec[f], float), np.asarray(fused[f], float),
+                                   rtol=1e-12, atol=1e-12, err_msg=f)
+
+
+def test_a_designs_numbers_do_not_depend_on_the_other_rows_of_its_block():
+    runner = hx.shared_joints_runner(16, (0.45, 0.70), 1e-3)
+    J, _ = hx.joints_of("sg8", _designs("sg8", hx.SHARED_ROWS + 5, seed=2))
+    case_args = hx.case_arguments("II", 0.1)
+    together = runner(J, 0.1, 100.0, case_args)
+    for i in (0, hx.SHARED_ROWS - 1, hx.SHARED_ROWS + 4):
+        alone = runner(J[i:i + 1], 0.1, 100.0, case_args)
+        for t, a in zip(together, alone):
+            assert t[i] == a[0]
+    # per-row weights: a row with its own (k1, k2) as if evaluated alone with them
+    k2 = np.linspace(1.0, 100.0, J.shape[0])
+    mixed = runner(J, 0.1, k2, case_args)
+    assert mixed[0][3] == runner(J[3:4], 0.1, k2[3], case_args)[0][0]
+
+
+def _constrained_rastrigin(x):
+    f = jnp.sum(x**2 - 10 * jnp.cos(2 * jnp.pi * x), -1) + 10 * x.shape[-1]
+    return f, jnp.stack([1.0 - x[:, 0] - x[:, 1]], -1)  # x0 + x1 >= 1
+
+
+def test_ga_host_loop_is_ga_run_with_the_evaluation_on_the_host():
+    lo, hi = -5.12 * np.ones(3), 5.12 * np.ones(3)
+    settings = GASettings(population=30, generations=25, stall_generations=100)
+    x0 = np.array([2.0, 2.0, 2.0])
+    ref = jax.jit(lambda k: ga_run(None, lo, hi, k, x0, settings,
+                                   cost_and_constraints=_constrained_rastrigin))(jax.random.PRNGKey(1))
+    calls = []
+
+    def on_host(X):
+        calls.append(X.shape)
+        return tuple(np.asarray(v) for v in jax.jit(_constrained_rastrigin)(X))
+
+    out = ga_host_loop(on_host, lo, hi, jax.random.PRNGKey(1), x0, settings)
+    # the same run: the same draws, counts and designs (the costs of two programs may differ
+    # in the last bit, the sums of the history's means too)
+    for name in ref._fields:
+        for a, b in zip(jax.tree_util.tree_leaves(getattr(ref, name)),
+                        jax.tree_util.tree_leaves(getattr(out, name))):
+            if np.issubdtype(np.asarray(a).dtype, np.integer):
+                np.testing.assert_array_equal(np.asarray(a), b, err_msg=name)
+            else:
+                np.testing.assert_allclose(np.asarray(a), b, rtol=1e-12, atol=1e-12, err_msg=name)
+    assert int(out.generations) == 25 and out.best_violation <= 0
+    assert len(calls) == int(out.generations) + 2  # the initial population in two chunks
+    assert {s[0] for s in calls} == {28}  # 30 - ceil(0.05 * 30) children a call
+
+
+def test_host_loop_ga_group_reports_its_optimum_and_runs_in_threads():
+    """The sweep's host_loop layout: the GA's best cost is the fused evaluation's at its
+    optimum, the record's re-evaluation gives it bit for bit, and lanes in threads (the
+    sweep's) give what one after another gives."""
+    spec = dict(geometry="sg4", case="I", k1=0.1, k2=100.0, method="ga",
+                options=sw.canonical({"population": 20, "generations": 4}),
+                model=sw.canonical(FAST))
+    specs = [sw.RunSpec(seed=s, **spec) for s in (3, 4, 5)]
+    model = hx.hexapod_model("sg4", "I", **FAST)
+    settings = sw._ga_settings(specs[0], 4)
+    out, _, _ = sw._host_loop_ga(specs[:1], model, settings)
+    x = out["x"][0]
+    fused = float(model.evaluate(jnp.asarray(x[None]), 0.1, 100.0)["F"][0])
+    np.testing.assert_allclose(out["f"][0], fused, rtol=1e-12)
+    rec = hx.reevaluate("sg4", x[None], "I", 0.1, 100.0, evaluation="shared", **FAST)
+    assert rec["F"][0] == out["f"][0]
+    results = {}
+
+    def lane(spec):
+        results[spec.seed] = sw._host_loop_ga([spec], model, settings)[0]["x"][0]
+
+    threads = [threading.Thread(target=lane, args=(s,)) for s in specs]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=300)
+    assert not any(t.is_alive() for t in threads)
+    np.testing.assert_array_equal(results[3], x)
+    np.testing.assert_array_equal(sw._host_loop_ga(specs[1:2], model, settings)[0]["x"][0], results[4])
+
+
+def test_evaluation_and_ga_layout_choices_and_errors(monkeypatch):
+    assert hx.evaluation_layout("fused") == "fused"
+    assert hx.evaluation_layout("shared") == "shared"
+    on_cpu = jax.default_backend() == "cpu"
+    assert hx.evaluation_layout() == ("shared" if on_cpu else "fused")
+    assert sw.ga_layout() == ("host_loop" if on_cpu else "per_run")
+    assert sw.ga_layout("auto", n_devices=2) == "batched"
+    monkeypatch.setenv("DIFFCELL_EVALUATION_LAYOUT", "fused")
+    assert hx.evaluation_layout() == "fused" and sw.ga_layout() == "per_run"
+    monkeypatch.setenv("DIFFCELL_EVALUATION_LAYOUT", "both")
+    with pytest.raises(ValueError, match="DIFFCELL_EVALUATION_LAYOUT"):
+        hx.evaluation_layout()
+    analytic = hx.hexapod_model("sg4", "I", **FAST)
+    mjx = dataclasses.replace(analytic, evaluator="mjx", joints_runner=None)  # as the MJX model's
+    with pytest.raises(ValueError, match="needs the analytic evaluator"):
+        hx.shared_cost_and_constraints(mjx, 0.1, 100.0, mjx.case_args)
