@@ -680,8 +680,8 @@ def ga_host_loop(cost_and_constraints: Callable, lower, upper, key, x0=None,
     is any host function, ``x (B, k) NumPy -> (f (B,), g (B, m))`` (e.g. a call of a compiled
     program that several GAs share), called between compiled programs that hold the GA's
     logic (the same :func:`_ga_steps` as :func:`ga_run`'s loop, so the same algorithm, draws
-    and counts; with the same costs, the same run). ``x0`` is required to be (k,) or (n, k)
-    or ``None``; ``settings`` static. Returns a :class:`GAOutput` of NumPy arrays.
+    and counts; with the same costs, the same run). ``lower``, ``upper``, ``key``, ``x0`` and
+    ``settings`` as :func:`ga_run`'s. Returns a :class:`GAOutput` of NumPy arrays.
 
     Why: :func:`ga_run` compiles the cost into the GA's program; a sweep of several families
     on a CPU, where compiling the hexapod cost is most of each program's compile time, runs
@@ -699,6 +699,11 @@ def ga_host_loop(cost_and_constraints: Callable, lower, upper, key, x0=None,
     while int(s["term"]) == _RUNNING:
         s, kids = propose(s, *args)
         f, g = cost_and_constraints(np.asarray(kids))
+        f, g = np.asarray(f), np.asarray(g)
+        if f.shape != kids.shape[:1] or g.ndim != 2 or g.shape[0] != kids.shape[0]:
+            raise ValueError(f"ga_host_loop: cost_and_constraints of {kids.shape[0]} designs gave "
+                             f"costs {f.shape} and constraints {g.shape}; expected "
+                             f"({kids.shape[0]},) and ({kids.shape[0]}, m)")
         s = absorb(s, kids, jnp.asarray(f, dtype), jnp.asarray(g, dtype), *args)
     return jax.tree_util.tree_map(np.asarray, finish(s, *args))
 

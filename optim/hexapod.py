@@ -217,6 +217,7 @@ def hexapod_model(geometry_name: str, case: str = "I", *, evaluator: str = "anal
       float64: dtype of the case samples (default: JAX's x64 flag).
       mjx_options: ``(name, value)`` pairs for the MJCF builder (e.g. ``(("timestep", 0.002),)``)
         when ``evaluator="mjx"``.
+
     Cached: the same arguments give the same object, so compiled programs are reused.
     """
     if evaluator not in EVALUATORS:
@@ -738,9 +739,7 @@ def reevaluate_joints(J, in_bounds, case, k1, k2, chunk: int | None = None,
     if (model_options.get("evaluator", "analytic") == "analytic"
             and evaluation_layout(evaluation) == "shared"):
         m0 = next(iter(models.values()))
-        runner = shared_joints_runner(model_options.get("n_slices", 48), m0.leg_range,
-                                      m0.min_inverse_condition,
-                                      model_options.get("payload", WORKOBJECT))
+        runner = m0.joints_runner  # the runner of these settings (one per settings)
         for c, model in models.items():
             rows = np.flatnonzero(np.asarray([ci == c for ci in cases]))
             res = dict(zip(_SHARED_FIELDS, runner(J[rows].astype(np.dtype(dtype)), k1[rows],

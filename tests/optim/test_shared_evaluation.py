@@ -135,3 +135,10 @@ def test_evaluation_and_ga_layout_choices_and_errors(monkeypatch):
     mjx = dataclasses.replace(analytic, evaluator="mjx", joints_runner=None)  # as the MJX model's
     with pytest.raises(ValueError, match="needs the analytic evaluator"):
         hx.shared_cost_and_constraints(mjx, 0.1, 100.0, mjx.case_args)
+
+
+def test_ga_host_loop_rejects_a_host_cost_of_the_wrong_shape():
+    lo, hi = -np.ones(2), np.ones(2)
+    with pytest.raises(ValueError, match="expected \\(19,\\) and \\(19, m\\)"):
+        ga_host_loop(lambda X: (np.zeros(len(X) + 1), np.zeros((len(X), 1))), lo, hi, 0, None,
+                     GASettings(population=20, generations=2))
