@@ -305,11 +305,11 @@ _SHARED_FIELDS = ("F", "W1", "V_W", "max_force_positioning", "max_force_manufact
 
 
 def evaluation_layout(layout: str = "auto") -> str:
-    """Where host-driven code (a sweep's GA on a CPU, :func:`reevaluate`) gets the analytic
-    evaluation: ``"fused"`` (the evaluator traced into the caller's own program, one per
-    family and shape) or ``"shared"`` (ONE compiled program of the :data:`JOINTS`
-    pseudo-family for every family, called from the host in blocks of :data:`SHARED_ROWS`
-    rows: :func:`shared_joints_runner`). ``"auto"``: ``shared`` on a CPU, ``fused``
+    """Where host-driven code (a sweep's GA and NSGA-II on a CPU, :func:`reevaluate`) gets
+    the analytic evaluation: ``"fused"`` (the evaluator traced into the caller's own
+    program, one per family and shape) or ``"shared"`` (ONE compiled program of the
+    :data:`JOINTS` pseudo-family for every family, called from the host in blocks of
+    :data:`SHARED_ROWS` rows: :func:`shared_joints_runner`). ``"auto"``: ``shared`` on a CPU, ``fused``
     elsewhere; ``DIFFCELL_EVALUATION_LAYOUT`` overrides it.
 
     Why shared on a CPU: compiling the evaluation (~10 CPU-seconds) is most of a program's
@@ -410,11 +410,14 @@ def host_constraints(geometry_name: str, leg_range: tuple, c_min: float) -> Call
     return jax.jit(lambda X, margin, inv: _constraints(g, X, margin, inv, leg_range, c_min))
 
 
-def shared_cost_and_constraints(model: HexapodModel, k1, k2, case_args) -> Callable:
+def shared_cost_and_constraints(model: HexapodModel, k1, k2, case_args,
+                                objectives: bool = False) -> Callable:
     """A host function ``X (N, k) NumPy -> (F (N,), constraints (N, 3))`` NumPy: the cost
     and constraints of :attr:`HexapodModel.evaluate_case` (analytic evaluator) through the
     shared program (:func:`shared_joints_runner`), for one weighting and case -- what
-    :func:`~diffcell.optim.ga.ga_host_loop` calls each generation on a CPU."""
+    :func:`~diffcell.optim.ga.ga_host_loop` calls each generation on a CPU. With
+    ``objectives=True``: ``X -> (objectives (N, 2) = (W1, -V_W), constraints, F)``, for
+    :func:`~diffcell.optim.nsga2.nsga2_host_loop`."""
     if model.joints_runner is None:
         raise ValueError(f"the shared evaluation needs the analytic evaluator, not {model.evaluator!r}")
     g = model.geometry
@@ -426,8 +429,9 @@ def shared_cost_and_constraints(model: HexapodModel, k1, k2, case_args) -> Calla
         A, B, _ = build(X)
         n = X.shape[0]
         J = np.concatenate([np.asarray(A).reshape(n, -1), np.asarray(B).reshape(n, -1)], axis=1)
-        F, _, _, _, _, margin, inv_cond = model.joints_runner(J, k1, k2, case_args)
-        return F, np.asarray(constraints(X, margin, inv_cond))
+        F, W1, V, _, _, margin, inv_cond = model.joints_runner(J, k1, k2, case_args)
+        g = np.asarray(constraints(X, margin, inv_cond))
+        return (np.stack([W1, -V], axis=-1), g, F) if objectives else (F, g)
 
     return evaluate
 

@@ -45,6 +45,7 @@ __all__ = [
     "NSGA2Settings",
     "NSGA2Output",
     "nsga2_run",
+    "nsga2_host_loop",
     "nsga2",
     "domination_matrix",
     "nondominated_rank",
@@ -294,10 +295,7 @@ def nsga2_run(objectives: Callable, lower, upper, key, x0=None,
     lower, upper = lower.astype(dtype), upper.astype(dtype)
     k = lower.shape[-1]
     n = int(settings.population)
-    n_pairs = (n + 1) // 2
     G = int(settings.generations)
-    tol = settings.constraint_tolerance
-    pm = 1.0 / k if settings.mutation_probability is None else settings.mutation_probability
 
     def evaluate(x):
         """(objectives, violation, cost (zeros when none is given))."""
@@ -312,20 +310,48 @@ def nsga2_run(objectives: Callable, lower, upper, key, x0=None,
              else total_violation(constraints(x)).astype(dtype))
         return F, v, jnp.zeros(x.shape[0], dtype)
 
-    key, k_init = jax.random.split(key)
-    pop0 = lower + (upper - lower) * jax.random.uniform(k_init, (n, k), dtype=dtype)
-    if x0 is not None:
-        x0 = jnp.atleast_2d(jnp.asarray(x0, dtype=dtype))
-        n0 = min(x0.shape[0], n)
-        pop0 = pop0.at[:n0].set(jnp.clip(x0[:n0], lower, upper))
     probe = jax.ShapeDtypeStruct((n, k), dtype)
     if objectives_and_constraints is not None:
         shapes = jax.eval_shape(objectives_and_constraints, probe)
         with_cost = len(shapes) == 3
     else:
         shapes, with_cost = jax.eval_shape(evaluate, probe), False
-    n_obj = shapes[0].shape[-1]
+    steps = _nsga2_steps(lower, upper, key, x0, settings, shapes[0].shape[-1])
 
+    # One evaluation site: iteration 0 evaluates the initial population, iterations 1..G the
+    # children (both are N designs), so the objectives are compiled once.
+    def body(i, s):
+        s, kids = steps.propose(i, s)
+        return steps.absorb(i, s, kids, *evaluate(kids))
+
+    return steps.finish(jax.lax.fori_loop(0, G + 1, body, steps.init), with_cost)
+
+
+class _NSGA2Steps(NamedTuple):
+    """One NSGA-II run cut at its evaluation, as :class:`diffcell.optim.ga._GASteps`:
+    ``propose(i, s) -> (s, kids (N, k))``, ``absorb(i, s, kids, F, v, cost) -> s`` (``F``,
+    ``v``, ``cost`` as :func:`nsga2_run`'s evaluation gives them), ``finish(s, with_cost)``."""
+    init: tuple
+    propose: Callable
+    absorb: Callable
+    finish: Callable
+
+
+def _nsga2_steps(lower, upper, key, x0, settings: NSGA2Settings, n_obj: int) -> _NSGA2Steps:
+    """The pieces of :func:`nsga2_run` (bounds already of one float dtype)."""
+    dtype = lower.dtype
+    k = lower.shape[-1]
+    n = int(settings.population)
+    n_pairs = (n + 1) // 2
+    G = int(settings.generations)
+    tol = settings.constraint_tolerance
+    pm = 1.0 / k if settings.mutation_probability is None else settings.mutation_probability
+    key, k_init = jax.random.split(key)
+    pop0 = lower + (upper - lower) * jax.random.uniform(k_init, (n, k), dtype=dtype)
+    if x0 is not None:
+        x0 = jnp.atleast_2d(jnp.asarray(x0, dtype=dtype))
+        n0 = min(x0.shape[0], n)
+        pop0 = pop0.at[:n0].set(jnp.clip(x0[:n0], lower, upper))
     hist = {
         "best": jnp.full((G + 1, n_obj), jnp.nan, dtype),
         "mean": jnp.full((G + 1, n_obj), jnp.nan, dtype),
@@ -350,9 +376,7 @@ def nsga2_run(objectives: Callable, lower, upper, key, x0=None,
         a_wins = (rank[a] < rank[b]) | ((rank[a] == rank[b]) & (crowd[a] >= crowd[b]))
         return jnp.where(a_wins, a, b)
 
-    # One evaluation site: iteration 0 evaluates the initial population, iterations 1..G the
-    # children (both are N designs), so the objectives are compiled once.
-    def body(i, s):
+    def propose(i, s):
         pop, F, v, C, rank, crowd, key, hist = s
         key, k_u = jax.random.split(key)
         u = _draws(k_u, {"select": (2 * n_pairs, 2), **{f"x_{name}": shape for name, shape in
@@ -365,7 +389,10 @@ def nsga2_run(objectives: Callable, lower, upper, key, x0=None,
         kids = jnp.concatenate([c1, c2], axis=0)[:n]
         kids = _polynomial(u["m_do"], u["m_u"], kids, lower, upper, settings.eta_mutation, pm)
         kids = jnp.where(i == 0, pop0, jnp.clip(kids, lower, upper))
-        Fk, vk, ck = evaluate(kids)
+        return (pop, F, v, C, rank, crowd, key, hist), kids
+
+    def absorb(i, s, kids, Fk, vk, ck):
+        pop, F, v, C, rank, crowd, key, hist = s
 
         def first(_):
             order, rank, crowd = _survivors(Fk, vk, n, tol)
@@ -385,10 +412,62 @@ def nsga2_run(objectives: Callable, lower, upper, key, x0=None,
 
     init = (pop0, jnp.zeros((n, n_obj), dtype), jnp.zeros((n,), dtype), jnp.zeros((n,), dtype),
             jnp.zeros((n,), jnp.int32), jnp.zeros((n,), dtype), key, hist)
-    pop, F, v, C, rank, crowd, key, hist = jax.lax.fori_loop(0, G + 1, body, init)
-    return NSGA2Output(population=pop, objectives=F, violation=v, rank=rank, crowding=crowd,
-                       history=hist, evaluations=jnp.asarray(n * (G + 1), jnp.int32),
-                       cost=C if with_cost else None)
+
+    def finish(s, with_cost: bool):
+        pop, F, v, C, rank, crowd, key, hist = s
+        return NSGA2Output(population=pop, objectives=F, violation=v, rank=rank, crowding=crowd,
+                           history=hist, evaluations=jnp.asarray(n * (G + 1), jnp.int32),
+                           cost=C if with_cost else None)
+
+    return _NSGA2Steps(init=init, propose=propose, absorb=absorb, finish=finish)
+
+
+@functools.lru_cache(maxsize=32)
+def _host_loop_programs(settings: NSGA2Settings, n_obj: int):
+    """The compiled pieces of :func:`nsga2_host_loop` (jitted: compiled once per shapes)."""
+    def steps(lower, upper, key, x0):
+        return _nsga2_steps(lower, upper, key, x0, settings, n_obj)
+
+    def absorb(i, s, kids, F, g, c, lower, upper, key, x0):
+        # the operations of nsga2_run's evaluation on the host's (F, g, cost)
+        dtype = lower.dtype
+        F = jnp.where(jnp.isnan(F), jnp.inf, F).astype(dtype)
+        return steps(lower, upper, key, x0).absorb(i, s, kids, F, total_violation(g).astype(dtype),
+                                                   sanitize_cost(c).astype(dtype))
+
+    return (jax.jit(lambda *a: steps(*a).init),
+            jax.jit(lambda i, s, *a: steps(*a).propose(i, s)),
+            jax.jit(absorb),
+            jax.jit(lambda s, *a: steps(*a).finish(s, True)))
+
+
+def nsga2_host_loop(objectives_constraints_cost: Callable, lower, upper, key, x0=None,
+                    settings: NSGA2Settings = NSGA2Settings(), n_objectives: int = 2) -> NSGA2Output:
+    """:func:`nsga2_run` with the generations driven from the host, as
+    :func:`diffcell.optim.ga.ga_host_loop` for the GA: ``objectives_constraints_cost(x)`` is
+    any host function ``x (N, k) NumPy -> (F (N, n_objectives), g (N, m), cost (N,))``
+    between compiled programs that hold NSGA-II's logic (the same pieces as
+    :func:`nsga2_run`'s loop). Returns an :class:`NSGA2Output` of NumPy arrays."""
+    from .ga import as_key
+
+    init, propose, absorb, finish = _host_loop_programs(settings, int(n_objectives))
+    dtype = jnp.result_type(jnp.asarray(lower).dtype, jnp.asarray(upper).dtype, float)
+    args = (jnp.asarray(lower, dtype), jnp.asarray(upper, dtype), as_key(key),
+            None if x0 is None else jnp.asarray(x0, dtype))
+    s = init(*args)
+    n = int(settings.population)
+    for i in range(int(settings.generations) + 1):
+        s, kids = propose(jnp.asarray(i, jnp.int32), s, *args)
+        F, g, c = (np.asarray(a) for a in objectives_constraints_cost(np.asarray(kids)))
+        if F.shape != (n, n_objectives) or g.ndim != 2 or g.shape[0] != n or c.shape != (n,):
+            raise ValueError(f"nsga2_host_loop: the host evaluation of {n} designs gave "
+                             f"objectives {F.shape}, constraints {g.shape} and costs {c.shape}; "
+                             f"expected ({n}, {n_objectives}), ({n}, m) and ({n},)")
+        s = absorb(jnp.asarray(i, jnp.int32), s, kids, jnp.asarray(F, dtype), jnp.asarray(g, dtype),
+                   jnp.asarray(c, dtype), *args)
+    return jax.tree_util.tree_map(np.asarray, finish(s, *args))
+
+
 
 
 @functools.lru_cache(maxsize=32)

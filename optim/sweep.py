@@ -12,8 +12,9 @@ Batching: GA runs that differ only in ``case``, ``k1``, ``k2`` and ``seed`` have
 device (:func:`ga_layout` ``"per_run"``, CPU or GPU) it is the unbatched GA
 (:func:`diffcell.optim.ga_run`), called run after run: a vmapped ``while_loop`` computes every
 run until the slowest stops, compiles twice as long and traces longer, and the runs take
-milliseconds each. On a CPU (``"host_loop"``) the GA's generations are driven from the host
-(:func:`diffcell.optim.ga.ga_host_loop`) and every family's designs go through ONE compiled
+milliseconds each. On a CPU (``"host_loop"``) the GA's and NSGA-II's generations are driven
+from the host (:func:`diffcell.optim.ga.ga_host_loop`, :func:`diffcell.optim.nsga2.
+nsga2_host_loop`) and every family's designs go through ONE compiled
 evaluation program (:func:`~diffcell.optim.hexapod.evaluation_layout` ``"shared"``), which
 compiles once per sweep instead of once per family. With several local devices (``"batched"``) it is the GA vmapped over the
 runs and sharded over the devices with :func:`jax.shard_map` (each device runs its slice of
@@ -51,7 +52,7 @@ from .hexapod import (REPORT_FIELDS, HexapodModel, evaluation_layout, gd26_inner
                       hexapod_model, hexapod_problem, host_build, joints_of, reevaluate,
                       reevaluate_joints, reevaluate_layout, shared_cost_and_constraints)
 from .minimize import minimize
-from .nsga2 import NSGA2Output, NSGA2Settings, nsga2_result, nsga2_run
+from .nsga2 import NSGA2Output, NSGA2Settings, nsga2_host_loop, nsga2_result, nsga2_run
 from .result import to_jsonable
 
 __all__ = ["RunSpec", "run_id", "batch_groups", "batched_ga", "ga_layout", "LAYOUTS", "run_sweep",
@@ -200,11 +201,11 @@ LAYOUTS = ("auto", "batched", "per_run", "host_loop")
 def ga_layout(layout: str = "auto", n_devices: int = 1) -> str:
     """How a sweep runs a group of GA / NSGA-II runs: ``"batched"`` or ``"per_run"``.
 
-    ``"host_loop"`` (GA groups of the analytic evaluator): each run is
-    :func:`~diffcell.optim.ga.ga_host_loop`, the GA's logic compiled per family and the
-    evaluation ONE program shared by every family (:func:`~diffcell.optim.hexapod.
-    evaluation_layout` ``"shared"``); elsewhere (NSGA-II, the MJX evaluator) it means
-    ``"per_run"``. ``"auto"`` (the default) picks ``"host_loop"`` where the evaluation layout
+    ``"host_loop"`` (the analytic evaluator): each run is
+    :func:`~diffcell.optim.ga.ga_host_loop` (NSGA-II: :func:`~diffcell.optim.nsga2.
+    nsga2_host_loop`), the algorithm's logic compiled per family and the evaluation ONE
+    program shared by every family (:func:`~diffcell.optim.hexapod.evaluation_layout`
+    ``"shared"``); with the MJX evaluator it means ``"per_run"``. ``"auto"`` (the default) picks ``"host_loop"`` where the evaluation layout
     is shared (a CPU), else ``"per_run"`` on a single device, and ``"batched"`` when the runs
     are sharded over several (``n_devices > 1``). Why: a vmapped ``while_loop`` computes
     every run until the slowest one stops, and vmapping the GA over runs with their own case
@@ -390,11 +391,15 @@ def _run_nsga2_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> li
     evaluate, case_args = _group_evaluator(specs, model, _objectives_constraints_cost_case,
                                            _objectives_constraints_cost)
     layout = ga_layout("auto", n_devices)
-    layout = "per_run" if layout == "host_loop" else layout
-    out, t_compile, t_batch = batched_nsga2(
-        evaluate, g.lower, g.upper, g.x0, settings, [s.k1 for s in specs],
-        [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch, case_args, layout)
-    per_run = layout == "per_run"
+    if layout == "host_loop" and model.joints_runner is None:
+        layout = "per_run"
+    if layout == "host_loop":
+        out, t_compile, t_batch = _host_loop_nsga2(specs, model, settings)
+    else:
+        out, t_compile, t_batch = batched_nsga2(
+            evaluate, g.lower, g.upper, g.x0, settings, [s.k1 for s in specs],
+            [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch, case_args, layout)
+    per_run = layout in ("per_run", "host_loop")
     raws = []
     for i, s in enumerate(specs):
         one = jax.tree_util.tree_map(lambda a: a[i], out)  # with its costs: no problem needed
@@ -465,6 +470,22 @@ def _host_loop_ga(specs: Sequence[RunSpec], model: HexapodModel,
     stacked = {k: np.stack([o[k] for o in outs]) for k in outs[0]}
     stacked["run_seconds"] = np.asarray(seconds)
     return stacked, 0.0, float(sum(seconds))
+
+
+def _host_loop_nsga2(specs: Sequence[RunSpec], model: HexapodModel,
+                     settings: NSGA2Settings) -> tuple[NSGA2Output, float, float]:
+    """:func:`_host_loop_ga` for NSGA-II (:func:`~diffcell.optim.nsga2.nsga2_host_loop`):
+    the runs one after another, outputs stacked as :func:`batched_nsga2` gives them."""
+    outs, total = [], 0.0
+    g = model.geometry
+    for s in specs:
+        case_args = hexapod_model(s.geometry, s.case, **s.model_dict()).case_args
+        evaluate = shared_cost_and_constraints(model, s.k1, s.k2, case_args, objectives=True)
+        t0 = time.perf_counter()
+        outs.append(nsga2_host_loop(evaluate, g.lower, g.upper, jax.random.PRNGKey(int(s.seed)),
+                                    g.x0, settings))
+        total += time.perf_counter() - t0
+    return jax.tree_util.tree_map(lambda *a: np.stack(a), *outs), 0.0, total
 
 
 def run_one(spec: RunSpec) -> dict:

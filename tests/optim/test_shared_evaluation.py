@@ -142,3 +142,24 @@ def test_ga_host_loop_rejects_a_host_cost_of_the_wrong_shape():
     with pytest.raises(ValueError, match="expected \\(19,\\) and \\(19, m\\)"):
         ga_host_loop(lambda X: (np.zeros(len(X) + 1), np.zeros((len(X), 1))), lo, hi, 0, None,
                      GASettings(population=20, generations=2))
+
+
+def test_nsga2_host_loop_is_nsga2_run_with_the_evaluation_on_the_host():
+    from diffcell.optim.nsga2 import NSGA2Settings, nsga2_host_loop, nsga2_run
+
+    def two(x):
+        F = jnp.stack([jnp.sum((x - 1) ** 2, -1), jnp.sum((x + 1) ** 2, -1)], -1)
+        return F, x[:, :1] - 0.5, 0.3 * F[:, 0] + F[:, 1]
+
+    lo, hi = -2 * np.ones(3), 2 * np.ones(3)
+    n = NSGA2Settings(population=12, generations=6)
+    ref = jax.jit(lambda k: nsga2_run(None, lo, hi, k, np.zeros(3), n, None, two))(jax.random.PRNGKey(4))
+    out = nsga2_host_loop(lambda X: tuple(np.asarray(v) for v in jax.jit(two)(X)), lo, hi,
+                          jax.random.PRNGKey(4), np.zeros(3), n)
+    for name in ref._fields:
+        for a, b in zip(jax.tree_util.tree_leaves(getattr(ref, name)),
+                        jax.tree_util.tree_leaves(getattr(out, name))):
+            np.testing.assert_allclose(np.asarray(a), b, rtol=1e-12, atol=1e-12, err_msg=name)
+    with pytest.raises(ValueError, match="expected \\(12, 2\\)"):
+        nsga2_host_loop(lambda X: (np.zeros((len(X), 3)), np.zeros((len(X), 1)), np.zeros(len(X))),
+                        lo, hi, 0, None, n)
