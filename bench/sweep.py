@@ -9,7 +9,9 @@ persistent compilation cache (JAX's, which the CLI turns on by default):
 Reported per run: the process wall time, the time spent in the sweep's runs (manifest
 ``runs_time_s``: optimisers, re-evaluations), the compiled programs' own run time summed over
 the runs (``batch_wall_time_s`` of each batch, i.e. the time after compilation), and the compile
-time the GA batches reported. ``cold - warm`` wall time estimates the compilation the cache
+time the GA batches reported (on a CPU the GA and NSGA-II groups run as host loops,
+``optim.sweep.ga_layout`` ``"host_loop"``: their compilation is inside their first run's time and
+their reported compile time is 0). ``cold - warm`` wall time estimates the compilation the cache
 saves. Figures are off by default (matplotlib on the host is not what is measured; ``--figures``
 turns them on).
 
