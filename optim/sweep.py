@@ -168,14 +168,19 @@ def batched_ga(evaluate: Callable, lower, upper, x0, settings: GASettings, k1, k
       each run's own time). ``run_seconds`` is the time of all runs.
     """
     def row(evaluate_run, key, lower, upper, x0):
-        out = ga_run(None, lower, upper, key, x0, settings, cost_and_constraints=evaluate_run)
-        return {"x": out.best_x, "f": out.best_f, "violation": out.best_violation,
-                "evaluations": out.evaluations, "termination": out.termination,
-                "generations": out.generations, "best": out.history["best"],
-                "mean": out.history["mean"], "history_evaluations": out.history["evaluations"]}
+        return _ga_fields(ga_run(None, lower, upper, key, x0, settings,
+                                 cost_and_constraints=evaluate_run))
 
     return _batched_runs(("ga", settings), row, evaluate, lower, upper, x0, k1, k2, seeds,
                          n_devices, batch, case_args, layout)
+
+
+def _ga_fields(out) -> dict:
+    """The fields of a :class:`~diffcell.optim.ga.GAOutput` a sweep keeps, by its names."""
+    return {"x": out.best_x, "f": out.best_f, "violation": out.best_violation,
+            "evaluations": out.evaluations, "termination": out.termination,
+            "generations": out.generations, "best": out.history["best"],
+            "mean": out.history["mean"], "history_evaluations": out.history["evaluations"]}
 
 
 def batched_nsga2(evaluate: Callable, lower, upper, x0, settings: NSGA2Settings, k1, k2, seeds,
@@ -380,6 +385,13 @@ def _group_evaluator(specs: Sequence[RunSpec], model, with_case, without_case):
     return with_case(model.evaluate_case), jax.tree_util.tree_map(lambda *a: jnp.stack(a), *per_run)
 
 
+def _group_layout(model: HexapodModel, n_devices: int) -> str:
+    """:func:`ga_layout` for a group of ``model``: ``host_loop`` needs the shared analytic
+    evaluation (``model.joints_runner``); without it (the MJX evaluator) ``per_run``."""
+    layout = ga_layout("auto", n_devices)
+    return "per_run" if layout == "host_loop" and model.joints_runner is None else layout
+
+
 def _run_nsga2_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> list[dict]:
     """Run a group of NSGA-II specs (one family, options and model settings; any cases,
     weights, seeds) as one batched program (:func:`batched_nsga2`); one raw output per spec,
@@ -390,9 +402,7 @@ def _run_nsga2_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> li
     settings = NSGA2Settings(**s0.options_dict())
     evaluate, case_args = _group_evaluator(specs, model, _objectives_constraints_cost_case,
                                            _objectives_constraints_cost)
-    layout = ga_layout("auto", n_devices)
-    if layout == "host_loop" and model.joints_runner is None:
-        layout = "per_run"
+    layout = _group_layout(model, n_devices)
     if layout == "host_loop":
         out, t_compile, t_batch = _host_loop_nsga2(specs, model, settings)
     else:
@@ -419,9 +429,7 @@ def _run_ga_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> list[
     model = hexapod_model(s0.geometry, s0.case, **s0.model_dict())
     g = model.geometry
     settings = _ga_settings(s0, g.dim)
-    layout = ga_layout("auto", n_devices)
-    if layout == "host_loop" and model.joints_runner is None:
-        layout = "per_run"
+    layout = _group_layout(model, n_devices)
     if layout == "host_loop":
         out, t_compile, t_batch = _host_loop_ga(specs, model, settings)
     else:
@@ -449,24 +457,30 @@ def _run_ga_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> list[
     return raws
 
 
-def _host_loop_ga(specs: Sequence[RunSpec], model: HexapodModel,
-                  settings: GASettings) -> tuple[dict, float, float]:
-    """The runs of a GA group one after another as :func:`~diffcell.optim.ga.ga_host_loop`,
-    each generation evaluated by the shared program (:func:`~diffcell.optim.hexapod.
-    shared_cost_and_constraints`); outputs stacked as :func:`_per_run` gives them. Compilation
-    happens inside the first run (``compile_seconds`` 0: it is in that run's time)."""
+def _host_loop_runs(specs: Sequence[RunSpec], model: HexapodModel, run: Callable,
+                    objectives: bool = False) -> tuple[list, list]:
+    """The runs of a GA or NSGA-II group one after another, each ``run(evaluate, key)`` with
+    ``evaluate`` its weights' and case's host evaluation through the shared program
+    (:func:`~diffcell.optim.hexapod.shared_cost_and_constraints`); returns the outputs and
+    each run's seconds. Compilation happens inside the first run (the group's compile time is
+    reported as 0: it is in that run's time)."""
     outs, seconds = [], []
     for s in specs:
         case_args = hexapod_model(s.geometry, s.case, **s.model_dict()).case_args
-        evaluate = shared_cost_and_constraints(model, s.k1, s.k2, case_args)
-        g = model.geometry
+        evaluate = shared_cost_and_constraints(model, s.k1, s.k2, case_args, objectives=objectives)
         t0 = time.perf_counter()
-        out = ga_host_loop(evaluate, g.lower, g.upper, jax.random.PRNGKey(int(s.seed)), g.x0, settings)
+        outs.append(run(evaluate, jax.random.PRNGKey(int(s.seed))))
         seconds.append(time.perf_counter() - t0)
-        outs.append({"x": out.best_x, "f": out.best_f, "violation": out.best_violation,
-                     "evaluations": out.evaluations, "termination": out.termination,
-                     "generations": out.generations, "best": out.history["best"],
-                     "mean": out.history["mean"], "history_evaluations": out.history["evaluations"]})
+    return outs, seconds
+
+
+def _host_loop_ga(specs: Sequence[RunSpec], model: HexapodModel,
+                  settings: GASettings) -> tuple[dict, float, float]:
+    """A GA group as :func:`~diffcell.optim.ga.ga_host_loop` runs (:func:`_host_loop_runs`),
+    outputs stacked as :func:`_per_run` gives them."""
+    g = model.geometry
+    outs, seconds = _host_loop_runs(specs, model, lambda evaluate, key: _ga_fields(
+        ga_host_loop(evaluate, g.lower, g.upper, key, g.x0, settings)))
     stacked = {k: np.stack([o[k] for o in outs]) for k in outs[0]}
     stacked["run_seconds"] = np.asarray(seconds)
     return stacked, 0.0, float(sum(seconds))
@@ -474,18 +488,12 @@ def _host_loop_ga(specs: Sequence[RunSpec], model: HexapodModel,
 
 def _host_loop_nsga2(specs: Sequence[RunSpec], model: HexapodModel,
                      settings: NSGA2Settings) -> tuple[NSGA2Output, float, float]:
-    """:func:`_host_loop_ga` for NSGA-II (:func:`~diffcell.optim.nsga2.nsga2_host_loop`):
-    the runs one after another, outputs stacked as :func:`batched_nsga2` gives them."""
-    outs, total = [], 0.0
+    """An NSGA-II group as :func:`~diffcell.optim.nsga2.nsga2_host_loop` runs
+    (:func:`_host_loop_runs`), outputs stacked as :func:`batched_nsga2` gives them."""
     g = model.geometry
-    for s in specs:
-        case_args = hexapod_model(s.geometry, s.case, **s.model_dict()).case_args
-        evaluate = shared_cost_and_constraints(model, s.k1, s.k2, case_args, objectives=True)
-        t0 = time.perf_counter()
-        outs.append(nsga2_host_loop(evaluate, g.lower, g.upper, jax.random.PRNGKey(int(s.seed)),
-                                    g.x0, settings))
-        total += time.perf_counter() - t0
-    return jax.tree_util.tree_map(lambda *a: np.stack(a), *outs), 0.0, total
+    outs, seconds = _host_loop_runs(specs, model, lambda evaluate, key: nsga2_host_loop(
+        evaluate, g.lower, g.upper, key, g.x0, settings), objectives=True)
+    return jax.tree_util.tree_map(lambda *a: np.stack(a), *outs), 0.0, float(sum(seconds))
 
 
 def run_one(spec: RunSpec) -> dict:
