@@ -36,7 +36,7 @@ import numpy as np
 from scipy.optimize import Bounds, minimize as scipy_minimize
 
 from .ga import as_key
-from .problem import Problem, sanitize_cost, total_violation
+from .problem import Problem, host_evaluation, sanitize_cost, total_violation
 from .result import Result
 
 __all__ = ["sqp", "multistart_sqp", "global_search", "LocalFunctions", "local_functions",
@@ -62,12 +62,15 @@ class LocalFunctions:
       constraints: ``x (k,) -> g (m,)`` or None.
       constraints_jac: ``x (k,) -> (m, k)`` or None.
       batch: ``X (B, k) -> (f (B,), violation (B,), max_g (B,))`` batched evaluation.
+      batch_rows: the rows ``batch`` must be called with (:data:`BATCH_CHUNK`: one compiled
+        shape), or None: any number of rows (a host evaluation).
     """
 
     value_and_grad: Callable
     constraints: Callable | None
     constraints_jac: Callable | None
     batch: Callable
+    batch_rows: int | None = None
 
 
 BATCH_CHUNK = 64  # rows per batched evaluation call: one compiled shape for every batch size
@@ -92,9 +95,12 @@ def _single_design(problem: Problem):
     return f1, g1, (jax.jacfwd if problem.dim <= 16 else jax.jacrev)
 
 
-@functools.lru_cache(maxsize=32)
 def local_functions(problem: Problem) -> LocalFunctions:
-    """Compile (once per problem) the functions the SciPy solvers call.
+    """Compile (once per problem and evaluation layout) the functions the SciPy solvers call.
+
+    With a host evaluation in use (:func:`~diffcell.optim.problem.host_evaluation`: a
+    hexapod problem on a CPU) ``batch`` is that host function (any number of rows, no batched
+    program compiled here); otherwise:
 
     ``batch`` evaluates cost, violation and largest constraint from ONE call of the problem's
     ``fused`` function when it gives cost and constraints together (the hexapod problem), and is
@@ -107,6 +113,11 @@ def local_functions(problem: Problem) -> LocalFunctions:
     solve is differentiated implicitly (``bench/implicit_solve.py``). Reverse mode for everything compiled
     and ran slower than these three programs at dt = 0.1 s. So the three stay.)
     """
+    return _local_functions(problem, host_evaluation(problem))
+
+
+@functools.lru_cache(maxsize=32)
+def _local_functions(problem: Problem, host: Callable | None) -> LocalFunctions:
     from .ga import problem_fused_cost_constraints
 
     f1, g1, jac = _single_design(problem)
@@ -117,6 +128,16 @@ def local_functions(problem: Problem) -> LocalFunctions:
         gj = jax.jit(jac(g1))
 
     fused = problem_fused_cost_constraints(problem)
+    if host is not None:
+        # the problem's host evaluation (on a CPU, the hexapod program every family shares):
+        # no batched model compiled here
+        def batch(X):
+            f, c = (np.asarray(a, dtype=np.float64) for a in host(np.asarray(X)))
+            c = np.where(np.isnan(c), np.inf, c)
+            f = np.where(np.isnan(f), np.inf, f)
+            return f, np.sum(np.maximum(c, 0.0), axis=-1), np.max(c, axis=-1)
+
+        return LocalFunctions(vg, g, gj, batch, None)
     if fused is not None:
         @jax.jit
         def batch(X):
@@ -128,7 +149,7 @@ def local_functions(problem: Problem) -> LocalFunctions:
         def batch(X):
             return problem.evaluate(X), problem.violation(X), problem.max_constraint(X)
 
-    return LocalFunctions(vg, g, gj, batch)
+    return LocalFunctions(vg, g, gj, batch, BATCH_CHUNK)
 
 
 LOCKSTEP_ROWS = 32  # rows of the lockstep program: MultiStart's 30 solves side by side (source)
@@ -224,7 +245,7 @@ class _Lockstep:
             if self.pending and len(self.pending) == len(self.active):
                 self._run()
 
-    def functions(self, i: int, batch: Callable) -> LocalFunctions:
+    def functions(self, i: int, base: LocalFunctions) -> LocalFunctions:
         """Solve ``i``'s :class:`LocalFunctions`: each design's answer is kept, so SLSQP's
         constraint calls at the design it just evaluated cost nothing."""
         last: dict = {}
@@ -238,8 +259,11 @@ class _Lockstep:
             return last["out"]
 
         if not self.constrained:  # as local_functions: SLSQP then gets no constraint at all
-            return LocalFunctions(lambda x: at(x)[:2], None, None, batch)
-        return LocalFunctions(lambda x: at(x)[:2], lambda x: at(x)[2], lambda x: at(x)[3], batch)
+            return dataclasses.replace(base, value_and_grad=lambda x: at(x)[:2],
+                                       constraints=None, constraints_jac=None)
+        return dataclasses.replace(base, value_and_grad=lambda x: at(x)[:2],
+                                   constraints=lambda x: at(x)[2],
+                                   constraints_jac=lambda x: at(x)[3])
 
 
 def _lockstep_solves(problem: Problem, starts, caps, solve_args: tuple) -> list[dict]:
@@ -247,13 +271,13 @@ def _lockstep_solves(problem: Problem, starts, caps, solve_args: tuple) -> list[
     :class:`_Lockstep`; the outputs in the order of ``starts``."""
     import threading
 
-    batch = local_functions(problem).batch
+    base = local_functions(problem)
     step = _Lockstep(problem, len(starts))
     outs: list = [None] * len(starts)
 
     def work(i):
         try:
-            outs[i] = _sqp_solve(problem, step.functions(i, batch), starts[i], caps[i], *solve_args)
+            outs[i] = _sqp_solve(problem, step.functions(i, base), starts[i], caps[i], *solve_args)
         except BaseException as exc:  # re-raised below, in the caller's thread
             outs[i] = exc
         finally:
@@ -273,13 +297,17 @@ def _lockstep_solves(problem: Problem, starts, caps, solve_args: tuple) -> list[
 
 
 def _batch_eval(fns: LocalFunctions, X: np.ndarray):
-    """``fns.batch`` on (B, k) host designs, in chunks of :data:`BATCH_CHUNK` rows (the last
-    padded with copies of its first row): one compiled shape whatever B is."""
+    """``fns.batch`` on (B, k) host designs, in chunks of ``fns.batch_rows`` rows (the last
+    padded with copies of its first row): one compiled shape whatever B is; in one call when
+    ``fns.batch_rows`` is None (a host evaluation, which pads by itself)."""
     n = X.shape[0]
+    if fns.batch_rows is None:
+        return tuple(np.asarray(a, dtype=np.float64) for a in fns.batch(np.asarray(X)))
+    rows = fns.batch_rows
     out = []
-    for start in range(0, n, BATCH_CHUNK):
-        chunk = X[start:start + BATCH_CHUNK]
-        pad = np.concatenate([chunk, np.repeat(chunk[:1], BATCH_CHUNK - chunk.shape[0], axis=0)])
+    for start in range(0, n, rows):
+        chunk = X[start:start + rows]
+        pad = np.concatenate([chunk, np.repeat(chunk[:1], rows - chunk.shape[0], axis=0)])
         out.append([np.asarray(a, dtype=np.float64)[:chunk.shape[0]] for a in fns.batch(jnp.asarray(pad))])
     return tuple(np.concatenate(parts) for parts in zip(*out))
 

@@ -77,6 +77,7 @@ __all__ = [
     "ga_host_loop",
     "ga",
     "two_stage_ga_run",
+    "two_stage_ga_host_loop",
     "two_stage_ga",
     "reflect_into_box",
     "rank_order",
@@ -956,19 +957,170 @@ def two_stage_ga_run(
         aux = {"inner_x": res.best_x, "inner_evaluations": res.evaluations}
         return res.best_f, res.best_violation, aux, res.evaluations
 
-    # the aux shapes without tracing the inner GA (as _ga_core would): the inner GA's best
-    # design has its bounds' dtype (promoted to a float), its evaluation count is int32
+    # the aux shapes without tracing the inner GA (as _ga_core would)
     outer_dtype = jnp.result_type(outer_lower.dtype, jnp.asarray(outer_upper).dtype, float)
-    inner_lo, inner_hi = jax.eval_shape(inner_bounds_fn, jax.ShapeDtypeStruct((1, ko), outer_dtype))
-    ki = inner_lo.shape[-1]
-    evaluate.aux_shape = {
-        "inner_x": jax.ShapeDtypeStruct((1, ki), jnp.result_type(inner_lo.dtype, inner_hi.dtype, float)),
-        "inner_evaluations": jax.ShapeDtypeStruct((1,), jnp.int32)}
+    evaluate.aux_shape, ki = _two_stage_aux_shape(inner_bounds_fn, ko, outer_dtype)
     per_inner = inner_settings.max_run_evaluations(ki)
     _, n_elite, _, _ = outer_settings.counts(ko)
     batch_cost = (outer_settings.population - n_elite) * per_inner
     core = _ga_core(evaluate, outer_lower, outer_upper, key, outer_x0, outer_settings,
                     batch_cost=batch_cost)
+    return core.out, core.best_aux["inner_x"], core.best_aux["inner_evaluations"]
+
+
+class _AuxOnly:
+    """Stands in for an evaluate function in :func:`_ga_steps`, giving only its aux shapes."""
+
+    def __init__(self, aux_shape):
+        self.aux_shape = aux_shape
+
+
+def _two_stage_aux_shape(inner_bounds_fn: Callable, ko: int, outer_dtype) -> tuple[dict, int]:
+    """The outer GA's aux of the two-stage GA (the inner best design, its dtype that of the
+    inner bounds promoted to a float, and the inner evaluation count) without tracing an
+    inner GA; and the number of inner variables."""
+    lo, hi = jax.eval_shape(inner_bounds_fn, jax.ShapeDtypeStruct((1, ko), outer_dtype))
+    ki = lo.shape[-1]
+    return {"inner_x": jax.ShapeDtypeStruct((1, ki), jnp.result_type(lo.dtype, hi.dtype, float)),
+            "inner_evaluations": jax.ShapeDtypeStruct((1,), jnp.int32)}, ki
+
+
+@functools.lru_cache(maxsize=16)
+def _two_stage_host_programs(outer: GASettings, inner: GASettings, inner_bounds_fn: Callable,
+                             aux_shape_key: tuple, batch_cost: int):
+    """The compiled pieces of :func:`two_stage_ga_host_loop`: the outer GA's steps (as
+    :func:`_host_loop_programs`, with the inner results as aux) and the inner GAs' steps,
+    vmapped over the outer generation's new individuals, a finished inner GA's state kept as
+    it is (``active`` mask)."""
+    aux_shape = {name: jax.ShapeDtypeStruct(shape, dtype) for name, shape, dtype in aux_shape_key}
+
+    def outer_steps(lower, upper, key, x0):
+        return _ga_steps(_AuxOnly(aux_shape), lower, upper, key, x0, outer, batch_cost)
+
+    def inner_steps(lo, hi, key):
+        return _ga_steps(_NoAux, lo, hi, key, None, inner)
+
+    def start(xo, k_eval):
+        lo, hi = inner_bounds_fn(xo)
+        keys = jax.random.split(k_eval, xo.shape[0])  # as two_stage_ga_run's evaluate
+        return lo, hi, keys, jax.vmap(lambda *a: inner_steps(*a).init)(lo, hi, keys)
+
+    def propose(S, lo, hi, keys):
+        return jax.vmap(lambda s, *a: inner_steps(*a).propose(s)[:2])(S, lo, hi, keys)
+
+    def absorb(S, active, kids, f, g, lo, hi, keys):
+        def one(s, kids, f, g, *a):  # the operations of _plain_evaluate on the host's (f, g)
+            f = sanitize_cost(f)
+            v = total_violation(g).astype(f.dtype)
+            return inner_steps(*a).absorb(s, kids, f, v, None, jnp.ones(kids.shape[:1], jnp.int32))
+
+        new = jax.vmap(one)(S, kids, f, g, lo, hi, keys)
+        return jax.tree_util.tree_map(
+            lambda a, b: jnp.where(active.reshape(active.shape + (1,) * (a.ndim - 1)), a, b), new, S)
+
+    def finish(S, lo, hi, keys):
+        out = jax.vmap(lambda s, *a: inner_steps(*a).finish(s).out)(S, lo, hi, keys)
+        return out.best_f, out.best_violation, out.best_x, out.evaluations, S["term"]
+
+    return {
+        "outer_init": jax.jit(lambda *a: outer_steps(*a).init),
+        "outer_propose": jax.jit(lambda s, *a: outer_steps(*a).propose(s)),
+        "outer_absorb": jax.jit(lambda s, kids, f, v, aux, counts, *a:
+                                outer_steps(*a).absorb(s, kids, f, v, aux, counts)),
+        "outer_finish": jax.jit(lambda s, *a: outer_steps(*a).finish(s)),
+        "inner_start": jax.jit(start), "inner_propose": jax.jit(propose),
+        "inner_absorb": jax.jit(absorb), "inner_finish": jax.jit(finish),
+        "inner_term": jax.jit(lambda S: S["term"]),
+    }
+
+
+def _real_rows(it: int, p: int, n_children: int) -> np.ndarray:
+    """Which rows of loop iteration ``it``'s batch of :func:`_ga_steps` are real designs: the
+    initial population's last chunk is padded past ``p`` (see :func:`_ga_core`); every row of
+    a generation is."""
+    if it >= -(-p // n_children):
+        return np.ones(n_children, bool)
+    return np.arange(it * n_children, (it + 1) * n_children) < p
+
+
+def _host_inner_gas(progs: dict, cost_and_constraints: Callable, xo, k_eval, real: np.ndarray,
+                    p_i: int, nc_i: int, inner_dtype):
+    """The inner GAs of one outer batch ``xo`` (B, ko) of :func:`two_stage_ga_host_loop`, side
+    by side; rows where ``real`` is False (padding of the outer initial population) are not
+    run. Returns the outer GA's ``(f, v, aux, counts)`` for the batch."""
+    lo, hi, keys, S = progs["inner_start"](xo, k_eval)
+    xo_host = np.asarray(xo)
+    active = real.copy()
+    it = 0
+    while active.any():
+        S, kids = progs["inner_propose"](S, lo, hi, keys)
+        kids_host = np.asarray(kids)  # (B, nc_i, ki)
+        rows = np.flatnonzero(active)
+        cols = np.flatnonzero(_real_rows(it, p_i, nc_i))
+        xi = kids_host[rows][:, cols].reshape(-1, kids_host.shape[-1])
+        xo_rep = np.repeat(xo_host[rows], cols.size, axis=0)
+        f_sel, g_sel = (np.asarray(a) for a in cost_and_constraints(xo_rep, xi))
+        if f_sel.shape != (xi.shape[0],) or g_sel.ndim != 2 or g_sel.shape[0] != xi.shape[0]:
+            raise ValueError(f"two_stage_ga_host_loop: cost_and_constraints of {xi.shape[0]} "
+                             f"designs gave costs {f_sel.shape} and constraints "
+                             f"{g_sel.shape}; expected ({xi.shape[0]},) and "
+                             f"({xi.shape[0]}, m)")
+        f = np.zeros(kids_host.shape[:2], inner_dtype)
+        g = np.zeros(kids_host.shape[:2] + g_sel.shape[1:], inner_dtype)
+        f[np.ix_(rows, cols)] = f_sel.reshape(rows.size, cols.size)
+        g[np.ix_(rows, cols)] = g_sel.reshape(rows.size, cols.size, -1)
+        S = progs["inner_absorb"](S, jnp.asarray(active), kids, jnp.asarray(f),
+                                  jnp.asarray(g), lo, hi, keys)
+        active &= np.asarray(progs["inner_term"](S)) == _RUNNING
+        it += 1
+    best_f, best_v, best_x, evaluations, _ = progs["inner_finish"](S, lo, hi, keys)
+    return best_f, best_v, {"inner_x": best_x, "inner_evaluations": evaluations}, evaluations
+
+
+def two_stage_ga_host_loop(cost_and_constraints: Callable, outer_lower, outer_upper,
+                           inner_bounds_fn: Callable, key, outer_settings: GASettings,
+                           inner_settings: GASettings, outer_x0=None):
+    """:func:`two_stage_ga_run` with the generations driven from the host and the cost a host
+    function ``cost_and_constraints(outer (N, ko), inner (N, ki)) -> (f (N,), g (N, m))``
+    NumPy (e.g. a compiled program several optimisers share): the same algorithm, draws and
+    counts (the same :func:`_ga_steps`), so with the same costs the same run.
+
+    Each outer generation's inner GAs advance side by side (one vmapped program per step,
+    as ``inner_map="vmap"``), but only the designs of the inner GAs still running -- and no
+    padding rows of an initial population -- are evaluated, in ONE host call per inner
+    generation: ``inner_map="map"``'s evaluation count in calls of up to ``(P_outer -
+    elites) * (P_inner - elites)`` rows. Returns what :func:`two_stage_ga_run` returns, as
+    NumPy arrays.
+
+    Why: on a CPU the fused two-stage GA compiles a whole inner GA with the cost in it
+    (~17 CPU-seconds for GD2+6); this way nothing but the GA's own logic is compiled here."""
+    outer_lower = jnp.asarray(outer_lower)
+    outer_upper = jnp.asarray(outer_upper)
+    ko = outer_lower.shape[-1]
+    dtype = jnp.result_type(outer_lower.dtype, outer_upper.dtype, float)
+    outer = outer_settings.resolve(ko)
+    aux_shape, ki = _two_stage_aux_shape(inner_bounds_fn, ko, dtype)
+    inner = inner_settings.resolve(ki)
+    inner_dtype = aux_shape["inner_x"].dtype
+    p_o, e_o, _, _ = outer.counts(ko)
+    p_i, e_i, _, _ = inner.counts(ki)
+    nc_o, nc_i = p_o - e_o, p_i - e_i
+    progs = _two_stage_host_programs(
+        outer, inner, inner_bounds_fn,
+        tuple((k, v.shape, np.dtype(v.dtype).str) for k, v in aux_shape.items()),
+        nc_o * inner.max_run_evaluations(ki))
+    args = (outer_lower.astype(dtype), outer_upper.astype(dtype), as_key(key),
+            None if outer_x0 is None else jnp.asarray(outer_x0, dtype))
+
+    s = progs["outer_init"](*args)
+    it = 0
+    while int(s["term"]) == _RUNNING:
+        s, xo, k_eval = progs["outer_propose"](s, *args)
+        inner_out = _host_inner_gas(progs, cost_and_constraints, xo, k_eval,
+                                    _real_rows(it, p_o, nc_o), p_i, nc_i, inner_dtype)
+        s = progs["outer_absorb"](s, xo, *inner_out, *args)
+        it += 1
+    core = jax.tree_util.tree_map(np.asarray, progs["outer_finish"](s, *args))
     return core.out, core.best_aux["inner_x"], core.best_aux["inner_evaluations"]
 
 
@@ -998,6 +1150,7 @@ def two_stage_ga(
     constraints: Callable | None = None,
     cost_and_constraints: Callable | None = None,
     inner_map: str = "auto",
+    host_cost_and_constraints: Callable | None = None,
 ) -> Result:
     """Two-stage GA (the source's GD2+6 scheme): outer GA over the outer variables, an inner GA
     over the inner variables within ``inner_bounds_fn(outer)`` for each outer individual.
@@ -1005,8 +1158,11 @@ def two_stage_ga(
     Defaults: outer as :class:`GASettings` (15 ko, 50 generations, stall 2 / 1e-6); inner
     :func:`default_inner_settings`. An outer budget ``outer_settings.max_evaluations`` counts
     inner cost evaluations; the budget test assumes the worst case of every inner GA running to
-    its generation limit. ``inner_map``: ``"vmap"``, ``"map"`` or ``"auto"``
-    (:func:`inner_map_for_backend`), see :func:`two_stage_ga_run`.
+    its generation limit. ``inner_map``: ``"vmap"``, ``"map"`` (see :func:`two_stage_ga_run`),
+    ``"host_loop"`` (:func:`two_stage_ga_host_loop` with ``host_cost_and_constraints``, a host
+    function ``(outer (N, ko) NumPy, inner (N, ki)) -> (f (N,), g (N, m))`` giving the
+    numbers of ``cost_and_constraints``) or ``"auto"``: ``"host_loop"`` when
+    ``host_cost_and_constraints`` is given, else :func:`inner_map_for_backend`.
 
     Returns:
       :class:`Result` with ``x = concat(outer, inner)`` (ko + ki,), ``evaluations`` = all inner
@@ -1020,20 +1176,31 @@ def two_stage_ga(
     outer = _settings_from(outer_settings).resolve(ko)
     inner = (default_inner_settings(ki) if inner_settings is None
              else _settings_from(inner_settings).resolve(ki))
-    inner_map = inner_map_for_backend(inner_map)
+    if inner_map == "auto" and host_cost_and_constraints is not None:
+        inner_map = "host_loop"
+    elif inner_map != "host_loop":
+        inner_map = inner_map_for_backend(inner_map)
+    elif host_cost_and_constraints is None:
+        raise ValueError("two_stage_ga: inner_map='host_loop' needs host_cost_and_constraints")
     t0 = time.perf_counter()
-
-    def run(lower, upper, key, x0):
-        return two_stage_ga_run(cost, lower, upper, inner_bounds_fn, key, outer, inner, x0,
-                                constraints, cost_and_constraints, inner_map)
-
     x0 = None if outer_x0 is None else jnp.asarray(outer_x0)
     args = (jnp.asarray(lo), jnp.asarray(hi), as_key(key), x0)
-    exe, t_compile = _compiled("two_stage_ga", run,
-                               (cost, inner_bounds_fn, constraints, cost_and_constraints, outer,
-                                inner, inner_map), args)
-    t1 = time.perf_counter()
-    out, inner_x, inner_evals = jax.block_until_ready(exe(*args))
+    if inner_map == "host_loop":
+        # compiled inside the run (a few small programs): reported as no compile time
+        t_compile = 0.0
+        t1 = time.perf_counter()
+        out, inner_x, inner_evals = two_stage_ga_host_loop(
+            host_cost_and_constraints, *args[:2], inner_bounds_fn, args[2], outer, inner, x0)
+    else:
+        def run(lower, upper, key, x0):
+            return two_stage_ga_run(cost, lower, upper, inner_bounds_fn, key, outer, inner, x0,
+                                    constraints, cost_and_constraints, inner_map)
+
+        exe, t_compile = _compiled("two_stage_ga", run,
+                                   (cost, inner_bounds_fn, constraints, cost_and_constraints,
+                                    outer, inner, inner_map), args)
+        t1 = time.perf_counter()
+        out, inner_x, inner_evals = jax.block_until_ready(exe(*args))
     t_run = time.perf_counter() - t1
     gens = int(out.generations)
     p_outer, n_elite, _, _ = outer.counts(ko)

@@ -44,7 +44,7 @@ from diffcell.hexapod.geometry import LEG_LENGTH_RANGE, Geometry, geometry
 from diffcell.hexapod.kinematics import inverse_condition_number, leg_lengths
 from diffcell.hexapod.workspace import workspace_volume
 
-from .problem import Problem
+from .problem import EVALUATION_LAYOUTS, Problem, by_backend, evaluation_layout
 
 __all__ = [
     "CONSTRAINT_NAMES",
@@ -294,7 +294,6 @@ def _analytic_batch(geometry_name: str, n_slices: int, leg_range: tuple, c_min: 
     return batch_case
 
 
-EVALUATION_LAYOUTS = ("auto", "fused", "shared")
 SHARED_ROWS = 19
 """Rows of one call of the shared program (:func:`shared_joints_runner`): a divisor of the SG4
 GA's 57 children, and on the 2-core CPU within 7 % of the per-row time of 57- and 114-row
@@ -302,37 +301,6 @@ blocks (0.72 against 0.67 ms, SG4 case I at the thesis sampling), so a batch of 
 at most 18 padded rows."""
 _SHARED_FIELDS = ("F", "W1", "V_W", "max_force_positioning", "max_force_manufacturing",
                   "min_leg_margin", "min_inverse_condition")
-
-
-def evaluation_layout(layout: str = "auto") -> str:
-    """Where host-driven code (a sweep's GA and NSGA-II on a CPU, :func:`reevaluate`) gets
-    the analytic evaluation: ``"fused"`` (the evaluator traced into the caller's own
-    program, one per family and shape) or ``"shared"`` (ONE compiled program of the
-    :data:`JOINTS` pseudo-family for every family, called from the host in blocks of
-    :data:`SHARED_ROWS` rows: :func:`shared_joints_runner`). ``"auto"``: ``shared`` on a CPU, ``fused``
-    elsewhere; ``DIFFCELL_EVALUATION_LAYOUT`` overrides it.
-
-    Why shared on a CPU: compiling the evaluation (~10 CPU-seconds) is most of a program's
-    compile time there (a family's GA: 15-19 CPU-seconds with it, ~3 without), and the thesis
-    sweep compiled it into a program per family; a cold sweep spends ~40 % of its CPU-seconds
-    compiling. On a GPU the whole GA stays one program (host round trips per generation would
-    leave the device idle)."""
-    return _by_backend(layout, EVALUATION_LAYOUTS, "DIFFCELL_EVALUATION_LAYOUT",
-                       "evaluation layout", on_cpu="shared", elsewhere="fused")
-
-
-def _by_backend(choice: str, choices: tuple, env: str, what: str, on_cpu: str, elsewhere: str) -> str:
-    """``choice`` checked against ``choices``; ``"auto"`` is the environment variable ``env``
-    when set, else ``on_cpu`` on a CPU backend and ``elsewhere`` otherwise."""
-    import os
-
-    if choice == "auto":
-        choice = os.environ.get(env, "").strip() or "auto"
-    if choice not in choices:
-        raise ValueError(f"{what} must be one of {', '.join(choices)}, got {choice!r} ({env}?)")
-    if choice == "auto":
-        return on_cpu if jax.default_backend() == "cpu" else elsewhere
-    return choice
 
 
 class _SharedJoints:
@@ -426,11 +394,19 @@ def shared_cost_and_constraints(model: HexapodModel, k1, k2, case_args,
 
     def evaluate(X):
         X = np.asarray(X)
-        A, B, _ = build(X)
         n = X.shape[0]
-        J = np.concatenate([np.asarray(A).reshape(n, -1), np.asarray(B).reshape(n, -1)], axis=1)
+        # the family's own programs (joints, constraints) run in SHARED_ROWS-row blocks too:
+        # one compiled shape each, whatever the batch (the two-stage GA's vary every call)
+        m = -(-n // SHARED_ROWS) * SHARED_ROWS
+        Xp = np.concatenate([X, np.repeat(X[-1:], m - n, axis=0)])
+        blocks = [Xp[i:i + SHARED_ROWS] for i in range(0, m, SHARED_ROWS)]
+        J = np.concatenate([np.concatenate([np.asarray(A).reshape(SHARED_ROWS, -1),
+                                            np.asarray(B).reshape(SHARED_ROWS, -1)], axis=1)
+                            for A, B, _ in map(build, blocks)])
         F, W1, V, _, _, margin, inv_cond = model.joints_runner(J, k1, k2, case_args)
-        g = np.asarray(constraints(X, margin, inv_cond))
+        g = np.concatenate([np.asarray(constraints(b, margin[i:i + SHARED_ROWS], inv_cond[i:i + SHARED_ROWS]))
+                            for b, i in zip(blocks, range(0, m, SHARED_ROWS))])
+        F, W1, V, g = F[:n], W1[:n], V[:n], g[:n]
         return (np.stack([W1, -V], axis=-1), g, F) if objectives else (F, g)
 
     return evaluate
@@ -594,9 +570,13 @@ def _make_problem(geometry_name: str, case: str = "I", k1: float = 0.1, k2: floa
         def constraints(x):
             return model.constraints_case(x, model.case_args)
 
+    # the same cost and constraints through the program every family shares (analytic
+    # evaluator): what host-driven optimisers call on a CPU (optim.problem.host_evaluation)
+    host = (None if model.joints_runner is None
+            else shared_cost_and_constraints(model, k1, k2, model.case_args))
     return Problem(cost=None, lower=g.lower, upper=g.upper, x0=g.x0, names=g.names,
                    name=f"{g.name}-{model.case.name}-k1={k1:g}-k2={k2:g}-{model.evaluator}",
-                   constraints=constraints, fused=fused)
+                   constraints=constraints, fused=fused, host_cost_and_constraints=host)
 
 
 def gd26_inner_bounds(outer):
@@ -646,7 +626,7 @@ def reevaluate_layout(layout: str = "auto") -> str:
     8 000 sequential 1 ms steps are latency-bound there (one call ~8 s whatever its rows),
     and on one H100's 16-core host the thesis sweep after compilation took 15.9 s with
     ``host`` and 8 lanes against 20.3 s with ``chunked`` and 4 (BENCHMARKS.md)."""
-    return _by_backend(layout, REEVALUATE_LAYOUTS, "DIFFCELL_REEVALUATE_LAYOUT",
+    return by_backend(layout, REEVALUATE_LAYOUTS, "DIFFCELL_REEVALUATE_LAYOUT",
                        "re-evaluation layout", on_cpu="per_design", elsewhere="host")
 
 

@@ -32,7 +32,7 @@ from .evosax_strategies import evosax_minimize
 from .ga import as_key, ga, problem_fused_cost_constraints, two_stage_ga
 from .gradient import multistart
 from .nsga2 import nsga2
-from .problem import Problem
+from .problem import Problem, host_evaluation
 from .result import Result
 
 __all__ = ["minimize", "METHODS"]
@@ -65,11 +65,15 @@ def _two_stage(problem: Problem, key, n_outer: int | None = None,
         raise ValueError(f"n_outer must be in [1, {problem.dim - 1}], got {n_outer}")
     _check_options(two_stage_ga, options, "two_stage_ga",
                    reserved=("outer_lower", "outer_upper", "inner_bounds_fn", "cost",
-                             "constraints", "cost_and_constraints"), extra=("n_outer", "inner_bounds_fn"))
+                             "constraints", "cost_and_constraints", "host_cost_and_constraints"), extra=("n_outer", "inner_bounds_fn"))
     if problem.cost is None:
         raise ValueError("two_stage_ga needs a scalar cost")
     bounds, joint_cost, joint_cons, joint_both = _two_stage_functions(problem, inner_bounds_fn,
                                                                       n_outer)
+    host = host_evaluation(problem)
+    if host is not None and options.get("inner_map", "auto") in ("auto", "host_loop"):
+        # on a CPU the problem's host evaluation (the hexapod program every family shares)
+        options["host_cost_and_constraints"] = lambda xo, xi: host(np.concatenate([xo, xi], axis=-1))
     x0 = options.pop("outer_x0", None)
     if x0 is None and problem.x0 is not None:
         x0 = np.asarray(problem.x0[:n_outer])

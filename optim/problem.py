@@ -19,6 +19,12 @@ Conventions shared by every optimiser:
   ``x (B, k) -> {"cost": (B,), "constraints": (B, m), "objectives": (B, n_obj)}``; the
   population methods (GA, two-stage GA, NSGA-II) then call it once per batch
   (:meth:`Problem.evaluator`) instead of once per quantity.
+* a problem may also give the same cost and constraints as a HOST function,
+  ``host_cost_and_constraints``: ``x (N, k) NumPy -> (f (N,), g (N, m))`` NumPy, computed
+  outside the optimiser's program (the hexapod problem: one compiled program that every family
+  shares). Host-driven optimisers use it where :func:`host_evaluation` says so -- on a CPU,
+  where compiling the model into each optimiser's program costs more than the host round
+  trips.
 """
 
 from __future__ import annotations
@@ -30,7 +36,49 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["Problem", "total_violation", "sanitize_cost", "as_box"]
+__all__ = ["Problem", "total_violation", "sanitize_cost", "as_box", "EVALUATION_LAYOUTS",
+           "evaluation_layout", "host_evaluation"]
+
+EVALUATION_LAYOUTS = ("auto", "fused", "shared")
+
+
+def by_backend(choice: str, choices: tuple, env: str, what: str, on_cpu: str, elsewhere: str) -> str:
+    """``choice`` checked against ``choices``; ``"auto"`` is the environment variable ``env``
+    when set, else ``on_cpu`` on a CPU backend and ``elsewhere`` otherwise."""
+    import os
+
+    if choice == "auto":
+        choice = os.environ.get(env, "").strip() or "auto"
+    if choice not in choices:
+        raise ValueError(f"{what} must be one of {', '.join(choices)}, got {choice!r} ({env}?)")
+    if choice == "auto":
+        return on_cpu if jax.default_backend() == "cpu" else elsewhere
+    return choice
+
+
+def evaluation_layout(layout: str = "auto") -> str:
+    """Where host-driven code (a sweep's GA and NSGA-II, the two-stage GA and the SciPy
+    baselines on a CPU, :func:`~diffcell.optim.hexapod.reevaluate`) gets a model's
+    evaluation: ``"fused"`` (traced into the caller's own program, one per problem and shape)
+    or ``"shared"`` (a host function outside it: :attr:`Problem.host_cost_and_constraints`;
+    for the hexapod problems ONE compiled program of the ``joints`` pseudo-family for every
+    family, :func:`~diffcell.optim.hexapod.shared_joints_runner`). ``"auto"``: ``shared`` on a
+    CPU, ``fused`` elsewhere; ``DIFFCELL_EVALUATION_LAYOUT`` overrides it.
+
+    Why shared on a CPU: compiling the hexapod evaluation (~10 CPU-seconds) is most of a
+    program's compile time there (a family's GA: 15-19 CPU-seconds with it, ~3 without), and
+    the thesis sweep compiled it into a program per family and optimiser; a cold sweep spent
+    ~40 % of its CPU-seconds compiling. On a GPU the whole GA stays one program (host round
+    trips per generation would leave the device idle)."""
+    return by_backend(layout, EVALUATION_LAYOUTS, "DIFFCELL_EVALUATION_LAYOUT",
+                      "evaluation layout", on_cpu="shared", elsewhere="fused")
+
+
+def host_evaluation(problem: "Problem") -> Callable | None:
+    """The problem's :attr:`~Problem.host_cost_and_constraints` when host-driven optimisers
+    should use it (:func:`evaluation_layout` ``"shared"``), else ``None``."""
+    fn = problem.host_cost_and_constraints
+    return fn if fn is not None and evaluation_layout() == "shared" else None
 
 
 def as_box(lower, upper, what: str = "bounds") -> tuple[np.ndarray, np.ndarray]:
@@ -108,6 +156,9 @@ class Problem:
         fills the matching field when that field is ``None`` (``cost = fused(x)["cost"]``), so
         methods that need one quantity alone still work; :meth:`evaluator` gives several
         from one call.
+      host_cost_and_constraints: optional host function ``x (N, k) NumPy -> (f (N,), g (N,
+        m))`` NumPy giving the numbers of ``cost`` and ``constraints`` (to round-off) without
+        being traced into the caller's program; used where :func:`host_evaluation` says so.
     """
 
     cost: Callable | None
@@ -119,6 +170,7 @@ class Problem:
     names: tuple[str, ...] | None = None
     name: str = "problem"
     fused: Callable | None = None
+    host_cost_and_constraints: Callable | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "_evaluators", {})
@@ -135,6 +187,9 @@ class Problem:
             for field in probe:
                 if getattr(self, field) is None:
                     object.__setattr__(self, field, _project(self.fused, field))
+        if self.host_cost_and_constraints is not None and not callable(self.host_cost_and_constraints):
+            raise ValueError("Problem.host_cost_and_constraints must be callable, got "
+                             f"{type(self.host_cost_and_constraints).__name__}")
         if self.cost is None and self.objectives is None:
             raise ValueError("Problem needs a cost (single objective) or objectives "
                              "(multi-objective); both are None")

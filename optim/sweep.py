@@ -677,7 +677,11 @@ def _warm_baseline_batches(specs: Sequence[RunSpec]) -> Callable[[], None]:
                 problems[key] = hexapod_problem(s.geometry, s.case, s.k1, s.k2, **s.model_dict())
     if not problems:
         return lambda: None
-    batches = {key: local_functions(p).batch for key, p in problems.items()}  # shared, as above
+    fns = {key: local_functions(p) for key, p in problems.items()}  # shared, as above
+    # a host evaluation (batch_rows None: the shared program on a CPU) has nothing to warm here
+    batches = {key: f.batch for key, f in fns.items() if f.batch_rows is not None}
+    if not batches:
+        return lambda: None
     dtype = jax.dtypes.canonicalize_dtype(jnp.float64)  # float32 unless x64 is on
 
     def warm(key):
@@ -686,7 +690,7 @@ def _warm_baseline_batches(specs: Sequence[RunSpec]) -> Callable[[], None]:
         X = np.repeat(np.asarray(x, float)[None], BATCH_CHUNK, axis=0)
         jax.block_until_ready(batches[key](jnp.asarray(X, dtype)))
 
-    return _in_background("sweep-warm-baselines", [functools.partial(warm, k) for k in problems])
+    return _in_background("sweep-warm-baselines", [functools.partial(warm, k) for k in batches])
 
 
 def _optimise_group(group: Sequence[RunSpec], n_dev: int, batch: int) -> list[dict]:

@@ -163,3 +163,86 @@ def test_nsga2_host_loop_is_nsga2_run_with_the_evaluation_on_the_host():
     with pytest.raises(ValueError, match="expected \\(12, 2\\)"):
         nsga2_host_loop(lambda X: (np.zeros((len(X), 3)), np.zeros((len(X), 1)), np.zeros(len(X))),
                         lo, hi, 0, None, n)
+
+
+def _bounded_inner(outer):
+    """Inner box [0, a] x [0, a + 0.1] x [0, 0.4] of the outer design (a, b)."""
+    a = outer[:, :1]
+    hi = jnp.concatenate([a, a + 0.1, jnp.full_like(a, 0.4)], axis=1)
+    return jnp.zeros_like(hi), hi
+
+
+def _two_stage_cost(xo, xi):
+    """A multimodal inner cost, an active inner constraint and an outer one."""
+    f = jnp.sum((xi - 0.3) ** 2, -1) + jnp.sum((xo - 0.5) ** 2, -1) + 0.2 * jnp.sin(9 * xi[:, 0])
+    return f, jnp.stack([xi[:, 0] + xi[:, 1] - 0.6, xo[:, 0] - 0.9], -1)
+
+
+def test_two_stage_host_loop_is_the_fused_two_stage_ga():
+    """The two-stage GA driven from the host (inner GAs side by side, only the running ones'
+    designs evaluated, one host call per inner generation) against the fused program
+    (``inner_map="map"``): the same draws, counts, designs and history."""
+    from diffcell.optim.ga import two_stage_ga
+
+    calls = []
+
+    def on_host(xo, xi):
+        calls.append(xo.shape[0])
+        return tuple(np.asarray(v) for v in jax.jit(_two_stage_cost)(xo, xi))
+
+    kw = dict(outer_settings=dict(population=12, generations=8, stall_generations=3),
+              inner_settings=dict(population=10, generations=6, stall_generations=2),
+              outer_x0=np.array([0.7, 0.2]))
+    lo, hi = np.array([0.1, 0.1]), np.array([1.0, 1.0])
+    ref = two_stage_ga(lo, hi, _bounded_inner, None, 3, cost_and_constraints=_two_stage_cost,
+                       inner_map="map", **kw)
+    out = two_stage_ga(lo, hi, _bounded_inner, None, 3, host_cost_and_constraints=on_host, **kw)
+    assert (ref.extra["inner_map"], out.extra["inner_map"]) == ("map", "host_loop")
+    np.testing.assert_allclose(out.x, ref.x, rtol=1e-12)
+    assert out.evaluations == ref.evaluations and out.termination == ref.termination
+    assert out.extra["outer_evaluations"] == ref.extra["outer_evaluations"]
+    np.testing.assert_allclose(out.history["best"], ref.history["best"], rtol=1e-12)
+    np.testing.assert_array_equal(out.history["evaluations"], ref.history["evaluations"])
+    assert out.feasible and ref.feasible
+    # every design evaluated is a counted one: no padding rows, no finished inner GA
+    assert sum(calls) == out.evaluations
+    # the initial outer population (12 = one chunk of 11 children + 1): its first inner
+    # generation evaluates 11 inner GAs x 9 children, then the second chunk's single GA
+    assert calls[0] == 11 * 9
+    with pytest.raises(ValueError, match="needs host_cost_and_constraints"):
+        two_stage_ga(lo, hi, _bounded_inner, None, 3, cost_and_constraints=_two_stage_cost,
+                     inner_map="host_loop", **kw)
+    with pytest.raises(ValueError, match="expected \\(99,\\) and \\(99, m\\)"):
+        two_stage_ga(lo, hi, _bounded_inner, None, 3, **kw,
+                     host_cost_and_constraints=lambda a, b: (np.zeros(len(a)), np.zeros(len(a))))
+
+
+def test_hexapod_problem_two_stage_and_baselines_use_the_shared_program_on_a_cpu(monkeypatch):
+    """On a CPU a hexapod problem's two-stage GA and the SciPy baselines' batched calls go
+    through the shared program: the two-stage optimum's F is its re-evaluation's bit for bit,
+    and the baselines' batch gives the fused batch's numbers."""
+    from diffcell.optim import baselines
+    from diffcell.optim.minimize import minimize
+
+    if jax.default_backend() != "cpu":
+        pytest.skip("the shared evaluation is the CPU's default")
+    problem = hx.hexapod_problem("gd26", "I", 0.1, 100.0, **FAST)
+    res = minimize(problem, "two_stage_ga", key=1, n_outer=2, inner_bounds_fn=hx.gd26_inner_bounds,
+                   outer_settings={"population": 8, "generations": 2},
+                   inner_settings={"population": 8, "generations": 2})
+    assert res.extra["inner_map"] == "host_loop"
+    rec = hx.reevaluate("gd26", res.x[None], "I", 0.1, 100.0, evaluation="shared", **FAST)
+    assert rec["F"][0] == res.f
+    fused = float(hx.hexapod_model("gd26", "I", **FAST).evaluate(jnp.asarray(res.x[None]), 0.1, 100.0)["F"][0])
+    np.testing.assert_allclose(res.f, fused, rtol=1e-12)
+
+    sg4 = hx.hexapod_problem("sg4", "II", 0.1, 10.0, **FAST)
+    X = _designs("sg4", 23, seed=5)
+    host = baselines.local_functions(sg4)
+    assert host.batch_rows is None
+    monkeypatch.setenv("DIFFCELL_EVALUATION_LAYOUT", "fused")
+    program = baselines.local_functions(sg4)
+    assert program.batch_rows == baselines.BATCH_CHUNK
+    monkeypatch.delenv("DIFFCELL_EVALUATION_LAYOUT")
+    for a, b in zip(baselines._batch_eval(host, X), baselines._batch_eval(program, X)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)

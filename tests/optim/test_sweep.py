@@ -267,7 +267,7 @@ def test_deferred_other_evaluator_completes_records_and_resumes(monkeypatch):
     assert all(r["other_evaluator"] == last[s.id]["other_evaluator"] for s, r in resumed)
 
 
-def test_warm_baseline_batch_compiles_the_program_the_baseline_then_uses():
+def test_warm_baseline_batch_compiles_the_program_the_baseline_then_uses(monkeypatch):
     """Off the CPU the sweep compiles the SciPy baselines' batched evaluation in a thread while
     their lane compiles the lockstep program: the warm-up must hit the very program (shape,
     dtype, cached problem) the baseline calls, or it is wasted work."""
@@ -275,6 +275,7 @@ def test_warm_baseline_batch_compiles_the_program_the_baseline_then_uses():
     from diffcell.optim.baselines import local_functions
     from diffcell.optim.hexapod import hexapod_problem
 
+    monkeypatch.setenv("DIFFCELL_EVALUATION_LAYOUT", "fused")  # a batch program, as off the CPU
     model = canonical({"dt": 0.1, "n_slices": 16})
     spec = _spec(method="sqp", model=model, options=canonical({"local_solves": "lockstep",
                                                               "max_evaluations": 3}))
