@@ -655,6 +655,17 @@ class _NoAux:
     aux_shape = None  # a plain cost: no aux carried (see _plain_evaluate)
 
 
+def host_loop_jit(fn: Callable) -> Callable:
+    """``jax.jit`` for the host loops' small logic programs (selection, ranking, history; not
+    the evaluation): on a CPU compiled at XLA's backend optimisation level 1 instead of the
+    default 2. Why: these programs run once a generation, a few milliseconds in all, but
+    took 3-5 CPU-seconds to compile per family; level 1 compiles them in ~40 % less (a GA's
+    init, propose and absorb: 2.8 instead of 4.6 CPU-s), with the same numbers bit for bit in
+    the thesis sweep's 26 runs (BENCHMARKS.md). Level 0 halves it but rounds differently."""
+    options = {"xla_backend_optimization_level": 1} if jax.default_backend() == "cpu" else None
+    return jax.jit(fn, compiler_options=options)
+
+
 @functools.lru_cache(maxsize=64)
 def _host_loop_programs(settings: GASettings):
     """The compiled pieces of :func:`ga_host_loop` for ``settings`` (each jitted, so compiled
@@ -669,10 +680,10 @@ def _host_loop_programs(settings: GASettings):
         return steps(lower, upper, key, x0).absorb(s, kids, f, v, None,
                                                    jnp.ones(kids.shape[:1], jnp.int32))
 
-    return (jax.jit(lambda *a: steps(*a).init),
-            jax.jit(lambda s, *a: steps(*a).propose(s)[:2]),
-            jax.jit(absorb),
-            jax.jit(lambda s, *a: steps(*a).finish(s).out))
+    return (host_loop_jit(lambda *a: steps(*a).init),
+            host_loop_jit(lambda s, *a: steps(*a).propose(s)[:2]),
+            host_loop_jit(absorb),
+            host_loop_jit(lambda s, *a: steps(*a).finish(s).out))
 
 
 def ga_host_loop(cost_and_constraints: Callable, lower, upper, key, x0=None,
@@ -1023,14 +1034,14 @@ def _two_stage_host_programs(outer: GASettings, inner: GASettings, inner_bounds_
         return out.best_f, out.best_violation, out.best_x, out.evaluations, S["term"]
 
     return {
-        "outer_init": jax.jit(lambda *a: outer_steps(*a).init),
-        "outer_propose": jax.jit(lambda s, *a: outer_steps(*a).propose(s)),
-        "outer_absorb": jax.jit(lambda s, kids, f, v, aux, counts, *a:
+        "outer_init": host_loop_jit(lambda *a: outer_steps(*a).init),
+        "outer_propose": host_loop_jit(lambda s, *a: outer_steps(*a).propose(s)),
+        "outer_absorb": host_loop_jit(lambda s, kids, f, v, aux, counts, *a:
                                 outer_steps(*a).absorb(s, kids, f, v, aux, counts)),
-        "outer_finish": jax.jit(lambda s, *a: outer_steps(*a).finish(s)),
-        "inner_start": jax.jit(start), "inner_propose": jax.jit(propose),
-        "inner_absorb": jax.jit(absorb), "inner_finish": jax.jit(finish),
-        "inner_term": jax.jit(lambda S: S["term"]),
+        "outer_finish": host_loop_jit(lambda s, *a: outer_steps(*a).finish(s)),
+        "inner_start": host_loop_jit(start), "inner_propose": host_loop_jit(propose),
+        "inner_absorb": host_loop_jit(absorb), "inner_finish": host_loop_jit(finish),
+        "inner_term": host_loop_jit(lambda S: S["term"]),
     }
 
 

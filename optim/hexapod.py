@@ -487,12 +487,15 @@ def _mjx_batch(geometry_name: str, dt_case: float, payload, leg_range, c_min, n_
     g = _family(geometry_name)
     x0 = np.asarray(g.x0) if g is not JOINTS else np.concatenate(
         [np.asarray(a).ravel() for a in geometry("sg4").build(jnp.asarray(geometry("sg4").x0))])
-    A0, B0 = (np.asarray(a)[None] for a in g.build(jnp.asarray(x0)))
-    models0 = hx.batched_models_from_joints(A0, B0, payload, **dict(mjcf_options))
-    # The unbatched template: the design fields of the first (only) design.
-    template = models0.model.tree_replace(
-        {f: getattr(models0.model, f)[0] for f in hx.DESIGN_FIELDS})
-    home = jnp.asarray(models0.home_pose, template.body_pos.dtype)
+    A0, B0 = (np.asarray(a) for a in g.build(jnp.asarray(x0)))
+    # The unbatched template straight from MuJoCo's compiler (no JAX program: the batched
+    # design fields of hx.batched_models_from_joints cost ~5 CPU-seconds to compile on a CPU,
+    # and batch_case below overwrites every design-dependent entry anyway).
+    template, mj = hx.model_template(A0, B0, payload, hx.INITIAL_POSE, **dict(mjcf_options))
+    home_pose = np.asarray(hx.INITIAL_POSE, float)
+    models0 = hx.HexapodModels(model=template, A=A0[None], B=B0[None], template=mj,
+                               home_pose=home_pose, payload=payload)
+    home = jnp.asarray(home_pose, template.body_pos.dtype)
     fields_of = jax.vmap(hx.design_fields, in_axes=(None, 0, 0, None, None))
     l_min, l_max = leg_range
 

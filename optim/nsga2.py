@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .ga import _draws, _run_program
+from .ga import _draws, _run_program, host_loop_jit
 from .problem import Problem, sanitize_cost, total_violation
 from .result import Result
 
@@ -435,10 +435,10 @@ def _host_loop_programs(settings: NSGA2Settings, n_obj: int):
         return steps(lower, upper, key, x0).absorb(i, s, kids, F, total_violation(g).astype(dtype),
                                                    sanitize_cost(c).astype(dtype))
 
-    return (jax.jit(lambda *a: steps(*a).init),
-            jax.jit(lambda i, s, *a: steps(*a).propose(i, s)),
-            jax.jit(absorb),
-            jax.jit(lambda s, *a: steps(*a).finish(s, True)))
+    return (host_loop_jit(lambda *a: steps(*a).init),
+            host_loop_jit(lambda i, s, *a: steps(*a).propose(i, s)),
+            host_loop_jit(absorb),
+            host_loop_jit(lambda s, *a: steps(*a).finish(s, True)))
 
 
 def nsga2_host_loop(objectives_constraints_cost: Callable, lower, upper, key, x0=None,

@@ -532,6 +532,23 @@ def batched_models(
     return batched_models_from_joints(A, B, payload, home_pose, **mjcf_options)
 
 
+def model_template(A, B, payload: Payload = WORKOBJECT, home_pose=INITIAL_POSE,
+                   **mjcf_options) -> tuple[mjx.Model, mujoco.MjModel]:
+    """The MJX template of every hexapod model and its CPU source: the design ``A``, ``B``
+    (6, 3) m compiled by MuJoCo (:func:`hexapod_mjcf`, ``mjcf_options`` as
+    :func:`batched_models_from_joints`) and put with ``mjx.put_model``; no JAX program is
+    compiled. Its :data:`DESIGN_FIELDS` are MuJoCo's numbers for this design:
+    :func:`design_fields` gives any design's (it overwrites every entry of those fields that
+    depends on the design, so a model built from this template is the same whichever design
+    the template came from)."""
+    if not jax.config.jax_enable_x64:
+        mjcf_options.setdefault("solimp", DEFAULT_SOLIMP_F32)
+    A, B = np.asarray(A), np.asarray(B)
+    mj = hexapod_model(A, B, hexapod_bodies(jnp.asarray(A), jnp.asarray(B), payload),
+                       np.asarray(home_pose, float), **mjcf_options)
+    return _design_independent(mjx.put_model(mj)), mj
+
+
 def batched_models_from_joints(A, B, payload: Payload = WORKOBJECT, home_pose=INITIAL_POSE,
                                **mjcf_options) -> HexapodModels:
     """One compiled MJX model for the designs with joints ``A``, ``B`` (N, 6, 3), m (designs of
@@ -548,11 +565,7 @@ def batched_models_from_joints(A, B, payload: Payload = WORKOBJECT, home_pose=IN
     if A.ndim != 3 or A.shape[1:] != (NLEG, 3) or B.shape != A.shape:
         raise ValueError(f"A and B must be (N, 6, 3), got {A.shape} and {B.shape}")
     home = np.asarray(home_pose, float)
-    if not jax.config.jax_enable_x64:
-        mjcf_options.setdefault("solimp", DEFAULT_SOLIMP_F32)
-    mj = hexapod_model(np.asarray(A[0]), np.asarray(B[0]), hexapod_bodies(A[0], B[0], payload), home,
-                       **mjcf_options)
-    template = _design_independent(mjx.put_model(mj))
+    template, mj = model_template(A[0], B[0], payload, home, **mjcf_options)
     dt = template.body_pos.dtype
     fields = _batched_design_fields(template, A.astype(dt), B.astype(dt), payload, jnp.asarray(home, dt))
     return HexapodModels(model=template.tree_replace(fields), A=A, B=B, template=mj, home_pose=home,
