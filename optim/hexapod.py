@@ -350,10 +350,27 @@ class _SharedJoints:
         m = -(-n // SHARED_ROWS) * SHARED_ROWS
         pad = lambda a: np.concatenate([a, np.repeat(a[-1:], m - n, axis=0)])  # noqa: E731
         J, k1, k2 = pad(J), pad(k1), pad(k2)
-        outs = [exe(J[i:i + SHARED_ROWS], k1[i:i + SHARED_ROWS], k2[i:i + SHARED_ROWS], case_args)
-                for i in range(0, m, SHARED_ROWS)]
-        return tuple(np.concatenate([np.asarray(o[f]) for o in outs])[:n]
-                     for f in range(len(_SHARED_FIELDS)))
+
+        def block(i):
+            out = exe(J[i:i + SHARED_ROWS], k1[i:i + SHARED_ROWS], k2[i:i + SHARED_ROWS], case_args)
+            return [np.asarray(a) for a in out]
+
+        starts = range(0, m, SHARED_ROWS)
+        # A block runs on one core (19 rows are too few for XLA to split), and one device runs
+        # its calls one after another: the blocks of a call go to a thread per core, so that a
+        # sweep's last lane alone still keeps every core busy. Each block is the same program
+        # on the same rows, so the numbers are those of one after another.
+        outs = list(_block_pool().map(block, starts)) if len(starts) > 1 else [block(0)]
+        return tuple(np.concatenate([o[f] for o in outs])[:n] for f in range(len(_SHARED_FIELDS)))
+
+
+@functools.lru_cache(maxsize=1)
+def _block_pool():
+    """Threads for the shared program's blocks (:meth:`_SharedJoints.__call__`), one per core."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    return ThreadPoolExecutor(max(1, min(os.cpu_count() or 1, 8)), thread_name_prefix="shared-blocks")
 
 
 @functools.lru_cache(maxsize=16)

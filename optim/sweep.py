@@ -885,7 +885,7 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
 
 
 # Rough relative cost of a group by method (CPU, thesis sweep), to start the longest lanes first.
-_COST = {"two_stage_ga": 4, "sqp": 3, "global_search": 3, "multistart": 1, "ga": 1, "nsga2": 1}
+_COST = {"two_stage_ga": 4, "sqp": 3, "global_search": 3, "multistart": 1, "ga": 1, "nsga2": 2}
 
 
 # --------------------------------------------------------------------------- tables
