@@ -524,8 +524,10 @@ def _mjx_batch(geometry_name: str, dt_case: float, payload, leg_range, c_min, n_
         models = dataclasses.replace(models0, model=template.tree_replace(
             fields_of(template, A, B, payload, home)), A=A, B=B)
         # simulate_case reads the sample interval from the case's times, which are traced here
+        # the padded tail (weight 0, phase flags off: it enters no number) is not simulated
         sim = hx.simulate_leg_forces(models, c.pose, dt=dt_case, forces=c.force,
-                                     force_point=c.force_point, trajectory_rates=c.velocity)
+                                     force_point=c.force_point, trajectory_rates=c.velocity,
+                                     n_samples=jnp.sum(w > 0))
         tau = sim.leg_force.astype(x.dtype)  # (B, T, 6)
         tau = jnp.nan_to_num(tau, nan=1e6, posinf=1e6, neginf=-1e6)
         W1 = jnp.sum(w * jnp.linalg.norm(tau, axis=-1), axis=-1) / jnp.sum(w)

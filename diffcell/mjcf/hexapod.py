@@ -627,8 +627,11 @@ def _drive_gains(model):
     return b, k * dmin
 
 
-def _simulate_one(model, A, B, home, poses, rates, forces, force_point, prescribed, substeps, n_settle):
-    """One design: (leg forces (T, 6), closure (T,), pos (T, 3), quat (T, 4), length error)."""
+def _simulate_one(model, A, B, home, poses, rates, forces, force_point, prescribed, substeps, n_settle,
+                  n_samples=None):
+    """One design: (leg forces (T, 6), closure (T,), pos (T, 3), quat (T, 4), length error);
+    with ``n_samples`` (traced int) only the first ``n_samples`` samples are simulated, the
+    rest are zeros."""
     h = model.opt.timestep
     dt = substeps * h
     kp = model.actuator_gainprm[:, 0]
@@ -686,14 +689,24 @@ def _simulate_one(model, A, B, home, poses, rates, forces, force_point, prescrib
     d = mjx.make_data(model)
     d = d.replace(qpos=initial_qpos(A, B, poses[0], home),
                   eq_active=d.eq_active.at[_DRIVE_EQS].set(prescribed))
-    _, out = jax.lax.scan(frame, d, jnp.arange(poses.shape[0]))
+    step = frame
+    if n_samples is not None:
+        # A padded trajectory's tail is not simulated: the simulation is causal, so the real
+        # samples' numbers are those of the whole run (unbatched n_samples: a real branch)
+        zeros = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype),
+                                       jax.eval_shape(frame, d, 0)[1])
+
+        def step(d, k):
+            return jax.lax.cond(k < n_settle + n_samples, frame, lambda d, k: (d, zeros), d, k)
+    _, out = jax.lax.scan(step, d, jnp.arange(poses.shape[0]))
     return jax.tree_util.tree_map(lambda x: x[n_settle:], out)
 
 
 @functools.partial(jax.jit, static_argnames=("substeps", "n_settle"))
-def _simulate_batch(model, A, B, home, poses, rates, forces, point, prescribed, substeps, n_settle):
+def _simulate_batch(model, A, B, home, poses, rates, forces, point, prescribed, substeps, n_settle,
+                    n_samples=None):
     def one(m, a, b, x, xd, f, p, on):
-        return _simulate_one(m, a, b, home, x, xd, f, p, on, substeps, n_settle)
+        return _simulate_one(m, a, b, home, x, xd, f, p, on, substeps, n_settle, n_samples)
 
     rate_axis = None if rates is None else 0
     return jax.vmap(one, in_axes=(_in_axes(model), 0, 0, 0, rate_axis, 0, 0, 0))(
@@ -710,6 +723,7 @@ def simulate_leg_forces(
     trajectory_rates=None,
     settle_time: float = 0.3,
     actuation: str | Sequence[str] = "prescribed",
+    n_samples=None,
 ) -> SimulationResult:
     """Forward-simulate every design along a pose trajectory, legs driven to the inverse
     kinematics (leg lengths) of the poses; returns the leg forces.
@@ -746,6 +760,10 @@ def simulate_leg_forces(
       trajectory_rates: optional (T, 6) or (N, T, 6) pose rates [m/s, Euler-angle rates rad/s].
       settle_time: hold time before the record (s), rounded to whole samples.
       actuation: ``"prescribed"`` or ``"servo"``, or one of them per design (N,).
+      n_samples: optional int (may be traced, one for every design): only the first
+        ``n_samples`` samples are simulated, the rest of the record is zeros -- a trajectory
+        padded to a common length (one program for cases of different lengths) skips its
+        padding; the real samples' numbers are those of the whole simulation (it is causal).
     Returns:
       :class:`SimulationResult`.
     """
@@ -774,7 +792,8 @@ def simulate_leg_forces(
         raise ValueError(f"poses {poses.shape}, forces {forces.shape} do not match {N} designs x {T} samples")
     out = _simulate_batch(model, models.A.astype(dtype), models.B.astype(dtype),
                           jnp.asarray(models.home_pose, dtype), poses, rates, forces, point, prescribed,
-                          substeps=substeps, n_settle=int(round(settle_time / dt)))
+                          substeps=substeps, n_settle=int(round(settle_time / dt)),
+                          n_samples=None if n_samples is None else jnp.asarray(n_samples, jnp.int32))
     return SimulationResult(*out)
 
 

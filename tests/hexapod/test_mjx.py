@@ -418,3 +418,23 @@ def test_cpu_and_mjx_differ_by_the_velocity_product_term_of_the_connects(rng):
     np.testing.assert_allclose(d.efc_aref[:18], -jdot_qvel, rtol=1e-5, atol=1e-9 * np.abs(jdot_qvel).max())
     dx = jax.jit(mjx.forward)(mjx.put_model(m), mjx.put_data(m, d))
     assert np.abs(np.asarray(dx._impl.efc_aref)[:18]).max() < 1e-9 < np.abs(jdot_qvel).max()
+
+
+def test_a_padded_tail_is_not_simulated_and_the_real_samples_are_unchanged():
+    """``n_samples``: a trajectory padded to a common length by holding its last pose (the
+    MJX evaluator's cases) simulates only its real samples; the simulation is causal, so they
+    are those of the whole padded run (to round-off: another program), and the skipped tail is
+    zeros. (The last real sample sees the held pose after it, so it is the padded run's, not
+    an unpadded run's, whose end condition differs.)"""
+    A, B = _joints("sg4", None)
+    models = hx.batched_models_from_joints(jnp.asarray(A)[None], jnp.asarray(B)[None])
+    case = case_study("I")
+    poses = np.asarray(case.pose[:12])
+    padded = np.concatenate([poses, np.repeat(poses[-1:], 5, axis=0)])
+    whole = hx.simulate_leg_forces(models, padded, dt=case.dt, settle_time=0.02)
+    cut = hx.simulate_leg_forces(models, padded, dt=case.dt, settle_time=0.02, n_samples=12)
+    real = np.asarray(whole.leg_force)[:, :12]
+    np.testing.assert_allclose(np.asarray(cut.leg_force)[:, :12], real, rtol=1e-8,
+                               atol=1e-8 * np.max(np.abs(real)))
+    assert np.all(np.asarray(cut.leg_force)[:, 12:] == 0.0)
+    assert np.max(np.abs(real)) > 10.0  # the payload's weight: a real record, not zeros
