@@ -661,7 +661,7 @@ def host_loop_jit(fn: Callable) -> Callable:
     default 2. Why: these programs run once a generation, a few milliseconds in all, but
     took 3-5 CPU-seconds to compile per family; level 1 compiles them in ~40 % less (a GA's
     init, propose and absorb: 2.8 instead of 4.6 CPU-s), with the same numbers bit for bit in
-    the thesis sweep's 26 runs (BENCHMARKS.md). Level 0 halves it but rounds differently."""
+    the thesis sweep's 26 runs (docs/optim.md). Level 0 halves it but rounds differently."""
     options = {"xla_backend_optimization_level": 1} if jax.default_backend() == "cpu" else None
     return jax.jit(fn, compiler_options=options)
 
@@ -1036,8 +1036,8 @@ def _two_stage_host_programs(outer: GASettings, inner: GASettings, inner_bounds_
     return {
         "outer_init": host_loop_jit(lambda *a: outer_steps(*a).init),
         "outer_propose": host_loop_jit(lambda s, *a: outer_steps(*a).propose(s)),
-        "outer_absorb": host_loop_jit(lambda s, kids, f, v, aux, counts, *a:
-                                outer_steps(*a).absorb(s, kids, f, v, aux, counts)),
+        "outer_absorb": host_loop_jit(
+            lambda s, kids, f, v, aux, counts, *a: outer_steps(*a).absorb(s, kids, f, v, aux, counts)),
         "outer_finish": host_loop_jit(lambda s, *a: outer_steps(*a).finish(s)),
         "inner_start": host_loop_jit(start), "inner_propose": host_loop_jit(propose),
         "inner_absorb": host_loop_jit(absorb), "inner_finish": host_loop_jit(finish),
@@ -1187,6 +1187,8 @@ def two_stage_ga(
     outer = _settings_from(outer_settings).resolve(ko)
     inner = (default_inner_settings(ki) if inner_settings is None
              else _settings_from(inner_settings).resolve(ki))
+    if inner_map not in ("auto", "vmap", "map", "host_loop"):
+        raise ValueError(f"inner_map must be 'auto', 'vmap', 'map' or 'host_loop', got {inner_map!r}")
     if inner_map == "auto" and host_cost_and_constraints is not None:
         inner_map = "host_loop"
     elif inner_map != "host_loop":

@@ -649,7 +649,7 @@ def reevaluate_layout(layout: str = "auto") -> str:
     and on one H100's 16-core host the thesis sweep after compilation took 15.9 s with
     ``host`` and 8 lanes against 20.3 s with ``chunked`` and 4 (BENCHMARKS.md)."""
     return by_backend(layout, REEVALUATE_LAYOUTS, "DIFFCELL_REEVALUATE_LAYOUT",
-                       "re-evaluation layout", on_cpu="per_design", elsewhere="host")
+                      "re-evaluation layout", on_cpu="per_design", elsewhere="host")
 
 
 def _on_host_threads(program: Callable, calls: Sequence[tuple]) -> list:

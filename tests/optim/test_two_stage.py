@@ -81,5 +81,5 @@ def test_inner_gas_one_after_another_equal_side_by_side():
     np.testing.assert_array_equal(a.x, b.x)
     assert a.f == b.f and a.evaluations == b.evaluations
     np.testing.assert_array_equal(a.history["best"], b.history["best"])
-    with pytest.raises(ValueError, match="inner_map must be 'auto', 'vmap' or 'map'"):
+    with pytest.raises(ValueError, match="inner_map must be 'auto', 'vmap', 'map' or 'host_loop'"):
         two_stage_ga(np.array([1.0]), np.array([3.0]), inner_bounds, cost, 3, inner_map="pmap", **kw)
