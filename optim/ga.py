@@ -666,6 +666,15 @@ def host_loop_jit(fn: Callable) -> Callable:
     return jax.jit(fn, compiler_options=options)
 
 
+def _absorb_host_costs(steps: _GASteps, s, kids, f, g):
+    """``steps.absorb`` of a host's costs ``f`` (B,) and constraints ``g`` (B, m): the
+    operations of :func:`_plain_evaluate` (NaN costs last, total violation, one evaluation a
+    row)."""
+    f = sanitize_cost(f)
+    v = total_violation(g).astype(f.dtype)
+    return steps.absorb(s, kids, f, v, None, jnp.ones(kids.shape[:1], jnp.int32))
+
+
 @functools.lru_cache(maxsize=64)
 def _host_loop_programs(settings: GASettings):
     """The compiled pieces of :func:`ga_host_loop` for ``settings`` (each jitted, so compiled
@@ -674,11 +683,7 @@ def _host_loop_programs(settings: GASettings):
         return _ga_steps(_NoAux, lower, upper, key, x0, settings)
 
     def absorb(s, kids, f, g, lower, upper, key, x0):
-        # the operations of _plain_evaluate on the host's (f, g)
-        f = sanitize_cost(f)
-        v = total_violation(g).astype(f.dtype)
-        return steps(lower, upper, key, x0).absorb(s, kids, f, v, None,
-                                                   jnp.ones(kids.shape[:1], jnp.int32))
+        return _absorb_host_costs(steps(lower, upper, key, x0), s, kids, f, g)
 
     return (host_loop_jit(lambda *a: steps(*a).init),
             host_loop_jit(lambda s, *a: steps(*a).propose(s)[:2]),
@@ -1020,12 +1025,8 @@ def _two_stage_host_programs(outer: GASettings, inner: GASettings, inner_bounds_
         return jax.vmap(lambda s, *a: inner_steps(*a).propose(s)[:2])(S, lo, hi, keys)
 
     def absorb(S, active, kids, f, g, lo, hi, keys):
-        def one(s, kids, f, g, *a):  # the operations of _plain_evaluate on the host's (f, g)
-            f = sanitize_cost(f)
-            v = total_violation(g).astype(f.dtype)
-            return inner_steps(*a).absorb(s, kids, f, v, None, jnp.ones(kids.shape[:1], jnp.int32))
-
-        new = jax.vmap(one)(S, kids, f, g, lo, hi, keys)
+        new = jax.vmap(lambda s, kids, f, g, *a: _absorb_host_costs(inner_steps(*a), s, kids, f, g))(
+            S, kids, f, g, lo, hi, keys)
         return jax.tree_util.tree_map(
             lambda a, b: jnp.where(active.reshape(active.shape + (1,) * (a.ndim - 1)), a, b), new, S)
 

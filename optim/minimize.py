@@ -65,7 +65,8 @@ def _two_stage(problem: Problem, key, n_outer: int | None = None,
         raise ValueError(f"n_outer must be in [1, {problem.dim - 1}], got {n_outer}")
     _check_options(two_stage_ga, options, "two_stage_ga",
                    reserved=("outer_lower", "outer_upper", "inner_bounds_fn", "cost",
-                             "constraints", "cost_and_constraints", "host_cost_and_constraints"), extra=("n_outer", "inner_bounds_fn"))
+                             "constraints", "cost_and_constraints", "host_cost_and_constraints"),
+                   extra=("n_outer", "inner_bounds_fn"))
     if problem.cost is None:
         raise ValueError("two_stage_ga needs a scalar cost")
     bounds, joint_cost, joint_cons, joint_both = _two_stage_functions(problem, inner_bounds_fn,

@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .ga import _draws, _run_program, host_loop_jit
+from .ga import _draws, _run_program, as_key, host_loop_jit
 from .problem import Problem, sanitize_cost, total_violation
 from .result import Result
 
@@ -448,8 +448,6 @@ def nsga2_host_loop(objectives_constraints_cost: Callable, lower, upper, key, x0
     any host function ``x (N, k) NumPy -> (F (N, n_objectives), g (N, m), cost (N,))``
     between compiled programs that hold NSGA-II's logic (the same pieces as
     :func:`nsga2_run`'s loop). Returns an :class:`NSGA2Output` of NumPy arrays."""
-    from .ga import as_key
-
     init, propose, absorb, finish = _host_loop_programs(settings, int(n_objectives))
     dtype = jnp.result_type(jnp.asarray(lower).dtype, jnp.asarray(upper).dtype, float)
     args = (jnp.asarray(lower, dtype), jnp.asarray(upper, dtype), as_key(key),
@@ -466,8 +464,6 @@ def nsga2_host_loop(objectives_constraints_cost: Callable, lower, upper, key, x0
         s = absorb(jnp.asarray(i, jnp.int32), s, kids, jnp.asarray(F, dtype), jnp.asarray(g, dtype),
                    jnp.asarray(c, dtype), *args)
     return jax.tree_util.tree_map(np.asarray, finish(s, *args))
-
-
 
 
 @functools.lru_cache(maxsize=32)
