@@ -42,17 +42,17 @@ def _write(res, out):
 def _sweep_rows(config: Path, counts, overrides):
     from diffcell.config import SweepConfig, load_config
     from diffcell.jobs.sweep import sweep_specs
-    from diffcell.optim.sweep import run_sweep
+    from diffcell.optim.sweep import SweepExecution, run_sweep
 
     cfg = load_config(config, SweepConfig, list(overrides))
     specs = sweep_specs(cfg)
     for n in counts:
         t0 = time.perf_counter()
-        for _ in run_sweep(specs, n_devices=n):
+        for _ in run_sweep(specs, execution=SweepExecution(n_devices=n)):
             pass
         first = time.perf_counter() - t0
         t0 = time.perf_counter()
-        for _ in run_sweep(specs, n_devices=n):
+        for _ in run_sweep(specs, execution=SweepExecution(n_devices=n)):
             pass
         yield {"kind": "sweep", "devices": n, "runs": len(specs), "first_pass_s": first,
                "seconds": time.perf_counter() - t0}

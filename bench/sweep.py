@@ -73,7 +73,7 @@ def _sweep(label: str, config: Path, out: Path, cache: Path, overrides: list[str
            profile: bool = False) -> dict:
     env = dict(os.environ, DIFFCELL_CACHE_DIR=str(cache))
     if workers is not None:
-        env["DIFFCELL_SWEEP_WORKERS"] = str(workers)
+        overrides = [*overrides, f"execution.workers={workers}"]
     if log_compiles:
         env["JAX_LOG_COMPILES"] = "1"
     # The sweep runs in a child process, ``diffcell sweep`` through this script's ``--cli-child``
@@ -297,7 +297,7 @@ def main(argv=None):
                     help="JAX_LOG_COMPILES=1 in the sweeps; the JSON gets each sweep's XLA compile "
                          "count, seconds and slowest programs")
     ap.add_argument("--workers", type=int, default=None,
-                    help="batch groups run concurrently (DIFFCELL_SWEEP_WORKERS; default: the "
+                    help="batch groups run concurrently (execution.workers; default: the "
                          "sweep's, min(cores, 4); 1: one after another)")
     ap.add_argument("--profile", action="store_true",
                     help="run each sweep in a profiling child (every JAX trace / lower / compile "

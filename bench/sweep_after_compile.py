@@ -26,6 +26,7 @@ sweep is deterministic whatever its order). Run from the repository root::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -154,8 +155,9 @@ def main(argv=None) -> None:
 
     def one_pass(label: str, workers: int | None) -> tuple[dict, float]:
         t = time.perf_counter()
+        execution = dataclasses.replace(cfg.execution.sweep_execution(), workers=workers)
         records = {s.id: rec for s, rec in sweep.run_sweep(specs, reevaluate_other=cfg.reevaluate,
-                                                          workers=workers)}  # the last of a run wins
+                                                          execution=execution)}  # the last of a run wins
         t_runs = time.perf_counter() - t
         if cfg.off_task:
             grid = job.studies(cfg, records).get("grid", [])

@@ -404,7 +404,13 @@ class _Figures:
         self.pool = ThreadPoolExecutor(max_workers=workers) if workers > 0 else None
         self.local, self.lock = threading.local(), threading.Lock()
 
-    def _remote(self, fn, args):
+    @staticmethod
+    def _local(name: str, args) -> dict:
+        from diffcell import plots  # matplotlib: imported only where a figure is drawn here
+
+        return getattr(plots, name)(*args)
+
+    def _remote(self, name: str, args):
         import pickle
         import subprocess
         import sys
@@ -416,19 +422,20 @@ class _Figures:
             self.local.proc = proc
             with self.lock:
                 self.procs.append(proc)
-        pickle.dump((fn.__name__, args), proc.stdin)
+        pickle.dump((name, args), proc.stdin)
         proc.stdin.flush()
         ok, answer = pickle.load(proc.stdout)
         if not ok:
             raise RuntimeError(answer)
         return answer
 
-    def submit(self, fn, *args) -> None:
-        """Queue ``fn(*args) -> {file name: PNG bytes}`` (a function of ``diffcell.plots``)."""
+    def submit(self, name: str, *args) -> None:
+        """Queue ``plots.<name>(*args) -> {file name: PNG bytes}`` (a function of
+        ``diffcell.plots``, named, so that this process need not import matplotlib)."""
         if self.pool is None:
-            self._write(fn(*args))
+            self._write(self._local(name, args))
             return
-        self.pending.append((self.pool.submit(self._remote, fn, args), fn, args))
+        self.pending.append((self.pool.submit(self._remote, name, args), name, args))
         keep = []
         for job in self.pending:
             if job[0].done():
@@ -441,12 +448,12 @@ class _Figures:
         for name, data in pngs.items():
             self.paths.append(self.run.write_bytes(name, data))
 
-    @staticmethod
-    def _result(fut, fn, args) -> dict:
+    @classmethod
+    def _result(cls, fut, name, args) -> dict:
         try:
             return fut.result()
         except Exception:  # noqa: BLE001  a worker that failed or died: render here
-            return fn(*args)
+            return cls._local(name, args)
 
     def close(self, progress=None) -> list:
         """Wait for every job, write its files, stop the workers; the paths written."""
@@ -465,12 +472,11 @@ class _Figures:
 
 
 def _design_figures(figures: _Figures, folder: str, rec: dict, data: dict) -> None:
-    from diffcell import plots
     from diffcell.jobs.sweep import FIGURE_CASES, FIGURE_TITLES
 
     where = f"{folder}/{rec['run_id']}/" if folder else ""
     label = f"{rec['geometry']} case {rec['case']}, k1 = {rec['k1']:g}, k2 = {rec['k2']:g}, {rec['method']}"
-    figures.submit(plots.design_figures_png, where, data, label, {c: FIGURE_TITLES[c] for c in FIGURE_CASES})
+    figures.submit("design_figures_png", where, data, label, {c: FIGURE_TITLES[c] for c in FIGURE_CASES})
 
 
 def _run_figures(run: RunDir, folder: str, records, data) -> list:
@@ -487,7 +493,8 @@ def _execute(cfg, specs, run: RunDir, folder: str, stages, on_record=None) -> di
 
     records = _stored_records(run, specs, folder)
     try:
-        for spec, rec in run_sweep(specs, done=records, reevaluate_other=cfg.reevaluate, progress=stages):
+        for spec, rec in run_sweep(specs, done=records, reevaluate_other=cfg.reevaluate, progress=stages,
+                                   execution=cfg.execution.sweep_execution()):
             run.write_json(f"{folder}/{spec.id}/result.json" if folder else "result.json", rec)
             records[spec.id] = rec
             if on_record is not None:
@@ -560,7 +567,6 @@ def sweep(
         _fail(str(exc))
     _setup_jax(cfg.float64, gpu_autotune=False)
     run.write_text("config.yaml", dump_config(cfg))
-    from diffcell import plots
     from diffcell.jobs import sweep as job
     from diffcell.optim.sweep import comparison_rows, summary_rows
 
@@ -604,21 +610,21 @@ def sweep(
         if figs is not None:
             labels = [f"{r['geometry']}-{r['case']}-k2={r['k2']:g}" for r in grid]
             if cross:
-                figs.submit(plots.render_png, "case_I_on_II.png", "grouped_bars_figure",
+                figs.submit("render_png", "case_I_on_II.png", "grouped_bars_figure",
                             [f"{r['geometry']}-k2={r['k2']:g}" for r in cross],
                             {"case-I optimum on case II": [r["F_caseI_design_on_II"] for r in cross],
                              "case-II optimum": [r["F_caseII_optimum"] for r in cross]},
                             "F on case II", "designs optimised for case I, evaluated on case II")
             if robust:
-                figs.submit(plots.render_png, "robustness.png", "grouped_bars_figure",
+                figs.submit("render_png", "robustness.png", "grouped_bars_figure",
                             labels, {"+x (case II)": [r["max_force_manufacturing_N_plus_x"] for r in robust],
                                      "-y (robustness)": [r["max_force_manufacturing_N_minus_y"] for r in robust]},
                             "max leg force while the 500 N force acts [N]", "robustness: -y load")
             for p in job.pareto_sets(by_study.get("pareto", []), grid):
-                figs.submit(plots.render_png, f"pareto_{p['geometry']}_case{p['case']}.png", "pareto_figure",
+                figs.submit("render_png", f"pareto_{p['geometry']}_case{p['case']}.png", "pareto_figure",
                             p["W1"], p["V_W"], p["optima"], f"{p['geometry']} case {p['case']}: Pareto front (NSGA-II)")
             if "comparison" in by_study:
-                figs.submit(plots.render_png, "comparison_convergence.png", "convergence_figure",
+                figs.submit("render_png", "comparison_convergence.png", "convergence_figure",
                             {r["method"]: r["history"] for r in by_study["comparison"]}, "optimiser comparison")
             # runs stored by an earlier invocation: their figures are rebuilt too
             ordered = [records[s.id] for s in specs

@@ -558,9 +558,30 @@ def _check_method_options(options: dict[str, dict]) -> None:
             raise ValueError(f"options.{method}: unknown option(s) {unknown}; valid: {valid}")
 
 
+class ExecutionSection(StrictModel):
+    """How a sweep or optimisation is executed (:class:`diffcell.optim.sweep.SweepExecution`):
+    choices of speed, not of results. ``auto`` picks by the backend (docs/optim.md)."""
+
+    workers: PositiveInt | None = Field(
+        None, description="batch groups optimised concurrently (null: the host's cores, at most "
+        "4 on a CPU, 8 next to an accelerator; 1: one after another)")
+    ga_layout: Literal["auto", "batched", "per_run", "host_loop"] = "auto"
+    evaluation_layout: Literal["auto", "fused", "shared"] = "auto"
+    reevaluate_layout: Literal["auto", "per_design", "chunked", "host"] = "auto"
+
+    def sweep_execution(self):
+        """The :class:`~diffcell.optim.sweep.SweepExecution` of this section."""
+        from diffcell.optim.sweep import SweepExecution
+
+        return SweepExecution(workers=self.workers, ga_layout=self.ga_layout,
+                              evaluation_layout=self.evaluation_layout,
+                              reevaluate_layout=self.reevaluate_layout)
+
+
 class _OptimizerSections(StrictModel):
     """Shared by ``optimize`` and ``sweep``: model, GA settings, per-method options."""
 
+    execution: ExecutionSection = ExecutionSection()
     model: ModelSection = ModelSection()
     ga: dict[str, Any] = Field(default_factory=dict,
                                description="GASettings (population null = 15 x variables)")

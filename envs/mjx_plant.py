@@ -97,7 +97,8 @@ class MjxPlant:
     def build(cls, config, robot, dtype=jnp.float32, foot: bool = True) -> "MjxPlant":
         """The scene of ``config`` (tool, hole, normal, friction, dt; the pressure foot of
         ``config.foot_radius`` unless ``foot`` is False; MJX implementation ``config.mjx_impl``)."""
-        from mujoco import mjx
+        from diffcell.mjcf import import_mjx
+        mjx = import_mjx()
 
         from diffcell.mjcf.cell import PANEL_JOINTS, CellScene, cell_model, put_mjx_model, warp_buffer_sizes
 
@@ -134,7 +135,8 @@ class MjxPlant:
     # ------------------------------------------------------------------ JAX side
     def reset(self, q):
         """``mjx.Data`` at rest at joints ``q`` (7,), the servo holding them."""
-        from mujoco import mjx
+        from diffcell.mjcf import import_mjx
+        mjx = import_mjx()
 
         if self.impl == "warp":
             d = mjx.make_data(self.mj_model, impl="warp", naconmax=self.naconmax, njmax=self.njmax)
@@ -174,7 +176,8 @@ class MjxPlant:
         panel_shift (3,) m, in_contact ()) -- pose, sensor orientation, reading, the panel
         origin's displacement and whether a tool geom touches the panel, all of the state at the
         start of the step."""
-        from mujoco import mjx
+        from diffcell.mjcf import import_mjx
+        mjx = import_mjx()
 
         m = self.episode_model(stiffness, friction)
         b, s_tcp = self.tool_body, self.tcp_site

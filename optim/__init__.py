@@ -1,5 +1,8 @@
 """diffcell.optim: batched design optimisers (GA, NSGA-II, gradient multistart, baselines).
 
+Population methods are ask/tell strategies (:class:`GA`, :class:`NSGA2`) over explicit state,
+run to their end by :func:`run` as one compiled program, or driven from the host.
+
 Installed from the repository's ``optim/`` folder as ``diffcell.optim``. Optimisers know only
 a batched cost and its bounds; they never import environments or training code.
 """
@@ -12,10 +15,18 @@ from .minimize import METHODS, minimize
 from .nsga2 import NSGA2Settings, nsga2, nsga2_run
 from .problem import Problem
 from .result import Result
+from .strategy import GA, NSGA2, Evaluation, GAState, NSGA2State, evaluate, run
 
 __all__ = [
     "Problem",
     "Result",
+    "GA",
+    "NSGA2",
+    "GAState",
+    "NSGA2State",
+    "Evaluation",
+    "evaluate",
+    "run",
     "minimize",
     "METHODS",
     "ga",

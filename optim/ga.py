@@ -104,7 +104,8 @@ class GASettings:
       elite_fraction: elites per generation ``ceil(elite_fraction * population)`` (MATLAB: 0.05).
       crossover_fraction: fraction of the non-elite children made by crossover (MATLAB: 0.8).
       tolerance: stall tolerance on the best cost (source: 1e-6), relative for |best| > 1.
-      stall_generations: stall window in generations (source: 2).
+      stall_generations: stall window in generations (source: 2); ``None`` switches the stall
+        test (early stopping) off: the run goes on to ``generations`` or the budget.
       max_evaluations: evaluation budget (``None``: unlimited); never exceeded.
       crossover: ``"intermediate"`` | ``"scattered"`` | ``"heuristic"`` | ``"blend"``.
       crossover_ratio: ``None`` -> 1.0 for intermediate, 1.2 for heuristic (MATLAB defaults),
@@ -128,7 +129,7 @@ class GASettings:
     elite_fraction: float = 0.05
     crossover_fraction: float = 0.8
     tolerance: float = 1e-6
-    stall_generations: int = 2
+    stall_generations: int | None = 2
     max_evaluations: int | None = None
     crossover: str = "intermediate"
     crossover_ratio: float | None = None
@@ -156,8 +157,9 @@ class GASettings:
         need(0.0 <= self.crossover_fraction <= 1.0,
              f"crossover_fraction must be in [0, 1], got {self.crossover_fraction}")
         need(self.tolerance >= 0.0, f"tolerance must be >= 0, got {self.tolerance}")
-        need(int(self.stall_generations) >= 1,
-             f"stall_generations must be >= 1, got {self.stall_generations}")
+        need(self.stall_generations is None or int(self.stall_generations) >= 1,
+             f"stall_generations must be >= 1 or None (no stall test), got "
+             f"{self.stall_generations}")
         need(self.max_evaluations is None or int(self.max_evaluations) >= 1,
              f"max_evaluations must be a positive int or None, got {self.max_evaluations}")
         need(self.crossover in _CROSSOVERS,
@@ -186,6 +188,24 @@ class GASettings:
         n_children = p - n_elite
         n_xover = int(round(self.crossover_fraction * n_children))
         return p, n_elite, n_xover, n_children - n_xover
+
+    def stopping(self, dtype) -> dict:
+        """The stopping settings as arrays (``tolerance``, ``stall`` window, ``budget``; -1 for
+        no budget, a window past ``generations`` for no stall test): the values that
+        :func:`_ga_steps` reads from the loop state, so that programs compiled for
+        :meth:`structural` settings serve every budget, tolerance and window."""
+        stall = (int(self.generations) + 1 if self.stall_generations is None
+                 else int(self.stall_generations))
+        budget = -1 if self.max_evaluations is None else int(self.max_evaluations)
+        return {"tolerance": jnp.asarray(self.tolerance, dtype),
+                "stall": jnp.asarray(stall, jnp.int32), "budget": jnp.asarray(budget, jnp.int32)}
+
+    def structural(self) -> "GASettings":
+        """These settings with the stopping ones (:meth:`stopping`) at their defaults: what a
+        compiled program depends on."""
+        return dataclasses.replace(self, tolerance=GASettings.tolerance,
+                                   stall_generations=GASettings.stall_generations,
+                                   max_evaluations=None)
 
     def max_run_evaluations(self, k: int) -> int:
         """Largest number of evaluations one run can spend."""
@@ -424,9 +444,11 @@ def _ga_core(evaluate, lower, upper, key, x0, settings: GASettings, batch_cost: 
 
 
 def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
-              batch_cost: int | None = None) -> _GASteps:
+              batch_cost: int | None = None, stopping: dict | None = None) -> _GASteps:
     """The pieces of :func:`_ga_core` (see :class:`_GASteps`); ``evaluate`` only gives the
-    shapes of its ``aux`` output (``evaluate.aux_shape``, else traced)."""
+    shapes of its ``aux`` output (``evaluate.aux_shape``, else traced). The stopping settings
+    live in the loop state (``init["stop"]``: ``stopping``, default ``settings.stopping``), so
+    that they can be traced values (:class:`diffcell.optim.GA`)."""
     lower = jnp.asarray(lower)
     upper = jnp.asarray(upper)
     dtype = jnp.result_type(lower.dtype, upper.dtype, float)
@@ -437,7 +459,6 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
     n_children = p - n_elite
     n_chunks = -(-p // n_children)
     G = int(settings.generations)
-    S = int(settings.stall_generations)
     tol_c = settings.constraint_tolerance
     batch_cost = n_children if batch_cost is None else int(batch_cost)
     budget = None if settings.max_evaluations is None else int(settings.max_evaluations)
@@ -494,22 +515,23 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
             hist["population"] = hist["population"].at[i].set(pop)
         return hist
 
-    def termination(gen, hist, n_evals):
-        """Code after ``gen`` generations (0: keep going)."""
+    def termination(stop, gen, hist, n_evals):
+        """Code after ``gen`` generations (0: keep going); ``stop`` the stopping settings."""
         best, viol = hist["best"], hist["violation"]
+        S, tol = stop["stall"], stop["tolerance"]
         past = jnp.maximum(gen - S, 0)
         fb, fp = best[gen], best[past]
         vb, vp = viol[gen], viol[past]
         feas_b, feas_p = vb <= tol_c, vp <= tol_c
-        df = jnp.abs(fp - fb) <= settings.tolerance * jnp.maximum(1.0, jnp.abs(fb))
-        dv = jnp.abs(vp - vb) <= settings.tolerance * jnp.maximum(1.0, jnp.abs(vb))
+        df = jnp.abs(fp - fb) <= tol * jnp.maximum(1.0, jnp.abs(fb))
+        dv = jnp.abs(vp - vb) <= tol * jnp.maximum(1.0, jnp.abs(vb))
         # inf - inf is NaN: an all-failed population has not stalled, it keeps searching
         stalled = (gen >= S) & jnp.where(feas_b & feas_p, df, (~feas_b) & (~feas_p) & dv)
         code = jnp.where(stalled, _STALL, _RUNNING)
         code = jnp.where((code == _RUNNING) & (gen >= G), _MAX_GEN, code)
-        if budget is not None:
-            over = n_evals + batch_cost > budget
-            code = jnp.where((code == _RUNNING) & over, _MAX_EVAL, code)
+        budget = stop["budget"]  # -1: none
+        over = (budget >= 0) & (n_evals + batch_cost > budget)
+        code = jnp.where((code == _RUNNING) & over, _MAX_EVAL, code)
         return code.astype(jnp.int32)
 
     def rank_all(x, f, v, aux):
@@ -532,6 +554,7 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
         n_evals=jnp.asarray(0, dtype=jnp.int32),
         hist=hist,
         term=jnp.asarray(_RUNNING, dtype=jnp.int32),
+        stop=settings.stopping(dtype) if stopping is None else stopping,
     )
 
     def make_children(s, u):
@@ -563,7 +586,7 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
         out = dict(s, buf_f=buf_f, buf_v=buf_v, buf_aux=buf_aux, n_evals=n_evals)
         done = dict(pop=pop, f=f, v=v, aux=aux, best_x=pop[0], best_f=f[0], best_v=v[0],
                     best_aux=jax.tree_util.tree_map(lambda a: a[0], aux), hist=hist,
-                    term=termination(jnp.asarray(0, jnp.int32), hist, n_evals))
+                    term=termination(s["stop"], jnp.asarray(0, jnp.int32), hist, n_evals))
         for name, value in done.items():
             out[name] = keep(value, s[name])
         return out
@@ -592,7 +615,7 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
         return dict(s, gen=gen, pop=allx, f=allf, v=allv, aux=allaux,
                     best_x=best_x, best_f=best_f, best_v=best_v, best_aux=best_aux,
                     step=step, n_evals=n_evals, hist=hist,
-                    term=termination(gen, hist, n_evals))
+                    term=termination(s["stop"], gen, hist, n_evals))
 
     def propose(s):
         key, k_u, k_eval = jax.random.split(s["key"], 3)
@@ -782,16 +805,7 @@ def _settings_from(settings: GASettings | dict | None, **overrides) -> GASetting
         settings = GASettings()
     elif isinstance(settings, dict):
         settings = GASettings(**settings)
-    overrides = {k: v for k, v in overrides.items() if v is not _UNSET}
     return dataclasses.replace(settings, **overrides) if overrides else settings
-
-
-class _Unset:
-    def __repr__(self):
-        return "<default>"
-
-
-_UNSET = _Unset()
 
 
 def _history_numpy(hist: dict, n_rows: int) -> dict:
@@ -801,85 +815,41 @@ def _history_numpy(hist: dict, n_rows: int) -> dict:
     return out
 
 
-def ga(
-    problem: Problem,
-    key=None,
-    population: int | None = None,
-    generations: int = 50,
-    elite_fraction: float = 0.05,
-    crossover_fraction: float = 0.8,
-    tolerance: float = 1e-6,
-    stall_generations: int = 2,
-    max_evaluations: int | None = None,
-    mutation_scale: float = 0.25,
-    *,
-    crossover: str = "intermediate",
-    mutation: str = "adaptfeasible",
-    selection: str = "stochastic_uniform",
-    constraint_tolerance: float = 1e-6,
-    keep_population: bool = False,
-    x0=None,
-    settings: GASettings | dict | None = None,
-) -> Result:
-    """Minimise ``problem.cost`` with the GA of this module (MATLAB ``ga`` defaults).
+def ga(problem: Problem, key=None, settings: GASettings | dict | None = None, *, x0=None,
+       **overrides) -> Result:
+    """Minimise ``problem.cost`` with the GA of this module (MATLAB ``ga`` defaults): the
+    :class:`~diffcell.optim.GA` strategy run to its end by :func:`diffcell.optim.run`, ONE
+    compiled program per structural settings, problem functions and shapes (a changed budget,
+    stall window or tolerance, or a new :class:`Problem` of the same functions, reuses it).
 
     Args:
       problem: the :class:`Problem` (constraints handled feasibility-first).
       key: PRNG key or int seed (default 0); the run is deterministic for a given key.
-      population ... mutation_scale, crossover, mutation, selection, constraint_tolerance,
-        keep_population: see :class:`GASettings`.
+      settings: a :class:`GASettings` (or dict of its fields); default ``GASettings()``.
       x0: (k,) or (n, k) initial designs overriding ``problem.x0``.
-      settings: a full :class:`GASettings` (or dict); explicit keyword arguments are ignored
-        when given.
+      **overrides: :class:`GASettings` fields replacing those of ``settings``
+        (``ga(p, generations=100, stall_generations=None)``).
 
     Returns:
       :class:`Result`: ``history`` rows 0..generations (row 0 the initial population);
       ``extra`` holds the final population (ranked), its costs and violations, the settings,
       ``generations``, ``compile_time_s`` and ``run_time_s``.
+
+    Raises:
+      ValueError: an unknown or invalid setting, a problem without a scalar cost, or a budget
+        below the initial population.
     """
-    if settings is None:
-        settings = GASettings(
-            population=population, generations=generations, elite_fraction=elite_fraction,
-            crossover_fraction=crossover_fraction, tolerance=tolerance,
-            stall_generations=stall_generations, max_evaluations=max_evaluations,
-            mutation_scale=mutation_scale, crossover=crossover, mutation=mutation,
-            selection=selection, constraint_tolerance=constraint_tolerance,
-            keep_population=keep_population)
-    settings = _settings_from(settings).resolve(problem.dim)
+    from .strategy import GA, run
+
+    fields = {f.name for f in dataclasses.fields(GASettings)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(f"ga: unknown setting(s) {unknown}; valid: {sorted(fields)}")
+    settings = _settings_from(settings, **overrides)
     if problem.cost is None:
         raise ValueError(f"ga needs a scalar cost; problem {problem.name!r} has only objectives "
                          "(use nsga2)")
-    if settings.max_evaluations is not None and settings.max_evaluations < settings.population:
-        raise ValueError(f"max_evaluations={settings.max_evaluations} is smaller than the "
-                         f"initial population ({settings.population})")
-    x0 = problem.x0 if x0 is None else np.asarray(x0, dtype=np.float64)
-    t0 = time.perf_counter()
-    cost, constraints = problem.cost, problem.constraints
-    fused = problem_fused_cost_constraints(problem)
-
-    def run(lower, upper, key, x0):
-        return ga_run(cost, lower, upper, key, x0, settings, constraints, fused)
-
-    out, t_compile, t_run = _run_program("ga", run, (cost, constraints, fused, settings),
-                                         problem.lower, problem.upper, key, x0)
-    gens = int(out.generations)
-    feasible = bool(out.best_violation <= settings.constraint_tolerance)
-    return Result(
-        x=np.asarray(out.best_x), f=float(out.best_f),
-        history=_history_numpy(out.history, gens + 1),
-        evaluations=int(out.evaluations), wall_time_s=time.perf_counter() - t0,
-        termination=TERMINATION_CODES[int(out.termination)], method="ga", feasible=feasible,
-        extra={
-            "generations": gens,
-            "best_violation": float(out.best_violation),
-            "population": np.asarray(out.population),
-            "population_f": np.asarray(out.population_f),
-            "population_violation": np.asarray(out.population_violation),
-            "settings": dataclasses.asdict(settings),
-            "compile_time_s": t_compile,
-            "run_time_s": t_run,
-        },
-    )
+    return run(GA(settings), problem, key, x0=x0)
 
 
 # ---------------------------------------------------------------------------------------------

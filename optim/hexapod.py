@@ -553,27 +553,32 @@ def _mjx_batch(geometry_name: str, dt_case: float, payload, leg_range, c_min, n_
 
 
 @functools.lru_cache(maxsize=64)
-def _cached_problem(geometry_name: str, case: str, k1: float, k2: float, options: tuple) -> Problem:
-    return _make_problem(geometry_name, case, k1, k2, **dict(options))
+def _cached_problem(geometry_name: str, case: str, k1: float, k2: float, shared: bool,
+                    options: tuple) -> Problem:
+    return _make_problem(geometry_name, case, k1, k2, shared, **dict(options))
 
 
 def hexapod_problem(geometry_name: str, case: str = "I", k1: float = 0.1, k2: float = 100.0,
-                    **model_options) -> Problem:
+                    evaluation: str = "auto", **model_options) -> Problem:
     """The design problem of SPEC §2.2 for one family, case and weighting.
 
     ``model_options`` go to :func:`hexapod_model` (evaluator, dt, n_slices, ...). The problem's
-    :attr:`~Problem.fused` gives cost, constraints and objectives from one evaluation; bounds
+    :attr:`~Problem.fused` gives cost, constraints and objectives from one evaluation; with
+    ``evaluation`` (:func:`evaluation_layout`) ``"shared"`` and the analytic evaluator it also
+    carries the same numbers as a host function (:attr:`~Problem.host_cost_and_constraints`,
+    the program every family shares), which host-driven optimisers then use. Bounds
     and ``x0`` are the family's (for ``gd26`` the fixed box is the loosest one and the
     side-dependent bounds are the ``bounds`` constraint; prefer ``gd26u`` or the two-stage GA).
     Cached: equal arguments give the same :class:`Problem`, so compiled programs (the SQP
     baselines' gradients, the GA) are reused across runs.
     """
     return _cached_problem(geometry_name, case, float(k1), float(k2),
+                           evaluation_layout(evaluation) == "shared",
                            tuple(sorted(model_options.items())))
 
 
 def _make_problem(geometry_name: str, case: str = "I", k1: float = 0.1, k2: float = 100.0,
-                  **model_options) -> Problem:
+                  shared: bool = True, **model_options) -> Problem:
     model = hexapod_model(geometry_name, case, **model_options)
     g = model.geometry
     k1 = float(k1)
@@ -593,8 +598,8 @@ def _make_problem(geometry_name: str, case: str = "I", k1: float = 0.1, k2: floa
             return model.constraints_case(x, model.case_args)
 
     # the same cost and constraints through the program every family shares (analytic
-    # evaluator): what host-driven optimisers call on a CPU (optim.problem.host_evaluation)
-    host = (None if model.joints_runner is None
+    # evaluator): what host-driven optimisers then call (optim.problem.host_evaluation)
+    host = (None if model.joints_runner is None or not shared
             else shared_cost_and_constraints(model, k1, k2, model.case_args))
     return Problem(cost=None, lower=g.lower, upper=g.upper, x0=g.x0, names=g.names,
                    name=f"{g.name}-{model.case.name}-k1={k1:g}-k2={k2:g}-{model.evaluator}",
@@ -641,15 +646,15 @@ def reevaluate_layout(layout: str = "auto") -> str:
     single-design program, called per design), ``"chunked"`` (:data:`REEVALUATE_CHUNK` designs
     per call on the default device) or ``"host"`` (the single-design program on the host's CPU
     device, the designs spread over a thread per core). ``"auto"``: ``per_design`` on a CPU,
-    ``host`` elsewhere; ``DIFFCELL_REEVALUATE_LAYOUT`` overrides it. Why per design on a
+    ``host`` elsewhere. Why per design on a
     CPU: the batched program buys nothing there and costs twice the compile time and the
     padded rows (the MJX evaluator: 16 instead of 32 CPU-seconds to compile, 0.6 s per design
     instead of 2.2 s per 4-row call). Why the host's cores next to a GPU: the MJX evaluator's
     8 000 sequential 1 ms steps are latency-bound there (one call ~8 s whatever its rows),
     and on one H100's 16-core host the thesis sweep after compilation took 15.9 s with
     ``host`` and 8 lanes against 20.3 s with ``chunked`` and 4 (BENCHMARKS.md)."""
-    return by_backend(layout, REEVALUATE_LAYOUTS, "DIFFCELL_REEVALUATE_LAYOUT",
-                      "re-evaluation layout", on_cpu="per_design", elsewhere="host")
+    return by_backend(layout, REEVALUATE_LAYOUTS, "re-evaluation layout", on_cpu="per_design",
+                      elsewhere="host")
 
 
 def _on_host_threads(program: Callable, calls: Sequence[tuple]) -> list:

@@ -20,6 +20,7 @@ Methods and the function each dispatches to (options are that function's keyword
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import inspect
 from typing import Callable
@@ -29,7 +30,7 @@ import numpy as np
 
 from .baselines import global_search, multistart_sqp, sqp
 from .evosax_strategies import evosax_minimize
-from .ga import as_key, ga, problem_fused_cost_constraints, two_stage_ga
+from .ga import GASettings, as_key, ga, problem_fused_cost_constraints, two_stage_ga
 from .gradient import multistart
 from .nsga2 import nsga2
 from .problem import Problem, host_evaluation
@@ -133,7 +134,7 @@ def minimize(problem: Problem, method: str = "ga", key=None, **options) -> Resul
     m = method.strip().lower() if not method.startswith("evosax:") else method
     key = as_key(key)
     if m == "ga":
-        _check_options(ga, options, m)
+        _check_options(ga, options, m, extra=[f.name for f in dataclasses.fields(GASettings)])
         return ga(problem, key, **options)
     if m == "two_stage_ga":
         return _two_stage(problem, key, **options)

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import inspect
 import time
 from typing import Callable, NamedTuple
 
@@ -487,7 +488,9 @@ def nsga2(
     x0=None,
     settings: NSGA2Settings | dict | None = None,
 ) -> Result:
-    """Multi-objective minimisation of ``problem.objectives`` with NSGA-II.
+    """Multi-objective minimisation of ``problem.objectives`` with NSGA-II: the
+    :class:`~diffcell.optim.NSGA2` strategy run to its end by :func:`diffcell.optim.run` (one
+    compiled program per settings, problem functions and shapes).
 
     Returns:
       :class:`Result` whose ``extra`` holds ``pareto_x`` (n_front, k) and ``pareto_f``
@@ -502,33 +505,22 @@ def nsga2(
     if problem.objectives is None:
         raise ValueError(f"nsga2 needs problem.objectives (x (B, k) -> (B, n_obj)); problem "
                          f"{problem.name!r} has none")
+    given = dict(population=population, generations=generations,
+                 crossover_probability=crossover_probability, eta_crossover=eta_crossover,
+                 mutation_probability=mutation_probability, eta_mutation=eta_mutation,
+                 constraint_tolerance=constraint_tolerance)
     if settings is None:
-        settings = NSGA2Settings(population=population, generations=generations,
-                                 crossover_probability=crossover_probability,
-                                 eta_crossover=eta_crossover,
-                                 mutation_probability=mutation_probability,
-                                 eta_mutation=eta_mutation,
-                                 constraint_tolerance=constraint_tolerance)
-    elif isinstance(settings, dict):
-        settings = NSGA2Settings(**settings)
-    x0 = problem.x0 if x0 is None else np.asarray(x0, dtype=np.float64)
-    objectives, constraints = problem.objectives, problem.constraints
-    both = None
-    fused_fields = set(problem._fused_fields)
-    if constraints is not None and {"objectives", "constraints"} <= fused_fields:
-        # with the cost from the same evaluation when the model gives it (the representative
-        # design of the front then needs no evaluation, and no program, of its own)
-        both = problem.evaluator("objectives", "constraints",
-                                 *(("cost",) if "cost" in fused_fields else ()))
-    t0 = time.perf_counter()
+        settings = NSGA2Settings(**given)
+    else:
+        settings = NSGA2Settings(**settings) if isinstance(settings, dict) else settings
+        defaults = {n: p.default for n, p in inspect.signature(nsga2).parameters.items()}
+        clash = sorted(n for n, v in given.items() if v != defaults[n])
+        if clash:
+            raise ValueError(f"nsga2: give the settings either as settings= or as keywords, not "
+                             f"both ({clash} given with settings=)")
+    from .strategy import NSGA2, run
 
-    def run(lower, upper, key, x0):
-        return nsga2_run(objectives, lower, upper, key, x0, settings, constraints, both)
-
-    out, t_compile, t_run = _run_program("nsga2", run, (objectives, constraints, both, settings),
-                                         problem.lower, problem.upper, key, x0)
-
-    return nsga2_result(out, settings, problem, t_compile, t_run, time.perf_counter() - t0)
+    return run(NSGA2(settings), problem, key, x0=x0)
 
 
 def nsga2_result(out, settings: NSGA2Settings, problem: Problem | None = None,

@@ -22,14 +22,16 @@ Conventions shared by every optimiser:
 * a problem may also give the same cost and constraints as a HOST function,
   ``host_cost_and_constraints``: ``x (N, k) NumPy -> (f (N,), g (N, m))`` NumPy, computed
   outside the optimiser's program (the hexapod problem: one compiled program that every family
-  shares). Host-driven optimisers use it where :func:`host_evaluation` says so -- on a CPU,
-  where compiling the model into each optimiser's program costs more than the host round
-  trips.
+  shares). Host-driven optimisers use it when the problem has one (:func:`host_evaluation`);
+  the hexapod problems carry one where :func:`evaluation_layout` is ``"shared"`` -- a CPU by
+  default, where compiling the model into each optimiser's program costs more than the host
+  round trips.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Callable, Sequence
 
 import jax
@@ -42,15 +44,11 @@ __all__ = ["Problem", "total_violation", "sanitize_cost", "as_box", "EVALUATION_
 EVALUATION_LAYOUTS = ("auto", "fused", "shared")
 
 
-def by_backend(choice: str, choices: tuple, env: str, what: str, on_cpu: str, elsewhere: str) -> str:
-    """``choice`` checked against ``choices``; ``"auto"`` is the environment variable ``env``
-    when set, else ``on_cpu`` on a CPU backend and ``elsewhere`` otherwise."""
-    import os
-
-    if choice == "auto":
-        choice = os.environ.get(env, "").strip() or "auto"
+def by_backend(choice: str, choices: tuple, what: str, on_cpu: str, elsewhere: str) -> str:
+    """``choice`` checked against ``choices``; ``"auto"`` is ``on_cpu`` on a CPU backend and
+    ``elsewhere`` otherwise."""
     if choice not in choices:
-        raise ValueError(f"{what} must be one of {', '.join(choices)}, got {choice!r} ({env}?)")
+        raise ValueError(f"{what} must be one of {', '.join(choices)}, got {choice!r}")
     if choice == "auto":
         return on_cpu if jax.default_backend() == "cpu" else elsewhere
     return choice
@@ -58,27 +56,28 @@ def by_backend(choice: str, choices: tuple, env: str, what: str, on_cpu: str, el
 
 def evaluation_layout(layout: str = "auto") -> str:
     """Where host-driven code (a sweep's GA and NSGA-II, the two-stage GA and the SciPy
-    baselines on a CPU, :func:`~diffcell.optim.hexapod.reevaluate`) gets a model's
-    evaluation: ``"fused"`` (traced into the caller's own program, one per problem and shape)
-    or ``"shared"`` (a host function outside it: :attr:`Problem.host_cost_and_constraints`;
-    for the hexapod problems ONE compiled program of the ``joints`` pseudo-family for every
+    baselines, :func:`~diffcell.optim.hexapod.reevaluate`) gets a model's evaluation:
+    ``"fused"`` (traced into the caller's own program, one per problem and shape) or
+    ``"shared"`` (a host function outside it: :attr:`Problem.host_cost_and_constraints`; for
+    the hexapod problems ONE compiled program of the ``joints`` pseudo-family for every
     family, :func:`~diffcell.optim.hexapod.shared_joints_runner`). ``"auto"``: ``shared`` on a
-    CPU, ``fused`` elsewhere; ``DIFFCELL_EVALUATION_LAYOUT`` overrides it.
+    CPU, ``fused`` elsewhere.
 
     Why shared on a CPU: compiling the hexapod evaluation (~10 CPU-seconds) is most of a
     program's compile time there (a family's GA: 15-19 CPU-seconds with it, ~3 without), and
     the thesis sweep compiled it into a program per family and optimiser; a cold sweep spent
     ~40 % of its CPU-seconds compiling. On a GPU the whole GA stays one program (host round
     trips per generation would leave the device idle)."""
-    return by_backend(layout, EVALUATION_LAYOUTS, "DIFFCELL_EVALUATION_LAYOUT",
-                      "evaluation layout", on_cpu="shared", elsewhere="fused")
+    return by_backend(layout, EVALUATION_LAYOUTS, "evaluation layout", on_cpu="shared",
+                      elsewhere="fused")
 
 
 def host_evaluation(problem: "Problem") -> Callable | None:
-    """The problem's :attr:`~Problem.host_cost_and_constraints` when host-driven optimisers
-    should use it (:func:`evaluation_layout` ``"shared"``), else ``None``."""
-    fn = problem.host_cost_and_constraints
-    return fn if fn is not None and evaluation_layout() == "shared" else None
+    """The problem's :attr:`~Problem.host_cost_and_constraints`, which host-driven optimisers
+    (the two-stage GA's host loop, the SciPy baselines' batched calls) use when the problem
+    has one; ``None`` otherwise. Whether a problem carries one is its builder's choice
+    (:func:`~diffcell.optim.hexapod.hexapod_problem`'s ``evaluation``)."""
+    return problem.host_cost_and_constraints
 
 
 def as_box(lower, upper, what: str = "bounds") -> tuple[np.ndarray, np.ndarray]:
@@ -113,6 +112,13 @@ def as_box(lower, upper, what: str = "bounds") -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"{what}: need lower < upper for every variable; variable {i} has "
                          f"lower={lo[i]!r}, upper={hi[i]!r}")
     return lo, hi
+
+
+@functools.lru_cache(maxsize=256)
+def _batched(fn: Callable) -> Callable:
+    """``jax.vmap(fn)``, one object per ``fn``: problems built from the same single-design
+    functions then share their batched functions, hence their compiled programs."""
+    return jax.vmap(fn)
 
 
 def _project(fused: Callable, field: str) -> Callable:
@@ -158,7 +164,7 @@ class Problem:
         from one call.
       host_cost_and_constraints: optional host function ``x (N, k) NumPy -> (f (N,), g (N,
         m))`` NumPy giving the numbers of ``cost`` and ``constraints`` (to round-off) without
-        being traced into the caller's program; used where :func:`host_evaluation` says so.
+        being traced into the caller's program; host-driven optimisers use it when given.
     """
 
     cost: Callable | None
@@ -240,7 +246,7 @@ class Problem:
           objectives_one: optional ``x (k,) -> (n_obj,)``.
           **kwargs: the remaining :class:`Problem` fields (``x0``, ``names``, ``name``).
         """
-        vm = lambda fn: None if fn is None else jax.vmap(fn)  # noqa: E731
+        vm = lambda fn: None if fn is None else _batched(fn)  # noqa: E731
         return cls(cost=vm(cost_one), lower=lower, upper=upper,
                    constraints=vm(constraints_one), objectives=vm(objectives_one), **kwargs)
 

@@ -26,6 +26,7 @@ TERMINATIONS = (
     "converged",         # a local method's own convergence test (gradient, SLSQP success)
     "max_iterations",    # a local method hit its iteration limit
     "failed",            # a local method reported failure (see extra["message"])
+    "running",           # a strategy's result taken before it was done (optim.strategy)
 )
 
 

@@ -55,7 +55,7 @@ from .minimize import minimize
 from .nsga2 import NSGA2Output, NSGA2Settings, nsga2_host_loop, nsga2_result, nsga2_run
 from .result import to_jsonable
 
-__all__ = ["RunSpec", "run_id", "batch_groups", "batched_ga", "ga_layout", "LAYOUTS", "run_sweep",
+__all__ = ["RunSpec", "SweepExecution", "run_id", "batch_groups", "batched_ga", "ga_layout", "LAYOUTS", "run_sweep",
            "run_one", "record_fields", "RESULT_FIELDS", "default_workers", "summary_rows", "comparison_rows", "markdown_table"]
 
 # result.json fields every run writes (issue 4), in this order; more follow them.
@@ -203,36 +203,66 @@ def batched_nsga2(evaluate: Callable, lower, upper, x0, settings: NSGA2Settings,
 LAYOUTS = ("auto", "batched", "per_run", "host_loop")
 
 
-def ga_layout(layout: str = "auto", n_devices: int = 1) -> str:
-    """How a sweep runs a group of GA / NSGA-II runs: ``"batched"`` or ``"per_run"``.
+def ga_layout(layout: str = "auto", n_devices: int = 1, evaluation: str = "auto") -> str:
+    """How a sweep runs a group of GA / NSGA-II runs: ``"batched"``, ``"per_run"`` or
+    ``"host_loop"``.
 
     ``"host_loop"`` (the analytic evaluator): each run is
     :func:`~diffcell.optim.ga.ga_host_loop` (NSGA-II: :func:`~diffcell.optim.nsga2.
     nsga2_host_loop`), the algorithm's logic compiled per family and the evaluation ONE
-    program shared by every family (:func:`~diffcell.optim.hexapod.evaluation_layout`
-    ``"shared"``); with the MJX evaluator it means ``"per_run"``. ``"auto"`` (the default) picks ``"host_loop"`` where the evaluation layout
-    is shared (a CPU), else ``"per_run"`` on a single device, and ``"batched"`` when the runs
-    are sharded over several (``n_devices > 1``). Why: a vmapped ``while_loop`` computes
-    every run until the slowest one stops, and vmapping the GA over runs with their own case
-    data doubles XLA's compile time and traces longer. On a CPU, which is compute-bound at one
-    run's population, batching buys nothing (the thesis grid's five family programs: 84
-    instead of 124 CPU-seconds, compile and run, with the same optima bit for bit). On one
-    H100 it buys nothing either: the thesis sweep after compilation took 6.05 s per run against
-    6.07 s batched, and its first pass 59.0 instead of 73.0 s (less tracing under the GIL, which
-    the sweep's lanes share; BENCHMARKS.md). ``DIFFCELL_GA_LAYOUT`` overrides ``"auto"``.
+    program shared by every family; with the MJX evaluator it means ``"per_run"``.
+    ``"auto"`` (the default) picks ``"batched"`` when the runs are sharded over several devices
+    (``n_devices > 1``), else ``"host_loop"`` where the evaluation layout ``evaluation``
+    (:func:`~diffcell.optim.hexapod.evaluation_layout`) is shared (a CPU's default), else
+    ``"per_run"``. Why: a vmapped ``while_loop`` computes every run until the slowest one
+    stops, and vmapping the GA over runs with their own case data doubles XLA's compile time
+    and traces longer. On a CPU, which is compute-bound at one run's population, batching buys
+    nothing (the thesis grid's five family programs: 84 instead of 124 CPU-seconds, compile
+    and run, with the same optima bit for bit). On one H100 it buys nothing either: the thesis
+    sweep after compilation took 6.05 s per run against 6.07 s batched, and its first pass 59.0
+    instead of 73.0 s (less tracing under the GIL, which the sweep's lanes share;
+    BENCHMARKS.md).
     """
-    import os
-
-    if layout == "auto":
-        layout = os.environ.get("DIFFCELL_GA_LAYOUT", "").strip() or "auto"
     if layout not in LAYOUTS:
-        raise ValueError(f"GA layout must be one of {', '.join(LAYOUTS)}, got {layout!r} "
-                         "(DIFFCELL_GA_LAYOUT?)")
+        raise ValueError(f"GA layout must be one of {', '.join(LAYOUTS)}, got {layout!r}")
     if layout == "auto":
         if n_devices > 1:
             return "batched"
-        return "host_loop" if evaluation_layout() == "shared" else "per_run"
+        return "host_loop" if evaluation_layout(evaluation) == "shared" else "per_run"
     return layout
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepExecution:
+    """Every execution choice of :func:`run_sweep`, in one place (none changes a result's
+    meaning; the GA layouts give the same optima, to round-off where the evaluation program
+    differs). ``"auto"`` picks by the backend, as each function named below says.
+
+    Attributes:
+      workers: batch groups optimised concurrently, in threads (``None``:
+        :func:`default_workers`; 1: one after another in the caller's thread).
+      ga_layout: GA and NSGA-II groups, :func:`ga_layout`.
+      evaluation_layout: the analytic evaluation of host-driven code,
+        :func:`~diffcell.optim.hexapod.evaluation_layout`.
+      reevaluate_layout: the re-evaluation of optima, :func:`~diffcell.optim.hexapod.
+        reevaluate_layout`.
+      n_devices: local devices to shard batched GA runs over (``None``: all).
+    """
+
+    workers: int | None = None
+    ga_layout: str = "auto"
+    evaluation_layout: str = "auto"
+    reevaluate_layout: str = "auto"
+    n_devices: int | None = None
+
+    def __post_init__(self):
+        if self.workers is not None and int(self.workers) < 1:
+            raise ValueError(f"workers must be a positive integer or None, got {self.workers!r}")
+        if self.n_devices is not None and int(self.n_devices) < 1:
+            raise ValueError(f"n_devices must be a positive integer or None, got {self.n_devices!r}")
+        ga_layout(self.ga_layout)
+        evaluation_layout(self.evaluation_layout)
+        reevaluate_layout(self.reevaluate_layout)
 
 
 def _program_key(tag, evaluate, no_case: bool, lower, data_shapes, *layout) -> tuple:
@@ -385,14 +415,15 @@ def _group_evaluator(specs: Sequence[RunSpec], model, with_case, without_case):
     return with_case(model.evaluate_case), jax.tree_util.tree_map(lambda *a: jnp.stack(a), *per_run)
 
 
-def _group_layout(model: HexapodModel, n_devices: int) -> str:
+def _group_layout(model: HexapodModel, n_devices: int, execution: SweepExecution) -> str:
     """:func:`ga_layout` for a group of ``model``: ``host_loop`` needs the shared analytic
     evaluation (``model.joints_runner``); without it (the MJX evaluator) ``per_run``."""
-    layout = ga_layout("auto", n_devices)
+    layout = ga_layout(execution.ga_layout, n_devices, execution.evaluation_layout)
     return "per_run" if layout == "host_loop" and model.joints_runner is None else layout
 
 
-def _run_nsga2_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> list[dict]:
+def _run_nsga2_group(specs: Sequence[RunSpec], n_devices: int, batch: int,
+                     execution: SweepExecution) -> list[dict]:
     """Run a group of NSGA-II specs (one family, options and model settings; any cases,
     weights, seeds) as one batched program (:func:`batched_nsga2`); one raw output per spec,
     as :func:`run_one` gives for a single run."""
@@ -402,7 +433,7 @@ def _run_nsga2_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> li
     settings = NSGA2Settings(**s0.options_dict())
     evaluate, case_args = _group_evaluator(specs, model, _objectives_constraints_cost_case,
                                            _objectives_constraints_cost)
-    layout = _group_layout(model, n_devices)
+    layout = _group_layout(model, n_devices, execution)
     if layout == "host_loop":
         out, t_compile, t_batch = _host_loop_nsga2(specs, model, settings)
     else:
@@ -422,14 +453,15 @@ def _run_nsga2_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> li
     return raws
 
 
-def _run_ga_group(specs: Sequence[RunSpec], n_devices: int, batch: int) -> list[dict]:
+def _run_ga_group(specs: Sequence[RunSpec], n_devices: int, batch: int,
+                  execution: SweepExecution) -> list[dict]:
     """Run a group of GA specs as one (sharded) batched program of ``batch`` rows (padded);
     one raw output per spec."""
     s0 = specs[0]
     model = hexapod_model(s0.geometry, s0.case, **s0.model_dict())
     g = model.geometry
     settings = _ga_settings(s0, g.dim)
-    layout = _group_layout(model, n_devices)
+    layout = _group_layout(model, n_devices, execution)
     if layout == "host_loop":
         out, t_compile, t_batch = _host_loop_ga(specs, model, settings)
     else:
@@ -496,10 +528,10 @@ def _host_loop_nsga2(specs: Sequence[RunSpec], model: HexapodModel,
     return jax.tree_util.tree_map(lambda *a: np.stack(a), *outs), 0.0, float(sum(seconds))
 
 
-def run_one(spec: RunSpec) -> dict:
+def run_one(spec: RunSpec, execution: SweepExecution | None = None) -> dict:
     """Run a single spec through :func:`minimize`; its raw output (x, counts, history...)."""
     opts = spec.options_dict()
-    model_opts = spec.model_dict()
+    model_opts = dict(spec.model_dict(), evaluation=(execution or SweepExecution()).evaluation_layout)
     if spec.method == "two_stage_ga":
         problem = hexapod_problem("gd26", spec.case, spec.k1, spec.k2, **model_opts)
         opts = {"outer_settings": opts.get("outer") or None, "inner_settings": opts.get("inner") or None}
@@ -566,7 +598,8 @@ def record_fields(spec: RunSpec, raw: dict, metrics: dict, other: dict | None) -
     return to_jsonable(rec)
 
 
-def _metrics(group: Sequence[RunSpec], X, evaluator: str | None = None) -> list[dict]:
+def _metrics(group: Sequence[RunSpec], X, evaluator: str | None = None,
+             execution: SweepExecution | None = None) -> list[dict]:
     """:data:`REPORT_FIELDS` of the group's optima ``X`` (N, k), every case and weighting in
     one batched call (per :data:`~diffcell.optim.hexapod.REEVALUATE_CHUNK` designs; on a CPU
     one design per call, :func:`~diffcell.optim.hexapod.reevaluate_layout`)."""
@@ -576,8 +609,10 @@ def _metrics(group: Sequence[RunSpec], X, evaluator: str | None = None) -> list[
         opts["evaluator"] = evaluator
     geometry = "gd26" if s0.method == "two_stage_ga" else s0.geometry
     tag = {} if evaluator is None else {"evaluator": evaluator}
+    execution = execution or SweepExecution()
     res = reevaluate(geometry, np.asarray(X), [s.case for s in group], [s.k1 for s in group],
-                     [s.k2 for s in group], **opts)
+                     [s.k2 for s in group], layout=execution.reevaluate_layout,
+                     evaluation=execution.evaluation_layout, **opts)
     return [{**tag, **{f: res[f][i] for f in REPORT_FIELDS}} for i in range(len(group))]
 
 
@@ -588,7 +623,8 @@ def _other(evaluator: str) -> str:
     return "mjx" if evaluator == "analytic" else "analytic"
 
 
-def _complete_other_evaluator(pending: Sequence[tuple[RunSpec, dict]]) -> list[tuple[RunSpec, dict]]:
+def _complete_other_evaluator(pending: Sequence[tuple[RunSpec, dict]],
+                              execution: SweepExecution) -> list[tuple[RunSpec, dict]]:
     """Add ``other_evaluator`` to finished records in as few calls as the designs fill: every
     family's optima through the joints pseudo-family together (``reevaluate_joints``), in calls
     of :data:`OTHER_EVALUATOR_CHUNK` rows, per distinct model setting. The sweep defers these
@@ -609,7 +645,8 @@ def _complete_other_evaluator(pending: Sequence[tuple[RunSpec, dict]]) -> list[t
             inb.append(b[0])
         res = reevaluate_joints(np.stack(J), np.asarray(inb), [s.case for s, _ in items],
                                 [s.k1 for s, _ in items], [s.k2 for s, _ in items],
-                                chunk=OTHER_EVALUATOR_CHUNK, **opts)
+                                chunk=OTHER_EVALUATOR_CHUNK, layout=execution.reevaluate_layout,
+                                evaluation=execution.evaluation_layout, **opts)
         for i, (spec, rec) in enumerate(items):
             other = {"evaluator": opts["evaluator"], **{f: res[f][i] for f in REPORT_FIELDS}}
             done.append((spec, {**rec, "other_evaluator": to_jsonable(other)}))
@@ -634,7 +671,7 @@ def _in_background(name: str, jobs: Sequence[Callable[[], Any]]) -> Callable[[],
     return thread.join
 
 
-def _warm_other_evaluator(specs: Sequence[RunSpec]) -> Callable[[], None]:
+def _warm_other_evaluator(specs: Sequence[RunSpec], execution: SweepExecution) -> Callable[[], None]:
     """Compile the deferred re-evaluation programs (:func:`_complete_other_evaluator`) while
     the optimisers run: one re-evaluation of each model setting's first design (its family's
     ``x0``), in a daemon thread. Returns a function that waits for it. Why: deferred to the
@@ -652,7 +689,8 @@ def _warm_other_evaluator(specs: Sequence[RunSpec]) -> Callable[[], None]:
                           spec.case, **spec.model_dict()).geometry
         J, inb = joints_of(g.name, np.asarray(g.x0, float)[None])
         reevaluate_joints(J, inb, [spec.case], [spec.k1], [spec.k2],
-                          chunk=OTHER_EVALUATOR_CHUNK, **opts)
+                          chunk=OTHER_EVALUATOR_CHUNK, layout=execution.reevaluate_layout,
+                          evaluation=execution.evaluation_layout, **opts)
 
     return _in_background("sweep-warm-reevaluation",
                           [functools.partial(warm, spec) for spec in firsts.values()])
@@ -661,7 +699,7 @@ def _warm_other_evaluator(specs: Sequence[RunSpec]) -> Callable[[], None]:
 BASELINES = ("sqp", "multistart", "global_search")
 
 
-def _warm_baseline_batches(specs: Sequence[RunSpec]) -> Callable[[], None]:
+def _warm_baseline_batches(specs: Sequence[RunSpec], execution: SweepExecution) -> Callable[[], None]:
     """In lockstep mode (off the CPU) compile the SciPy baselines' batched evaluation
     (``baselines.local_functions(problem).batch``) in a daemon thread while their lane
     compiles the lockstep program: the baselines' lane (:func:`_lane`) would otherwise compile
@@ -674,7 +712,9 @@ def _warm_baseline_batches(specs: Sequence[RunSpec]) -> Callable[[], None]:
         if s.method in BASELINES and local_solves_mode(s.options_dict().get("local_solves", "auto")) == "lockstep":
             key = (s.geometry, s.case, s.k1, s.k2, s.model)
             if key not in problems:  # built here, before the lanes: they share the cached one
-                problems[key] = hexapod_problem(s.geometry, s.case, s.k1, s.k2, **s.model_dict())
+                problems[key] = hexapod_problem(s.geometry, s.case, s.k1, s.k2,
+                                                evaluation=execution.evaluation_layout,
+                                                **s.model_dict())
     if not problems:
         return lambda: None
     fns = {key: local_functions(p) for key, p in problems.items()}  # shared, as above
@@ -693,13 +733,14 @@ def _warm_baseline_batches(specs: Sequence[RunSpec]) -> Callable[[], None]:
     return _in_background("sweep-warm-baselines", [functools.partial(warm, k) for k in batches])
 
 
-def _optimise_group(group: Sequence[RunSpec], n_dev: int, batch: int) -> list[dict]:
+def _optimise_group(group: Sequence[RunSpec], n_dev: int, batch: int,
+                    execution: SweepExecution) -> list[dict]:
     """The raw outputs of one batch group (one compiled program, or one :func:`run_one`)."""
     if group[0].method == "ga":
-        return _run_ga_group(group, n_dev, batch)
+        return _run_ga_group(group, n_dev, batch, execution)
     if group[0].method == "nsga2":
-        return _run_nsga2_group(group, n_dev, batch)
-    return [run_one(group[0])]
+        return _run_nsga2_group(group, n_dev, batch, execution)
+    return [run_one(group[0], execution)]
 
 
 def _lane(group: Sequence[RunSpec]):
@@ -712,26 +753,18 @@ def _lane(group: Sequence[RunSpec]):
 
 
 def default_workers() -> int:
-    """Concurrent groups of :func:`run_sweep`: ``DIFFCELL_SWEEP_WORKERS`` when set (1: one group
-    after another), else the host's cores, at most 4 on a CPU and 8 next to an accelerator
-    (compilation is one thread per program; on the 2-core CPU two lanes keep both cores busy;
-    with 8, the thesis sweep's eight lanes all compile at once: on one H100 its first pass took
-    85.7 s instead of 100.6 s with 4, BENCHMARKS.md)."""
+    """Concurrent groups of :func:`run_sweep` by default: the host's cores, at most 4 on a CPU
+    and 8 next to an accelerator (compilation is one thread per program; on the 2-core CPU two
+    lanes keep both cores busy; with 8, the thesis sweep's eight lanes all compile at once: on
+    one H100 its first pass took 85.7 s instead of 100.6 s with 4, BENCHMARKS.md)."""
     import os
 
-    env = os.environ.get("DIFFCELL_SWEEP_WORKERS", "").strip()
-    if env:
-        try:
-            return max(1, int(env))
-        except ValueError:
-            raise ValueError(f"DIFFCELL_SWEEP_WORKERS must be a positive integer, got {env!r}") from None
     return max(1, min(4 if jax.default_backend() == "cpu" else 8, os.cpu_count() or 1))
 
 
 def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_other: bool = False,
-              n_devices: int | None = None,
               progress: Callable[[str, int, int], None] | None = None,
-              workers: int | None = None) -> Iterator[tuple[RunSpec, dict]]:
+              execution: SweepExecution | None = None) -> Iterator[tuple[RunSpec, dict]]:
     """Run the specs whose id is not in ``done``; yield ``(spec, record)`` per finished run.
 
     Args:
@@ -751,10 +784,9 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
         re-evaluation runs on the host's cores in the background as the group finishes, while
         the other groups go on. A caller stores every yielded record (the second replaces the
         first).
-      n_devices: devices to shard batched GA runs over (default: all local devices).
       progress: ``progress("runs", finished, total)`` after each run (skipped ones count).
-      workers: batch groups optimised concurrently, in threads (default
-        :func:`default_workers`; 1: one after another in this thread).
+      execution: the execution choices (:class:`SweepExecution`: concurrent groups, layouts,
+        devices); default ``SweepExecution()``.
 
     Why threads: on a CPU most of a cold sweep is XLA compilation, one thread per program, and
     JAX releases the GIL while it compiles and runs; groups in separate lanes (:func:`_lane`)
@@ -769,9 +801,10 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
     import threading
     from concurrent.futures import ThreadPoolExecutor
 
+    execution = execution or SweepExecution()
     stored = dict(done) if isinstance(done, Mapping) else {}
     done = set(done)
-    layout = reevaluate_layout() if reevaluate_other else None
+    layout = reevaluate_layout(execution.reevaluate_layout) if reevaluate_other else None
     defer = reevaluate_other and layout != "per_design"
     # On the host's cores (layout "host") a group's re-evaluation does not wait for the GPU's
     # other work: it starts in the background as the group finishes, so that only the last
@@ -787,7 +820,7 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
     finished = sum(1 for s in specs if s.id in done)
     report = (lambda *a: progress(*a)) if progress else (lambda *a: None)
     report("runs", finished, total)
-    n_dev = len(jax.local_devices()) if n_devices is None else int(n_devices)
+    n_dev = len(jax.local_devices()) if execution.n_devices is None else int(execution.n_devices)
     # A group's batch size is that of the whole group, done runs included: a resumed sweep
     # runs the same program shapes as an uninterrupted one, so its numbers are the same.
     full = {tuple(sorted(s.id for s in g)): len(g) for g in batch_groups(specs)}
@@ -801,35 +834,35 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
 
     def finish(group, raws):
         X = np.stack([np.asarray(r["x"], float) for r in raws])
-        metrics = _metrics(group, X)
+        metrics = _metrics(group, X, execution=execution)
         others = [None] * len(group)
         if reevaluate_other and not defer:
             current = json.loads(group[0].model).get("evaluator", "analytic")
-            others = _metrics(group, X, _other(current))
+            others = _metrics(group, X, _other(current), execution)
         out = [(s, record_fields(s, raw, m, o)) for s, raw, m, o in zip(group, raws, metrics, others)]
         if early is not None:
-            early_groups.append(early.submit(lambda: (wait_warm(), _complete_other_evaluator(out))[1]))
+            early_groups.append(early.submit(lambda: (wait_warm(), _complete_other_evaluator(out, execution))[1]))
         elif defer:
             deferred.extend(out)
         return out
 
-    wait_warm = (_warm_other_evaluator([s for g in groups for s in g]) if defer and groups
+    wait_warm = (_warm_other_evaluator([s for g in groups for s in g], execution) if defer and groups
                  else (lambda: None))
-    _warm_baseline_batches([s for g in groups for s in g])
+    _warm_baseline_batches([s for g in groups for s in g], execution)
 
     def complete():
         wait_warm()
         if deferred:
-            yield from _complete_other_evaluator(deferred)
+            yield from _complete_other_evaluator(deferred, execution)
         if early is not None:
             for future in early_groups:
                 yield from future.result()
 
-    n_workers = default_workers() if workers is None else max(1, int(workers))
+    n_workers = default_workers() if execution.workers is None else int(execution.workers)
     if n_workers == 1 or len(groups) <= 1:
         try:
             for group in groups:
-                for s, rec in finish(group, _optimise_group(group, n_dev, size[group[0].id])):
+                for s, rec in finish(group, _optimise_group(group, n_dev, size[group[0].id], execution)):
                     finished += 1
                     yield s, rec
                     report("runs", finished, total)
@@ -859,7 +892,7 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
                 if stop.is_set():
                     return
                 try:
-                    results.put((group, _optimise_group(group, n_dev, size[group[0].id]), None))
+                    results.put((group, _optimise_group(group, n_dev, size[group[0].id], execution), None))
                 except BaseException as exc:  # re-raised in the caller's thread
                     results.put((group, None, exc))
                     return

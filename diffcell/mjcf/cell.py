@@ -359,7 +359,8 @@ def put_mjx_model(m: mujoco.MjModel, impl: str = "jax"):
     closed-loop grid) and MJX-JAX stops at the same limits silently; Warp would print them from
     the kernels at every such step. Buffer overflows (contacts beyond ``naconmax``, rows beyond
     ``njmax``) still print."""
-    from mujoco import mjx
+    from diffcell.mjcf import import_mjx
+    mjx = import_mjx()
 
     if impl not in ("jax", "warp"):
         raise ValueError(f"put_mjx_model: impl expected 'jax' or 'warp', got {impl!r}")
@@ -376,7 +377,8 @@ def warp_buffer_sizes(m: mujoco.MjModel, worlds: int) -> dict:
     """MJX-Warp's buffers for ``worlds`` envs stepped together: ``naconmax`` (contacts of the
     whole batch) = ``worlds`` x the scene's candidate contacts, ``njmax`` (rows per env) = its
     constraint rows -- the counts MJX-JAX allocates for one world (every candidate, touching or not)."""
-    from mujoco import mjx
+    from diffcell.mjcf import import_mjx
+    mjx = import_mjx()
 
     d = mjx.put_data(m, mujoco.MjData(m))._impl
     return {"naconmax": int(worlds) * int(d.contact.dist.shape[0]), "njmax": int(d.efc_J.shape[0])}

@@ -81,8 +81,8 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
+from diffcell.mjcf import import_mjx
 from diffcell.hexapod.bodies import (
     CHASSIS_LENGTH,
     CHASSIS_RADIUS,
@@ -98,6 +98,8 @@ from diffcell.hexapod.bodies import (
 from diffcell.hexapod.geometry import INITIAL_POSE, geometry
 from diffcell.hexapod.kinematics import leg_lengths, platform_joints
 from diffcell.spatial import xyz_rate_matrix, xyz_to_matrix
+
+mjx = import_mjx()  # mujoco.mjx, without its notices about the optional warp-lang
 
 __all__ = [
     "GRAVITY",

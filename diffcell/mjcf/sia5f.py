@@ -26,9 +26,11 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
+from diffcell.mjcf import import_mjx
 from diffcell.robots import SerialRobot, yaskawa_sia5f
+
+mjx = import_mjx()  # mujoco.mjx, without its notices about the optional warp-lang
 
 __all__ = ["sia5f_xml", "sia5f_model", "mjx_flange_poses"]
 

@@ -50,8 +50,8 @@ def _strip(rec):
 def test_sweep_killed_midway_resumes_and_reproduces(tmp_path, cache_dir):
     out, env = tmp_path / "sweep", _env(cache_dir)
     # one group after another, so that the kill lands between the two families
-    proc = subprocess.Popen(_cmd("sweep", SMOKE, "--out", out, "--quiet", *TINY),
-                            env=dict(env, DIFFCELL_SWEEP_WORKERS="1"),
+    proc = subprocess.Popen(_cmd("sweep", SMOKE, "--out", out, "--quiet", *TINY,
+                                 "--set", "execution.workers=1"), env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     deadline = time.time() + 600
     try:
@@ -91,9 +91,9 @@ def test_sweep_killed_midway_resumes_and_reproduces(tmp_path, cache_dir):
     victims = [sorted(n for n in done if n.startswith(g))[1] for g in ("sg4", "msp6")]
     for victim in victims:
         (out / "runs" / victim / "result.json").unlink()
-    r = subprocess.run(_cmd("sweep", SMOKE, "--out", out, "--quiet", *TINY),
-                       env=dict(env, DIFFCELL_SWEEP_WORKERS="2"), capture_output=True, text=True,
-                       timeout=900)
+    r = subprocess.run(_cmd("sweep", SMOKE, "--out", out, "--quiet", *TINY,
+                            "--set", "execution.workers=2"), env=env, capture_output=True,
+                       text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     for victim in victims:
         assert _strip(_results(out)[victim]) == _strip(done[victim])

@@ -119,18 +119,19 @@ def test_host_loop_ga_group_reports_its_optimum_and_runs_in_threads():
     np.testing.assert_array_equal(sw._host_loop_ga(specs[1:2], model, settings)[0]["x"][0], results[4])
 
 
-def test_evaluation_and_ga_layout_choices_and_errors(monkeypatch):
+def test_evaluation_and_ga_layout_choices_and_errors():
     assert hx.evaluation_layout("fused") == "fused"
     assert hx.evaluation_layout("shared") == "shared"
     on_cpu = jax.default_backend() == "cpu"
     assert hx.evaluation_layout() == ("shared" if on_cpu else "fused")
     assert sw.ga_layout() == ("host_loop" if on_cpu else "per_run")
     assert sw.ga_layout("auto", n_devices=2) == "batched"
-    monkeypatch.setenv("DIFFCELL_EVALUATION_LAYOUT", "fused")
-    assert hx.evaluation_layout() == "fused" and sw.ga_layout() == "per_run"
-    monkeypatch.setenv("DIFFCELL_EVALUATION_LAYOUT", "both")
-    with pytest.raises(ValueError, match="DIFFCELL_EVALUATION_LAYOUT"):
-        hx.evaluation_layout()
+    assert sw.ga_layout(evaluation="fused") == "per_run"
+    with pytest.raises(ValueError, match="evaluation layout must be one of auto, fused, shared"):
+        hx.evaluation_layout("both")
+    # the problem carries the host evaluation only where its builder asks for the shared one
+    assert hx.hexapod_problem("sg4", "I", evaluation="shared", **FAST).host_cost_and_constraints
+    assert hx.hexapod_problem("sg4", "I", evaluation="fused", **FAST).host_cost_and_constraints is None
     analytic = hx.hexapod_model("sg4", "I", **FAST)
     mjx = dataclasses.replace(analytic, evaluator="mjx", joints_runner=None)  # as the MJX model's
     with pytest.raises(ValueError, match="needs the analytic evaluator"):
@@ -217,7 +218,7 @@ def test_two_stage_host_loop_is_the_fused_two_stage_ga():
                      host_cost_and_constraints=lambda a, b: (np.zeros(len(a)), np.zeros(len(a))))
 
 
-def test_hexapod_problem_two_stage_and_baselines_use_the_shared_program_on_a_cpu(monkeypatch):
+def test_hexapod_problem_two_stage_and_baselines_use_the_shared_program_on_a_cpu():
     """On a CPU a hexapod problem's two-stage GA and the SciPy baselines' batched calls go
     through the shared program: the two-stage optimum's F is its re-evaluation's bit for bit,
     and the baselines' batch gives the fused batch's numbers."""
@@ -240,9 +241,8 @@ def test_hexapod_problem_two_stage_and_baselines_use_the_shared_program_on_a_cpu
     X = _designs("sg4", 23, seed=5)
     host = baselines.local_functions(sg4)
     assert host.batch_rows is None
-    monkeypatch.setenv("DIFFCELL_EVALUATION_LAYOUT", "fused")
-    program = baselines.local_functions(sg4)
+    program = baselines.local_functions(hx.hexapod_problem("sg4", "II", 0.1, 10.0,
+                                                           evaluation="fused", **FAST))
     assert program.batch_rows == baselines.BATCH_CHUNK
-    monkeypatch.delenv("DIFFCELL_EVALUATION_LAYOUT")
     for a, b in zip(baselines._batch_eval(host, X), baselines._batch_eval(program, X)):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from diffcell.optim.sweep import RunSpec, batch_groups, canonical, markdown_table, run_id
+from diffcell.optim.sweep import RunSpec, SweepExecution, batch_groups, canonical, markdown_table, run_id
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -103,16 +103,16 @@ def test_per_run_layout_equals_the_batched_program(monkeypatch):
     np.testing.assert_allclose(b.population, a.population, rtol=1e-12)
     np.testing.assert_allclose(b.objectives, a.objectives, rtol=1e-12)
 
-    monkeypatch.setenv("DIFFCELL_GA_LAYOUT", "batched")
-    assert ga_layout() == "batched"
-    monkeypatch.setenv("DIFFCELL_GA_LAYOUT", "")
+    assert ga_layout("batched") == "batched"
     # a CPU: the GA driven from the host around the shared evaluation (test_shared_evaluation.py)
     assert ga_layout() == "host_loop" and ga_layout(n_devices=4) == "batched"
-    monkeypatch.setenv("DIFFCELL_EVALUATION_LAYOUT", "fused")
-    assert ga_layout() == "per_run"
-    monkeypatch.setenv("DIFFCELL_GA_LAYOUT", "vmap")
+    assert ga_layout(evaluation="fused") == "per_run"
     with pytest.raises(ValueError, match="GA layout must be one of auto, batched, per_run"):
-        ga_layout()
+        ga_layout("vmap")
+    with pytest.raises(ValueError, match="GA layout must be one of"):
+        SweepExecution(ga_layout="vmap")
+    with pytest.raises(ValueError, match="workers must be a positive integer"):
+        SweepExecution(workers=0)
 
 
 def test_markdown_table_cells():
@@ -228,14 +228,16 @@ def test_deferred_other_evaluator_completes_records_and_resumes(monkeypatch):
     specs = [_spec(k2=100.0, model=model, options=canonical({"generations": 2, "population": 12})),
              _spec(k2=10.0, case="II", model=model, options=canonical({"generations": 2, "population": 12})),
              _spec(geometry="msp6", model=model, options=canonical({"generations": 2, "population": 12}))]
-    now = {s.id: r for s, r in sweep.run_sweep(specs, reevaluate_other=True, workers=1)}
+    one = SweepExecution(workers=1)
+    now = {s.id: r for s, r in sweep.run_sweep(specs, reevaluate_other=True, execution=one)}
     assert all(r["other_evaluator"]["evaluator"] == "mjx" for r in now.values())
 
-    monkeypatch.setattr(sweep, "reevaluate_layout", lambda: "chunked")
     calls = []
     complete = sweep._complete_other_evaluator
-    monkeypatch.setattr(sweep, "_complete_other_evaluator", lambda p: calls.append(len(p)) or complete(p))
-    yielded = list(sweep.run_sweep(specs, reevaluate_other=True, workers=1))
+    monkeypatch.setattr(sweep, "_complete_other_evaluator",
+                        lambda p, e: calls.append(len(p)) or complete(p, e))
+    chunked = SweepExecution(workers=1, reevaluate_layout="chunked")
+    yielded = list(sweep.run_sweep(specs, reevaluate_other=True, execution=chunked))
     assert len(yielded) == 6 and calls == [3]  # every optimum of every family in one call
     first, last = ({s.id: r for s, r in part} for part in (yielded[:3], yielded[3:]))
     assert all("other_evaluator" not in r for r in first.values())
@@ -243,7 +245,8 @@ def test_deferred_other_evaluator_completes_records_and_resumes(monkeypatch):
         a, b = rec["other_evaluator"], now[spec.id]["other_evaluator"]
         assert a["evaluator"] == "mjx" and a["feasible"] == b["feasible"]
         np.testing.assert_allclose([a[f] for f in ("F", "W1", "max_force_manufacturing")],
-                                   [b[f] for f in ("F", "W1", "max_force_manufacturing")], rtol=1e-9)
+                                   [b[f] for f in ("F", "W1", "max_force_manufacturing")],
+                                   rtol=2e-8)  # 4-row MJX calls against one design a call: round-off
         assert rec["variables"] == now[spec.id]["variables"]
 
     for s in specs:
@@ -253,16 +256,16 @@ def test_deferred_other_evaluator_completes_records_and_resumes(monkeypatch):
     # "host" (the default next to an accelerator): each group's re-evaluation starts as the
     # group finishes, in the background; the records are yielded twice all the same, with the
     # per-group re-evaluation's numbers
-    monkeypatch.setattr(sweep, "reevaluate_layout", lambda: "host")
     calls.clear()
-    hosted = list(sweep.run_sweep(specs, reevaluate_other=True, workers=2))
+    hosted = list(sweep.run_sweep(specs, reevaluate_other=True,
+                                  execution=SweepExecution(workers=2, reevaluate_layout="host")))
     assert sorted(calls) == [1, 2]  # one call per group: SG4's two runs, MSP6's one
     assert all("other_evaluator" not in r for _, r in hosted[:3])
     for s, r in hosted[3:]:
         same_as_per_group(r, s)
 
     monkeypatch.setattr(sweep, "_optimise_group", lambda *a: pytest.fail("a stored run ran again"))
-    resumed = list(sweep.run_sweep(specs, done=first, reevaluate_other=True, workers=1))
+    resumed = list(sweep.run_sweep(specs, done=first, reevaluate_other=True, execution=chunked))
     assert [s.id for s, _ in resumed] == [s.id for s in specs]
     assert all(r["other_evaluator"] == last[s.id]["other_evaluator"] for s, r in resumed)
 
@@ -275,15 +278,16 @@ def test_warm_baseline_batch_compiles_the_program_the_baseline_then_uses(monkeyp
     from diffcell.optim.baselines import local_functions
     from diffcell.optim.hexapod import hexapod_problem
 
-    monkeypatch.setenv("DIFFCELL_EVALUATION_LAYOUT", "fused")  # a batch program, as off the CPU
+    fused = SweepExecution(evaluation_layout="fused")  # a batch program, as off the CPU
     model = canonical({"dt": 0.1, "n_slices": 16})
     spec = _spec(method="sqp", model=model, options=canonical({"local_solves": "lockstep",
                                                               "max_evaluations": 3}))
-    assert sweep._warm_baseline_batches([_spec(method="sqp", model=model)])() is None  # CPU: no warm-up
-    sweep._warm_baseline_batches([spec])()
-    problem = hexapod_problem("sg4", "I", 0.1, 100.0, dt=0.1, n_slices=16)
+    # a CPU's default (sequential solves, the shared evaluation): no warm-up
+    assert sweep._warm_baseline_batches([_spec(method="sqp", model=model)], SweepExecution())() is None
+    sweep._warm_baseline_batches([spec], fused)()
+    problem = hexapod_problem("sg4", "I", 0.1, 100.0, evaluation="fused", dt=0.1, n_slices=16)
     batch = local_functions(problem).batch
     assert batch._cache_size() == 1
-    raw = sweep.run_one(spec)
+    raw = sweep.run_one(spec, fused)
     assert raw["extra"]["local_solves"] == "lockstep" and raw["evaluations"] == 3
     assert batch._cache_size() == 1  # the run compiled no second batch program
