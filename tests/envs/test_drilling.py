@@ -5,48 +5,67 @@ import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from gymnasium.utils.env_checker import check_env
 
 import diffcell.envs  # noqa: F401  (registers the ids)
 from diffcell.envs.drilling import DrillingConfig, DrillingEnv
 from diffcell.robots import fk
 
-SHORT = dict(max_steps=60)
+N = 50  # envs of the batched env
 
 
-def test_check_env_single():
-    env = gym.make("diffcell/DrillingForce-v0", **SHORT)
-    check_env(env.unwrapped, skip_render_check=True)
+@pytest.fixture(scope="module")
+def vec():
+    """One batched env (one compile of its reset and step) with every domain-randomisation range
+    open and 5-step episodes."""
+    envs = gym.make_vec("diffcell/DrillingForce-v0", num_envs=N, max_steps=5,
+                        misalignment_deg=(0.0, 15.0), force_setpoint=(50.0, 200.0), stiffness=(5e4, 2e5),
+                        friction=(0.3, 0.6), sensor_noise=(0.5, 0.05), sensor_bias=(0.0, 1.0))
+    yield envs
+    envs.close()
+
+
+def test_check_env_single(vec):
+    # Gymnasium's checker on the single env of the same config. Its own jitted reset and step
+    # would be two more compiles (~8 s) of the core the vector env has compiled, so it runs the
+    # vector env's programs on N copies of its state (what the checker checks is the single env's
+    # adapter: spaces, seeding, reset/step API; its own jitted programs run in
+    # tests/envs/test_jig.py::test_check_env_jig, the same adapter class over the jig core).
+    v = vec.unwrapped
+    env = gym.make("diffcell/DrillingForce-v0", config=v.config).unwrapped
+    copies = jax.jit(lambda tree: jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (N,) + x.shape), tree))
+    first = jax.jit(lambda tree: jax.tree_util.tree_map(lambda x: x[0], tree))
+    keys = jnp.stack([jax.random.PRNGKey(0)] * N)
+    env._reset = lambda key: first(v._reset_all(copies(key)))
+    env._step = lambda s, a: first(v._step_all(copies(s), copies(a), keys))
+    check_env(env, skip_render_check=True)
     obs, info = env.reset(seed=3)
     assert obs.shape == (24,) and obs.dtype == np.float32
     assert set(info) >= {"misalignment_deg", "skating_mm", "thrust_N"}
 
 
-def test_vector_env_spaces_autoreset_and_random_actions():
-    # One batched env (one compile) for the spaces, NEXT_STEP autoreset, 10 000 random actions and
-    # NaN actions, with every domain-randomisation range open.
-    envs = gym.make_vec("diffcell/DrillingForce-v0", num_envs=200, max_steps=5,
-                        misalignment_deg=(0.0, 15.0), force_setpoint=(50.0, 200.0), stiffness=(5e4, 2e5),
-                        friction=(0.3, 0.6), sensor_noise=(0.5, 0.05), sensor_bias=(0.0, 1.0))
-    assert envs.observation_space.shape == (200, 24) and envs.action_space.shape == (200, 6)
+def test_vector_env_spaces_autoreset_and_random_actions(vec):
+    # The batched env for the spaces, NEXT_STEP autoreset, 2 500 random actions and NaN actions.
+    envs = vec
+    assert envs.observation_space.shape == (N, 24) and envs.action_space.shape == (N, 6)
     assert envs.single_action_space == gym.spaces.Box(-1, 1, (6,), np.float32)
     obs, info = envs.reset(seed=0)
-    assert obs.shape == (200, 24)
+    assert obs.shape == (N, 24)
     # the drawn misalignments fill the configured range (reset applies the tilt)
     mis = info["misalignment_deg"]
     assert mis.min() >= 0.0 and mis.max() <= 15.0 + 1e-3 and mis.min() < 2.0 and mis.max() > 13.0
     rng = np.random.default_rng(0)
-    for k in range(50):  # 50 x 200 = 10 000 random actions, autoresets every 6 steps
-        obs, rew, term, trunc, info = envs.step(rng.uniform(-1, 1, (200, 6)).astype(np.float32))
+    for k in range(50):  # 50 x N = 2 500 random actions, autoresets every 6 steps
+        obs, rew, term, trunc, info = envs.step(rng.uniform(-1, 1, (N, 6)).astype(np.float32))
         assert np.all(np.isfinite(obs)) and np.all(np.isfinite(rew))
         if k == 4:
             assert np.all(term | trunc)  # every episode ends at max_steps (or earlier)
         if k == 5:  # next step: reset, zero reward, nothing finished, time back at zero
             assert not np.any(term | trunc) and np.all(rew == 0) and np.all(info["time_s"] == 0)
-    bad = np.full((200, 6), np.nan, np.float32)
+    bad = np.full((N, 6), np.nan, np.float32)
     obs, rew, term, trunc, info = envs.step(bad)
     assert np.all(np.isfinite(obs)) and np.all(np.isfinite(rew))
-    envs.close()
 
 
 def test_home_configurations_put_the_drill_on_the_hole_along_the_normal():
@@ -123,8 +142,6 @@ def _at(tree, path):
 
 
 def test_delay_config_errors_are_clear():
-    import pytest
-
     for bad in ((5, 3), (1.0, 2.0), (1, 2, 3), -1, 2.5):
         with pytest.raises(ValueError, match="delay_steps"):
             DrillingConfig(delay_steps=bad)

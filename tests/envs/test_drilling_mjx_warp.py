@@ -1,23 +1,22 @@
 """``DrillingForce-v0`` on MJX-Warp (``physics="mjx", mjx_impl="warp"``): MuJoCo Warp kernels
-behind the same ``mjx.step`` (warp-lang runs them on the CPU here). Checked against the second
-implementation, MJX-JAX, on the same scene: the classical controller's closed loop gives the same
-forces, skating and alignment; the Gymnasium vector env steps and auto-resets (Warp keeps the
-contacts of the whole batch in shared buffers, so the states are merged with ``Data.where``);
-bad settings are refused with a clear message."""
+behind the same ``mjx.step`` (warp-lang runs them on the CPU here): the Gymnasium vector env
+steps and auto-resets (Warp keeps the contacts of the whole batch in shared buffers, so the
+states are merged with ``Data.where``); bad settings are refused with a clear message.
+
+The check against the second implementation, MJX-JAX (the classical controller's closed loop
+gives the same forces, skating and alignment), is ``test_warp_closed_loop_matches_mjx_jax`` in
+test_drilling_mjx.py: its MJX-JAX side is that file's grid run on its compiled vector step (a
+closed loop of its own here would be another ~60 s MJX-JAX compile)."""
 
 import gymnasium as gym
-import jax
 import numpy as np
 import pytest
 
 import diffcell.envs  # noqa: F401  (registers the ids)
-from diffcell.control.drilling import ClassicalController
-from diffcell.envs.drilling import DrillingConfig, DrillingEnv, closed_loop
+from diffcell.envs.drilling import DrillingConfig
 
 pytest.importorskip("warp", reason="MJX-Warp needs warp-lang (`make test` installs the warp extra)")
-pytestmark = pytest.mark.slow  # one MJX-JAX closed loop compiles for ~30 s on a 2-core CPU
-
-STEPS = 600  # 1.2 s: contact, alignment, thrust ramp, the cut's start
+pytestmark = pytest.mark.slow  # the MJX-Warp vector env's step compiles for ~15 s on a 2-core CPU
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -25,28 +24,6 @@ def _quiet_warp():
     import warp
 
     warp.config.quiet = True
-
-
-def _closed_loop(impl):
-    cfg = DrillingConfig(misalignment_deg=(0.0, 15.0), force_setpoint=(50.0, 200.0), physics="mjx",
-                         mjx_impl=impl, mjx_worlds=4)
-    env = DrillingEnv(cfg)
-    keys = jax.random.split(jax.random.PRNGKey(3), 4)
-    s = jax.jit(lambda k: closed_loop(env, ClassicalController.for_env(cfg), k, STEPS))(keys)
-    return {k: np.asarray(v) for k, v in s.metrics.items()}
-
-
-def test_warp_closed_loop_matches_mjx_jax():
-    warp, jax_ = _closed_loop("warp"), _closed_loop("jax")
-    assert np.all(warp["in_contact"] == 1) and np.all(jax_["in_contact"] == 1)
-    assert np.ptp(jax_["thrust_N"]) > 50  # the four episodes differ (set-points 50-200 N)
-    np.testing.assert_allclose(warp["thrust_N"], jax_["thrust_N"], atol=1.5)  # N
-    np.testing.assert_allclose(warp["force_error_N"], jax_["force_error_N"], atol=1.5)
-    np.testing.assert_allclose(warp["tangential_N"], jax_["tangential_N"], atol=0.2)
-    np.testing.assert_allclose(warp["moment_Nm"], jax_["moment_Nm"], atol=0.05)
-    np.testing.assert_allclose(warp["misalignment_deg"], jax_["misalignment_deg"], atol=0.1)
-    np.testing.assert_allclose(warp["skating_mm"], jax_["skating_mm"], atol=0.02)
-    np.testing.assert_allclose(warp["depth_mm"], jax_["depth_mm"], atol=0.02)
 
 
 def test_warp_vector_env_steps_and_autoresets():
