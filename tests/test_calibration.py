@@ -5,8 +5,12 @@ from diffcell.calibration import compensate_payload, identify_payload, payload_e
 from diffcell.spatial import zyz_to_matrix
 
 
+_zyz_to_matrix = jax.jit(jax.vmap(zyz_to_matrix))
+
+
 def _readings(rng, n, mass, cog, noise_f=0.0, noise_m=0.0):
-    R = np.stack([np.asarray(zyz_to_matrix(rng.uniform(-np.pi, np.pi, 3))) for _ in range(n)])
+    # n random orientations in one call (the same draws as n calls of rng.uniform(-pi, pi, 3))
+    R = np.asarray(_zyz_to_matrix(rng.uniform(-np.pi, np.pi, (n, 3))))
     # Independent forward model: weight in base frame rotated into the sensor, moment r x f.
     g_base = np.array([0, 0, -9.81 * mass])
     f = np.einsum("nji,j->ni", R, g_base)
@@ -27,14 +31,16 @@ def test_exact_readings_give_exact_payload(rng):
 def test_noisy_readings_recover_payload_and_improve_with_count(rng):
     mass, cog = 7.3, np.array([0.012, -0.03, 0.11])
     R, w = _readings(rng, 57, mass, cog, noise_f=0.5, noise_m=0.03)  # the source used 57 poses
-    ests = payload_estimates_vs_count(R, w, [4, 57])
+    # jitted once for the 21 data sets (eagerly, every call re-runs the vmap and the dispatches)
+    estimates = jax.jit(lambda R, w: payload_estimates_vs_count(R, w, [4, 57]))
+    ests = estimates(R, w)
     assert abs(ests[-1].mass - mass) < 0.1
     np.testing.assert_allclose(ests[-1].center_of_gravity, cog, atol=5e-3)
     errs = []
     for seed in range(20):  # on average more poses give a better estimate
         r2 = np.random.default_rng(seed)
         R2, w2 = _readings(r2, 57, mass, cog, noise_f=0.5, noise_m=0.03)
-        few, many = payload_estimates_vs_count(R2, w2, [4, 57])
+        few, many = estimates(R2, w2)
         errs.append((abs(few.mass - mass), abs(many.mass - mass)))
     errs = np.array(errs)
     assert errs[:, 1].mean() < errs[:, 0].mean()

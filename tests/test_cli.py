@@ -17,20 +17,41 @@ def _cli(*args, cwd=None):
                           text=True, cwd=cwd, timeout=600)
 
 
+def _invoke(*args):
+    """The CLI in this process (typer's CliRunner): for runs that stop before any JAX work (help,
+    version, rejected input), where a subprocess would cost a Python and JAX start (~3 CPU-s)
+    each. Runs that compute go through ``_cli``: a subprocess loads its programs from DIFFCELL's
+    persistent compilation cache, and an in-process run would leave that cache and the config's
+    JAX settings switched on for the tests after it on this worker."""
+    from typer.testing import CliRunner
+
+    from diffcell.cli import app
+
+    r = CliRunner().invoke(app, list(map(str, args)))
+    # an exit code from the CLI itself (typer.Exit / click's usage errors), never an exception
+    assert r.exception is None or isinstance(r.exception, SystemExit), r.exception
+    return r
+
+
 def test_help_and_version():
-    r = _cli("--help")
-    assert r.returncode == 0 and "drill-config" in r.stdout
-    r = _cli("--version")
-    assert r.returncode == 0 and r.stdout.startswith("diffcell ")
+    r = _invoke("--help")
+    assert r.exit_code == 0 and "drill-config" in r.stdout
+    r = _invoke("--version")
+    assert r.exit_code == 0 and r.stdout.startswith("diffcell ")
 
 
 @pytest.mark.slow
 def test_drill_config_writes_a_complete_run_directory(tmp_path):
-    out = tmp_path / "run"
-    r = _cli("drill-config", POINTING, "--out", out, "--quiet", "--set", "clik.starts=4",
+    # No --out: the default run directory, runs/drill-config-<time>-<id> under the working
+    # directory (formerly a test of its own, with a run of its own). capability_map.batch=1: the
+    # map's chunks are single points, the program of the drill point (one compile for the run).
+    r = _cli("drill-config", POINTING, "--quiet", "--set", "clik.starts=4",
              "--set", "capability_map.columns=3", "--set", "capability_map.rows=2",
-             "--set", "capability_map.batch=4")
+             "--set", "capability_map.batch=1", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
+    runs = list((tmp_path / "runs").iterdir())
+    assert len(runs) == 1 and runs[0].name.startswith("drill-config-")
+    out = runs[0]
     for name in ("config.yaml", "manifest.json", "report.json", "points.csv", "capability_map.csv",
                  "force_ellipsoid_point0.png", "clik_history.png", "capability_map.png"):
         assert (out / name).is_file(), name
@@ -46,7 +67,7 @@ def test_drill_config_writes_a_complete_run_directory(tmp_path):
     for key in ("versions", "devices", "seed", "start_time", "end_time", "git"):
         assert key in manifest
     assert manifest["versions"]["jax"] and manifest["versions"]["mujoco"]
-    assert "results:" in r.stdout and str(out) in r.stdout
+    assert "results:" in r.stdout and str(out.relative_to(tmp_path)) in r.stdout
     # The resolved config re-runs.
     again = _cli("drill-config", out / "config.yaml", "--out", tmp_path / "again", "--quiet",
                  "--set", "capability_map.enabled=false")
@@ -55,16 +76,8 @@ def test_drill_config_writes_a_complete_run_directory(tmp_path):
     rep2 = json.loads((tmp_path / "again" / "report.json").read_text())
     np.testing.assert_allclose(rep2["points"][0]["q_dh_rad"], p["q_dh_rad"], atol=1e-12)
     # A second run into the same directory is refused rather than overwriting results.
-    r3 = _cli("drill-config", POINTING, "--out", out, "--quiet")
-    assert r3.returncode == 2 and "already holds a run" in r3.stderr
-
-
-def test_default_run_directory_name(tmp_path):
-    r = _cli("drill-config", POINTING, "--quiet", "--set", "clik.starts=2", "--set",
-             "capability_map.enabled=false", "--set", "clik.iterations=20", cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
-    runs = list((tmp_path / "runs").iterdir())
-    assert len(runs) == 1 and runs[0].name.startswith("drill-config-")
+    r3 = _invoke("drill-config", POINTING, "--out", out, "--quiet")
+    assert r3.exit_code == 2 and "already holds a run" in r3.stderr
 
 
 @pytest.mark.parametrize("args, message", [
@@ -74,16 +87,18 @@ def test_default_run_directory_name(tmp_path):
     ([POINTING, "--set", "clik.k2=.inf"], "finite"),
     ([POINTING, "--set", "bogus=1"], "unknown key"),
 ])
-def test_bad_input_gives_a_message_and_exit_code_2(tmp_path, args, message):
-    r = _cli("drill-config", *args, cwd=tmp_path)
-    assert r.returncode == 2
+def test_bad_input_gives_a_message_and_exit_code_2(tmp_path, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    r = _invoke("drill-config", *args)
+    assert r.exit_code == 2
     assert message in r.stderr
     assert "Traceback" not in r.stderr + r.stdout
+    assert not (tmp_path / "runs").exists()  # rejected before a run directory exists
 
 
 def test_bad_cli_argument_is_a_usage_error():
-    r = _cli("drill-config", POINTING, "--no-such-flag")
-    assert r.returncode == 2 and "Traceback" not in r.stderr
+    r = _invoke("drill-config", POINTING, "--no-such-flag")
+    assert r.exit_code == 2 and "Traceback" not in r.stderr
 
 
 def test_evaluate_drilling_writes_metrics_and_figures(tmp_path):
@@ -105,11 +120,11 @@ def test_evaluate_drilling_writes_metrics_and_figures(tmp_path):
     assert abs(rec["delay_ms"] - 10.0) < 1e-6
     for name in ("forces.png", "moments.png", "misalignment.png", "bode.png", "nichols.png", "step_responses.png"):
         assert (out / name).stat().st_size > 0, name
-    r = _cli("evaluate", "--env", "diffcell/Nope-v0", "--config", cfg, "--out", tmp_path / "x")
-    assert r.returncode == 2 and "no evaluator" in r.stderr
-    r = _cli("evaluate", "--env", "diffcell/DrillingForce-v0", "--controller", "magic", "--config", cfg,
-             "--out", tmp_path / "y")
-    assert r.returncode == 2 and "unknown controller" in r.stderr
+    r = _invoke("evaluate", "--env", "diffcell/Nope-v0", "--config", cfg, "--out", tmp_path / "x")
+    assert r.exit_code == 2 and "no evaluator" in r.stderr
+    r = _invoke("evaluate", "--env", "diffcell/DrillingForce-v0", "--controller", "magic", "--config", cfg,
+                "--out", tmp_path / "y")
+    assert r.exit_code == 2 and "unknown controller" in r.stderr
 
 
 def test_setup_jax_turns_gpu_autotuning_off_for_the_design_searches_only(tmp_path, monkeypatch):

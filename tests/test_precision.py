@@ -3,7 +3,6 @@
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from diffcell.precision import dot_precisions, full_matmul_precision
 
@@ -21,6 +20,11 @@ def test_decorator_sets_highest_and_plain_code_does_not():
     assert _full(dot_precisions(full_matmul_precision(lambda x: x @ x), a))
 
 
+# The products are read off traced jaxprs: the states the steps are traced with need only their
+# shapes (jax.eval_shape of the reset: traced, not run; an eager reset dispatches every primitive
+# on its own, seconds of CPU each).
+
+
 def test_drilling_env_and_controller_products_are_full_precision():
     from diffcell.control.drilling import ClassicalController
     from diffcell.envs.drilling import DrillingConfig, DrillingEnv
@@ -31,12 +35,14 @@ def test_drilling_env_and_controller_products_are_full_precision():
     key = jax.random.PRNGKey(0)
     for env in (DrillingEnv(cfg), JigInsertionEnv()):
         assert _full(dot_precisions(env.reset, key))
-        s = env.reset(key)
+        s = jax.eval_shape(env.reset, key)
         a = jnp.zeros(env.action_size, jnp.float32)
         assert _full(dot_precisions(env.step, s, a))
-    s = DrillingEnv(cfg).reset(key)
+    s = jax.eval_shape(DrillingEnv(cfg).reset, key)
     assert _full(dot_precisions(ctrl, ctrl.init(()), s.obs))
-    assert np.isfinite(np.asarray(ctrl(ctrl.init(()), s.obs)[0])).all()
+    # (That this controller acts finitely on the env's observations, from the reset on, is
+    # checked by tests/control/test_drilling_controller.py, whose episodes of the same env config
+    # must meet the reported behaviour.)
 
 
 def test_thermal_env_and_monitoring_law_products_are_full_precision():
@@ -45,7 +51,7 @@ def test_thermal_env_and_monitoring_law_products_are_full_precision():
     core = ThermalMonitoring()
     key = jax.random.PRNGKey(0)
     assert _full(dot_precisions(core.reset, key))
-    s = core.reset(key)
+    s = jax.eval_shape(core.reset, key)
     assert _full(dot_precisions(core.step, s, jnp.zeros(core.action_size, jnp.float32)))
     ctrl = core.controller()
     assert _full(dot_precisions(ctrl, s.obs))

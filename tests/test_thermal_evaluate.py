@@ -20,14 +20,17 @@ def _cli(*args):
 
 def test_classical_law_keeps_the_safety_radius_in_both_cases(tmp_path):
     # Through the CLI: dispatch by env id, float64 from the config, metrics.json and figures.
+    # 15 s of the config's 20: the start trajectory, both drilling pulses (3 s and 13 s) and the
+    # obstacles' closest approach (13.5 s, obstacle_path); after it they only retreat.
     out = tmp_path / "run"
     r = _cli("evaluate", "--env", "diffcell/ThermalMonitoring-v0", "--controller", "classical",
-             "--config", CONFIG, "--out", out, "--quiet")
+             "--config", CONFIG, "--out", out, "--quiet", "--set", "episode_time=15.0")
     assert r.returncode == 0, r.stderr
     metrics = json.loads((out / "metrics.json").read_text())
     recs = {rec["case"]: rec for rec in metrics["episodes"]}
     assert set(recs) == {"link3", "link6"}
     for rec in recs.values():
+        assert rec["steps"] == 1500
         assert set(rec) >= {"min_distance_m", "fov_fraction", "mean_feature_error_px", "optical_axis_deg_drilling",
                             "max_joint_speed_deg_s", "collided"}
         assert not rec["collided"] and rec["min_distance_m"] > rec["safety_radius_m"]

@@ -11,7 +11,7 @@ import pytest
 from diffcell.config import DrillingEvaluateConfig
 from diffcell.control.drilling import ClassicalController
 from diffcell.envs.drilling import DrillingConfig, DrillingEnv
-from diffcell.jobs.drilling_evaluate import episode_metrics, rollout
+from diffcell.jobs.drilling_evaluate import episode_metrics
 
 
 def test_controller_is_a_batched_jittable_policy():
@@ -58,6 +58,32 @@ def test_contact_handling_pushes_along_the_current_axis_and_limits_the_rotation_
 GRID = [(f, a) for f in (50.0, 200.0) for a in (5.0, 15.0)]
 
 
+def _episodes(env, controller, keys, overrides, steps):
+    """The per-step arrays (E, T) of :func:`diffcell.jobs.drilling_evaluate.rollout` (its metrics
+    and wrench, same reset and step loop), the episodes run one at a time through one jitted,
+    unbatched scan: compiles dominate this file, and XLA takes about twice as long to compile the
+    vmapped scan. (The controller's batching is tested above; the job's vmapped rollout runs in
+    tests/test_cli.py's evaluate test.)"""
+    if controller == "classical":
+        ctrl = ClassicalController.for_env(env.config, env.dtype)
+        init, apply = ctrl.init, ctrl
+    else:  # "none": a zero action
+        init, apply = (lambda: jnp.zeros((), env.dtype)), (lambda c, obs: (jnp.zeros(6, obs.dtype), c))
+
+    @jax.jit
+    def one(key, ov):
+        def body(carry, _):
+            s, c = carry
+            a, c = apply(c, s.obs)
+            s = env.step(s, a)
+            return (s, c), {**s.metrics, "wrench": s.wrench, "done": s.done}
+
+        return jax.lax.scan(body, (env.reset(key, ov), init()), None, length=steps)[1]
+
+    runs = [one(keys[i], {k: v[i] for k, v in overrides.items()}) for i in range(len(keys))]
+    return jax.tree_util.tree_map(lambda *x: np.stack([np.asarray(v) for v in x]), *runs)
+
+
 @pytest.fixture(scope="module")
 def corners():
     # The corners of the source's grid, f_d in {50, 200} N x misalignment {5, 15} deg, over 1.2 s
@@ -67,7 +93,7 @@ def corners():
     keys = jax.random.split(jax.random.PRNGKey(0), len(GRID))
     overrides = {"force_setpoint": jnp.asarray([g[0] for g in GRID]),
                  "misalignment": jnp.deg2rad(jnp.asarray([g[1] for g in GRID]))}
-    traj = jax.tree_util.tree_map(np.asarray, rollout(env, "classical", keys, overrides, cfg.steps))
+    traj = _episodes(env, "classical", keys, overrides, cfg.steps)
     return cfg, env, keys, overrides, traj
 
 
@@ -92,7 +118,7 @@ def test_residual_mode_with_zero_action_is_the_classical_controller(corners):
     # classical controller on the plain env (the fixture): same wrench over the first 0.3 s.
     cfg, env, keys, overrides, traj = corners
     residual = DrillingEnv(dataclasses.replace(env.config, residual=True))
-    res = jax.tree_util.tree_map(np.asarray, rollout(residual, "none", keys, overrides, 150))
+    res = _episodes(residual, "none", keys, overrides, 150)
     np.testing.assert_allclose(res["wrench"], traj["wrench"][:, :150], atol=1e-3)
     np.testing.assert_allclose(res["misalignment_deg"], traj["misalignment_deg"][:, :150], atol=1e-4)
     assert res["thrust_N"][:, -1].min() > 10.0  # in contact: the comparison is not trivial

@@ -9,29 +9,39 @@ from diffcell.control import servoing as sv
 from diffcell.control import tasks
 from diffcell.robots import fk, joint_frames, yaskawa_sia5f
 
+# Compiles and first eager dispatches dominate this file: the tests share one controller, built
+# once, and jitted programs of it (a first eager call of a large function dispatches and compiles
+# every primitive on its own, which costs more than one compile of the whole).
 
 def test_lower_priority_tasks_leave_higher_ones_unchanged(rng):
     Ja, Jb, Jc = (jnp.asarray(rng.normal(size=(m, 7))) for m in (2, 3, 1))
     sa, sb, sc = (jnp.asarray(rng.normal(size=m)) for m in (2, 3, 1))
-    q2 = tasks.priority_velocities([Ja, Jb], [sa, sb], damping=0.0)
-    q3 = tasks.priority_velocities([Ja, Jb, Jc], [sa, sb, sc], damping=0.0)
+    q2, q3, q_ab = jax.jit(lambda Ja, Jb, Jc, sa, sb, sc: (
+        tasks.priority_velocities([Ja, Jb], [sa, sb], damping=0.0),
+        tasks.priority_velocities([Ja, Jb, Jc], [sa, sb, sc], damping=0.0),
+        tasks.priority_velocities([jnp.concatenate([Ja, Jb])], [jnp.concatenate([sa, sb])], 0.0)))(
+        Ja, Jb, Jc, sa, sb, sc)
     np.testing.assert_allclose(Ja @ q3, sa, atol=1e-10)  # J_a q' equals the task-a command
     np.testing.assert_allclose(Ja @ (q3 - q2), 0.0, atol=1e-10)  # task c does not disturb a or b
     np.testing.assert_allclose(Jb @ (q3 - q2), 0.0, atol=1e-10)
     # with b compatible with a (stacked rank 5 <= 7 and b fed its SR-consistent command), b holds too
-    np.testing.assert_allclose(jnp.concatenate([Ja, Jb]) @ tasks.priority_velocities(
-        [jnp.concatenate([Ja, Jb])], [jnp.concatenate([sa, sb])], 0.0), jnp.concatenate([sa, sb]), atol=1e-10)
+    np.testing.assert_allclose(jnp.concatenate([Ja, Jb]) @ q_ab, jnp.concatenate([sa, sb]), atol=1e-10)
     with pytest.raises(ValueError):
         tasks.priority_velocities([Ja], [])
     # a task below a 1-row one: the exact form meets it whenever the stacked system can (7 x 7,
     # solved directly); the SR form keeps the higher task but not, in general, the lower one
     J1, J6 = jnp.asarray(rng.normal(size=(1, 7))), jnp.asarray(rng.normal(size=(6, 7)))
     s1, s6 = jnp.asarray(rng.normal(size=1)), jnp.asarray(rng.normal(size=6))
-    q1 = jnp.linalg.pinv(J1) @ s1
-    N1 = tasks.null_space(J1, 0.0)
-    truth = jnp.linalg.solve(jnp.concatenate([J1, J6]), jnp.concatenate([s1, s6]))
-    exact = q1 + tasks.null_space_task(J6, s6, q1, N1, "exact", 0.0, 0.0)
-    sr = q1 + tasks.null_space_task(J6, s6, q1, N1, "sr", 0.0, 0.0)
+    q1 = np.linalg.pinv(np.asarray(J1)) @ np.asarray(s1)
+    truth = np.linalg.solve(np.concatenate([J1, J6]), np.concatenate([s1, s6]))
+
+    @jax.jit
+    def below(J1, J6, s6, q1):
+        N1 = tasks.null_space(J1, 0.0)
+        return (q1 + tasks.null_space_task(J6, s6, q1, N1, "exact", 0.0, 0.0),
+                q1 + tasks.null_space_task(J6, s6, q1, N1, "sr", 0.0, 0.0), N1)
+
+    exact, sr, N1 = below(J1, J6, s6, jnp.asarray(q1))
     np.testing.assert_allclose(exact, truth, atol=1e-9)
     np.testing.assert_allclose(J1 @ sr, s1, atol=1e-10)
     assert float(jnp.linalg.norm(J6 @ sr - s6)) > 1e-3
@@ -96,21 +106,37 @@ def test_joint_speed_limit_scales_uniformly():
     assert float(s1) == 1.0
 
 
-def _obs(controller, q, obstacle, t_max, time=10.0):
+@jax.jit
+def _features(controller, q):
     scene = controller.scene
-    f = sv.ring_features(controller.camera, fk(controller.robot, q), scene.hole, scene.panel_normal, scene.ring_radius)
+    return sv.ring_features(controller.camera, fk(controller.robot, q), scene.hole, scene.panel_normal,
+                            scene.ring_radius)
+
+
+@jax.jit
+def _obs(controller, q, obstacle, t_max, time=10.0):
+    f = _features(controller, q)
     return sv.join_observation({"ellipse": f["ellipse"], "points": f["points"].reshape(-1), "mean": f["mean"],
                                 "variance": f["variance"], "visible": f["visible"], "t_max": t_max, "q": q,
                                 "qd": jnp.zeros(7), "distance": 0.0, "obstacle": obstacle, "time": time})
 
 
-def test_monitoring_law_priorities_speed_limit_and_batching():
-    ctrl = sv.monitoring_controller()
+_components = jax.jit(lambda controller, obs: controller.components(obs))
+
+
+@pytest.fixture(scope="module")
+def ctrl():
+    # monitoring_controller() with its default scene, thesis_scene(), built under jit (eagerly its
+    # kinematics and ring features dispatch op by op)
+    return sv.monitoring_controller(scene=jax.jit(sv.thesis_scene)())
+
+
+def test_monitoring_law_priorities_speed_limit_and_batching(ctrl):
     scene = ctrl.scene
     q = scene.q_desired + jnp.array([0.05, -0.04, 0.03, 0.02, -0.05, 0.04, 0.1])
     wrist = joint_frames(ctrl.robot, q)[6, :3, 3]
     near = _obs(ctrl, q, wrist + jnp.array([0.0, 0.0, -0.2]), 60.0)  # hot, obstacle close
-    comp = jax.jit(ctrl.components)
+    comp = lambda obs: _components(ctrl, obs)
     c = comp(near)
     assert float(c["lambda_d"]) > 0.99 and float(c["lambda_T"]) < 0.05
     # the IBVS tasks live in the avoidance task's null space, the optical axis in the FOV's too
@@ -141,19 +167,17 @@ def test_monitoring_law_priorities_speed_limit_and_batching():
     assert np.all(np.isfinite(np.asarray(cl["qd"]))) and float(jnp.abs(cl["qd_fov"]).max()) == 0.0
 
 
-def test_ibvs_on_the_ring_converges_to_the_desired_features():
+def test_ibvs_on_the_ring_converges_to_the_desired_features(ctrl):
     """Pure IBVS (FOV task, then the optical axis in its null space), no obstacle, 6 s at 100 Hz."""
-    ctrl = sv.monitoring_controller()
     scene = ctrl.scene
     q0 = scene.q_desired + jnp.array([0.06, -0.05, 0.04, 0.05, -0.04, 0.05, 0.1])
-
-    def step(q, _):
-        c = ctrl.components(_obs(ctrl, q, jnp.array([5.0, 5.0, 5.0]), 80.0))
-        return q + 0.01 * c["qd"], None
-
-    q, _ = jax.jit(lambda q0: jax.lax.scan(step, q0, None, length=600))(q0)
-    f0 = sv.ring_features(ctrl.camera, fk(ctrl.robot, q0), scene.hole, scene.panel_normal, scene.ring_radius)
-    f = sv.ring_features(ctrl.camera, fk(ctrl.robot, q), scene.hole, scene.panel_normal, scene.ring_radius)
+    # the 600 steps as a Python loop over the programs of the test above (a lax.scan would be a
+    # third compile of the law; the loop runs in a fraction of a second)
+    q = q0
+    for _ in range(600):
+        q = q + 0.01 * _components(ctrl, _obs(ctrl, q, jnp.array([5.0, 5.0, 5.0]), 80.0))["qd"]
+    f0 = _features(ctrl, q0)
+    f = _features(ctrl, q)
     assert float(jnp.linalg.norm(f0["mean"] - scene.s_m_des)) > 50
     np.testing.assert_allclose(f["mean"], scene.s_m_des, atol=0.5)
     np.testing.assert_allclose(f["variance"], scene.s_v_des, rtol=0.01)
@@ -161,13 +185,19 @@ def test_ibvs_on_the_ring_converges_to_the_desired_features():
     assert angle(q) < 0.3 * angle(q0) and angle(q) < 1.5
 
 
-def test_thesis_scene_matches_spec():
-    scene = sv.thesis_scene()
+def test_thesis_scene_matches_spec(ctrl):
+    from diffcell.robots import tcp_pose_zyz
+
+    scene = ctrl.scene  # thesis_scene()
     np.testing.assert_allclose(scene.s_m_des, [512, 512], atol=1e-9)
     np.testing.assert_allclose(scene.s_v_des, [290.2494] * 2, rtol=1e-9)
-    T = fk(yaskawa_sia5f(), scene.q_desired)
-    np.testing.assert_allclose(scene.hole - T[:3, 3], [0.7, 0, 0], atol=1e-9)
     robot = yaskawa_sia5f()
-    q_i = sv.pose_ik(robot, scene.x_start, scene.q_desired)
-    from diffcell.robots import tcp_pose_zyz
-    np.testing.assert_allclose(tcp_pose_zyz(robot, q_i), scene.x_start, atol=1e-8)
+
+    @jax.jit
+    def check(scene):
+        q_i = sv.pose_ik(robot, scene.x_start, scene.q_desired)
+        return fk(robot, scene.q_desired), tcp_pose_zyz(robot, q_i)
+
+    T, x_i = check(scene)
+    np.testing.assert_allclose(scene.hole - T[:3, 3], [0.7, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(x_i, scene.x_start, atol=1e-8)

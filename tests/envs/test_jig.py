@@ -102,8 +102,11 @@ def test_bore_contact_is_continuous_and_aligns_a_tilted_collet(jig):
 
 
 def test_classical_controller_inserts_drills_and_extracts():
-    """One compiled batch: (a) no sensor bias, the scheme without tare; (b) a bias, with the tare;
-    (c) the same bias without the tare. Offset 0.5 mm and 2 deg: far beyond the 0.05 mm clearance."""
+    """One compiled episode run three times: (a) no sensor bias, the scheme without tare; (b) a bias,
+    with the tare; (c) the same bias without the tare. Offset 0.5 mm and 2 deg: far beyond the
+    0.05 mm clearance. (Unbatched: XLA compiles the vmapped scan in about twice the time, and the
+    compile dominates; the evaluation job runs the env and the controller vmapped, in
+    test_jig_evaluate.py.)"""
     steps = 3100
     cfg = JigConfig(misalignment_deg=(2.0, 2.0), offset_mm=(0.5, 0.5), max_steps=steps)
     assert cfg.offset_mm[0] * 1e-3 > cfg.bush_radius - cfg.collet_radius
@@ -127,9 +130,10 @@ def test_classical_controller_inserts_drills_and_extracts():
         (s, c), tr = jax.lax.scan(body, (s, c), None, length=steps)
         return s, c, s0.obs[:6], tr
 
-    s, c, obs0, (phase, moment, angle, lateral, done) = jax.jit(jax.vmap(run))(
-        jax.random.split(jax.random.PRNGKey(1), 3), bias, tare)
-    phase, moment, angle, lateral, done = map(np.asarray, (phase, moment, angle, lateral, done))
+    keys = jax.random.split(jax.random.PRNGKey(1), 3)
+    episode = jax.jit(run)
+    runs = [jax.tree_util.tree_map(np.asarray, episode(keys[i], bias[i], tare[i])) for i in range(3)]
+    s, c, obs0, (phase, moment, angle, lateral, done) = jax.tree_util.tree_map(lambda *x: np.stack(x), *runs)
     success = np.asarray(s.metrics["success"])
     assert success.tolist() == [1.0, 1.0, 0.0]  # the bias breaks the untared scheme, the tare restores it
     # no noise: the tare is the reading before contact

@@ -23,6 +23,10 @@ def _screw_move(p_c, screw):
     return (np.asarray(p_c) - T[:3, 3]) @ T[:3, :3]
 
 
+# Most calls below go through jax.jit: a first eager call dispatches (and compiles) every
+# primitive on its own, which costs two to three times one compile of the whole function.
+
+
 def _fd(fun, h=1e-6):
     cols = []
     for i in range(6):
@@ -61,27 +65,29 @@ def _thermal_frame(key, shape=(72, 96)):
     c = cam.Camera(jnp.asarray(150.0), jnp.asarray(150.0), jnp.asarray(47.5), jnp.asarray(35.5), width=shape[1],
                    height=shape[0])
     T = jnp.eye(4).at[:3, 3].set(jnp.array([0.003, -0.002, -0.5]))
-    model = th.HeatModel()
-    img = th.render_thermal_image(model, c, T, jnp.zeros(3), jnp.array([0.0, 0.0, 1.0]), jnp.zeros(3),
-                                  55.0, 0.03, key)
-    return c, img
+    return c, _render(th.HeatModel(), c, T, jnp.zeros(3), jnp.array([0.0, 0.0, 1.0]), jnp.zeros(3), 55.0, 0.03, key)
+
+
+_render = jax.jit(th.render_thermal_image, static_argnums=0)
+_otsu = jax.jit(im.otsu_threshold)
 
 
 def test_otsu_threshold_and_binary_match_opencv():
     for seed in range(3):
         _, img = _thermal_frame(jax.random.PRNGKey(seed))
         grey = im.to_grey(img, 15.0, 70.0)
+        t = _otsu(grey)
         g8 = np.asarray(grey).astype(np.uint8)
         t_cv, b_cv = cv2.threshold(g8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-        b = np.asarray(im.binarize(grey, im.otsu_threshold(grey)))
+        b = np.asarray(im.binarize(grey, t))
         np.testing.assert_array_equal(b, b_cv > 0)
-        assert abs(float(im.otsu_threshold(grey)) - t_cv) <= 1.0
+        assert abs(float(t) - t_cv) <= 1.0
         _, bi_cv = cv2.threshold(g8, t_cv, 255, cv2.THRESH_BINARY_INV)
         np.testing.assert_array_equal(np.asarray(im.binarize(grey, t_cv, inverted=True)), bi_cv > 0)
 
 
 def test_constant_image_threshold_is_finite():
-    t = im.otsu_threshold(jnp.full((8, 8), 7.0))
+    t = _otsu(jnp.full((8, 8), 7.0))
     assert float(t) == 7.0 and not bool(im.binarize(jnp.full((8, 8), 7.0), t).any())
 
 
@@ -118,6 +124,10 @@ def test_moments_match_opencv(rng):
     np.testing.assert_allclose(ft.orientation(ft.central_moments(ft.image_moments(jnp.asarray(blob)))), a, atol=0.02)
 
 
+_fit_geometry = jax.jit(lambda pts: (lambda s, ok: (s, ok, im.ellipse_geometry(s)))(*im.fit_ellipse(pts)))
+_from_geometry = jax.jit(im.ellipse_from_geometry)
+
+
 def test_ellipse_fit_recovers_known_ellipses_under_noise(rng):
     for k in range(4):
         c = rng.uniform(-50, 50, 2)
@@ -127,9 +137,8 @@ def test_ellipse_fit_recovers_known_ellipses_under_noise(rng):
         pts = c + np.stack([ax[0] * np.cos(t), ax[1] * np.sin(t)], -1) @ np.array(
             [[np.cos(ang), np.sin(ang)], [-np.sin(ang), np.cos(ang)]])
         noisy = pts + rng.normal(0, 0.3, pts.shape)
-        s, ok = im.fit_ellipse(jnp.asarray(noisy))
+        s, ok, (cc, aa, an) = _fit_geometry(jnp.asarray(noisy))
         assert bool(ok)
-        cc, aa, an = im.ellipse_geometry(s)
         np.testing.assert_allclose(cc, c, atol=0.2)
         np.testing.assert_allclose(aa, ax, rtol=0.02)
         assert abs(np.sin(float(an) - ang)) < 0.03 or ax[0] / ax[1] < 1.1
@@ -138,16 +147,18 @@ def test_ellipse_fit_recovers_known_ellipses_under_noise(rng):
         np.testing.assert_allclose(cc, [cx, cy], atol=0.3)
         np.testing.assert_allclose(aa, sorted([w / 2, h / 2], reverse=True), rtol=0.03)
         # geometry -> conic -> geometry round trip
-        np.testing.assert_allclose(im.ellipse_from_geometry(jnp.asarray(c), jnp.asarray(ax), ang),
-                                   im.fit_ellipse(jnp.asarray(pts))[0], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(_from_geometry(jnp.asarray(c), jnp.asarray(ax), ang),
+                                   _fit_geometry(jnp.asarray(pts))[0], rtol=1e-6, atol=1e-6)
 
 
 def test_ellipse_fit_degenerate_input_is_flagged_not_nan():
-    for pts, w in [(jnp.zeros((10, 2)), None), (jnp.ones((10, 2)), jnp.zeros(10)),
-                   (jnp.stack([jnp.arange(10.0), jnp.arange(10.0)], -1), None)]:
-        s, ok = im.fit_ellipse(pts, w)
+    # unit weights for the unweighted cases (what weights=None means): one compile for the three
+    fit = jax.jit(lambda pts, w: (lambda s, ok: (s, ok, im.ellipse_geometry(s)))(*im.fit_ellipse(pts, w)))
+    for pts, w in [(jnp.zeros((10, 2)), jnp.ones(10)), (jnp.ones((10, 2)), jnp.zeros(10)),
+                   (jnp.stack([jnp.arange(10.0), jnp.arange(10.0)], -1), jnp.ones(10))]:
+        s, ok, geometry = fit(pts, w)
         assert not bool(ok) and np.all(np.isfinite(s))
-        assert all(np.all(np.isfinite(x)) for x in im.ellipse_geometry(s))
+        assert all(np.all(np.isfinite(x)) for x in geometry)
 
 
 def test_grid_moment_fit_equals_the_point_fit(rng):
@@ -155,26 +166,28 @@ def test_grid_moment_fit_equals_the_point_fit(rng):
     x, y = jnp.linspace(-0.3, 0.25, 50), jnp.linspace(-0.2, 0.3, 40)
     X, Y = jnp.meshgrid(x, y)
     w = jnp.asarray(rng.uniform(size=(40, 50)) * (((X - 0.02) / 0.2) ** 2 + ((Y + 0.05) / 0.1) ** 2 < 1))
-    s, ok, m, v = im.fit_ellipse_grid(w, x, y)
-    s0, ok0 = im.fit_ellipse(jnp.stack([X, Y], -1), w)
-    m0, v0 = im.masked_mean_variance(jnp.stack([X, Y], -1), w)
+    grid_fit = jax.jit(im.fit_ellipse_grid)
+    s, ok, m, v = grid_fit(w, x, y)
+    s0, ok0, m0, v0 = jax.jit(lambda xy, w: (*im.fit_ellipse(xy, w), *im.masked_mean_variance(xy, w)))(
+        jnp.stack([X, Y], -1), w)
     assert bool(ok) == bool(ok0)
     np.testing.assert_allclose(s, s0, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(m, m0, atol=1e-12)
     np.testing.assert_allclose(v, v0, rtol=1e-9)
-    assert not bool(im.fit_ellipse_grid(jnp.zeros((40, 50)), x, y)[1])
+    assert not bool(grid_fit(jnp.zeros((40, 50)), x, y)[1])
 
 
 def test_pipeline_on_thermal_frame_finds_the_hot_spot():
     c, img = _thermal_frame(jax.random.PRNGKey(3))
-    out = jax.jit(lambda x: im.process_thermal_image(x, c, 15.0, 70.0))(img)
+    out, (center, axes, _) = jax.jit(lambda x: (lambda out: (out, im.ellipse_geometry(out["ellipse"])))(
+        im.process_thermal_image(x, c, 15.0, 70.0)))(img)
     assert bool(out["ellipse_valid"])
     # hole at the world origin, camera 0.5 m in front, offset (3, -2) mm: centre at cx - 0.9, cy + 0.6 px
-    center_px = cam.to_pixels(c, im.ellipse_geometry(out["ellipse"])[0])
+    center_px = cam.to_pixels(c, center)
     np.testing.assert_allclose(center_px, [47.5 - 0.9, 35.5 + 0.6], atol=0.5)
     np.testing.assert_allclose(out["mean"], center_px, atol=0.5)
     # the contour is an isotherm, i.e. a circle: equal axes, variance r^2 / 2 on both axes
-    a = im.ellipse_geometry(out["ellipse"])[1] * 150.0
+    a = axes * 150.0
     np.testing.assert_allclose(a[0], a[1], rtol=0.06)
     np.testing.assert_allclose(out["variance"], a.mean() ** 2 / 2, rtol=0.15)
 
@@ -184,36 +197,37 @@ def test_pipeline_on_thermal_frame_finds_the_hot_spot():
 
 def test_point_interaction_matches_finite_differences(rng):
     P = rng.uniform([-0.2, -0.2, 0.5], [0.2, 0.2, 1.2], (4, 3))
-    xy, Z, _ = cam.project(jnp.asarray(P))
+    project = jax.jit(cam.project)
+    xy, Z, _ = project(jnp.asarray(P))
     L = ft.points_interaction(xy, Z)
-    fd = _fd(lambda e: cam.project(jnp.asarray(_screw_move(P, e)))[0].reshape(-1))
+    fd = _fd(lambda e: project(jnp.asarray(_screw_move(P, e)))[0].reshape(-1))
     np.testing.assert_allclose(L, fd, atol=1e-6)
 
 
 def test_segment_interaction_matches_finite_differences(rng):
     P = rng.uniform([-0.2, -0.2, 0.5], [0.2, 0.2, 1.2], (2, 3))
     xy, Z, _ = cam.project(jnp.asarray(P))
-    L = ft.segment_interaction(xy[0], xy[1], Z[0], Z[1])
-    def seg(e):
-        q = cam.project(jnp.asarray(_screw_move(P, e)))[0]
-        return ft.segment_features(q[0], q[1])
-    np.testing.assert_allclose(L, _fd(seg), atol=1e-6)
+    L = jax.jit(ft.segment_interaction)(xy[0], xy[1], Z[0], Z[1])
+    seg = jax.jit(lambda p: (lambda q: ft.segment_features(q[0], q[1]))(cam.project(p)[0]))
+    np.testing.assert_allclose(L, _fd(lambda e: seg(jnp.asarray(_screw_move(P, e)))), atol=1e-6)
 
 
 def test_ellipse_interaction_matches_finite_differences_of_projected_points(rng):
     center = jnp.array([0.05, -0.03, 0.7])
     normal = jnp.array([0.2, -0.1, -1.0])
     r = 0.03
-    pts = np.asarray(ft.circle_points(center, normal, r, 40))
-    s0 = ft.circle_ellipse(center, normal, r)
+    pts, s0 = jax.jit(lambda c, n: (ft.circle_points(c, n, r, 40), ft.circle_ellipse(c, n, r)))(center, normal)
+    pts = np.asarray(pts)
     # independent: fit the conic to the pinhole projections of the circle's points
-    np.testing.assert_allclose(im.fit_ellipse(cam.project(jnp.asarray(pts))[0])[0], s0, rtol=1e-7, atol=1e-10)
-    fd = _fd(lambda e: im.fit_ellipse(cam.project(jnp.asarray(_screw_move(pts, e)))[0])[0], h=1e-5)
-    L = ft.circle_interaction(center, normal, r)
+    fit_projected = jax.jit(lambda p: im.fit_ellipse(cam.project(p)[0])[0])
+    np.testing.assert_allclose(fit_projected(jnp.asarray(pts)), s0, rtol=1e-7, atol=1e-10)
+    fd = _fd(lambda e: fit_projected(jnp.asarray(_screw_move(pts, e))), h=1e-5)
+    circle_interaction = jax.jit(ft.circle_interaction)
+    L = circle_interaction(center, normal, r)
     np.testing.assert_allclose(L, fd, atol=1e-6 * np.abs(fd).max())
     assert np.linalg.matrix_rank(np.asarray(L), tol=1e-8) == 5
     # centred fronto-parallel circle: rank 3 (SPEC §4.3)
-    Lc = ft.circle_interaction(jnp.array([0.0, 0.0, 0.7]), jnp.array([0.0, 0.0, 1.0]), r)
+    Lc = circle_interaction(jnp.array([0.0, 0.0, 0.7]), jnp.array([0.0, 0.0, 1.0]), r)
     assert np.linalg.matrix_rank(np.asarray(Lc), tol=1e-8) == 3
     # plane parameters: 1/Z = alpha X + beta Y + gamma on the circle
     abc = ft.plane_inverse_depth(normal / jnp.linalg.norm(normal), center)
@@ -223,8 +237,8 @@ def test_ellipse_interaction_matches_finite_differences_of_projected_points(rng)
 
 def test_mean_variance_jacobian_is_the_derivative(rng):
     xy = jnp.asarray(rng.normal(size=(10, 2)))
-    J = ft.mean_variance_jacobian(xy)
-    ref = jax.jacfwd(lambda p: jnp.concatenate(ft.mean_variance(p.reshape(-1, 2))))(xy.reshape(-1))
+    J = jax.jit(ft.mean_variance_jacobian)(xy)
+    ref = jax.jit(jax.jacfwd(lambda p: jnp.concatenate(ft.mean_variance(p.reshape(-1, 2)))))(xy.reshape(-1))
     np.testing.assert_allclose(J, ref, atol=1e-12)
     # ten evenly spaced points of a circle of radius r: variance r^2 / 2 per axis
     ring = ft.circle_points(jnp.zeros(3), jnp.array([0.0, 0.0, 1.0]), 2.0, 10)[:, :2]
@@ -258,17 +272,16 @@ def test_render_fronto_parallel_is_the_radial_profile_and_batches():
     model = th.HeatModel(noise_std=0.0)
     c = cam.Camera(jnp.asarray(100.0), jnp.asarray(100.0), jnp.asarray(20.0), jnp.asarray(15.0), width=41, height=31)
     T = jnp.eye(4).at[:3, 3].set(jnp.array([0.0, 0.0, -0.4]))
-    img = th.render_thermal_image(model, c, T, jnp.zeros(3), jnp.array([0, 0, 1.0]), jnp.zeros(3), 60.0, 0.02)
+    img = _render(model, c, T, jnp.zeros(3), jnp.array([0, 0, 1.0]), jnp.zeros(3), 60.0, 0.02)
     u = np.arange(41) - 20.0
     rho = 0.4 * u / 100.0
     np.testing.assert_allclose(img[15], 20 + 40 * np.exp(-rho**2 / (2 * 0.02**2)), rtol=1e-10)
     assert float(img.max()) == pytest.approx(60.0)
     # a camera looking away sees ambient everywhere, finite
     away = T.at[:3, :3].set(jnp.diag(jnp.array([1.0, -1.0, -1.0])))
-    assert np.allclose(th.render_thermal_image(model, c, away, jnp.zeros(3), jnp.array([0, 0, 1.0]),
-                                               jnp.zeros(3), 60.0, 0.02), 20.0)
+    assert np.allclose(_render(model, c, away, jnp.zeros(3), jnp.array([0, 0, 1.0]), jnp.zeros(3), 60.0, 0.02), 20.0)
     # batched render equals the single renders
     Ts = jnp.stack([T, T.at[0, 3].set(0.01)])
-    batch = jax.vmap(lambda t: th.render_thermal_image(model, c, t, jnp.zeros(3), jnp.array([0, 0, 1.0]),
-                                                       jnp.zeros(3), 60.0, 0.02))(Ts)
+    batch = jax.jit(jax.vmap(lambda t: th.render_thermal_image(model, c, t, jnp.zeros(3), jnp.array([0, 0, 1.0]),
+                                                               jnp.zeros(3), 60.0, 0.02)))(Ts)
     np.testing.assert_allclose(batch[0], img)
