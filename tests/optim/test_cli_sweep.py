@@ -65,14 +65,21 @@ def test_sweep_killed_midway_resumes_and_reproduces(tmp_path, cache_dir):
     assert len(first) == 4 and all(r["geometry"] == "sg4" for r in first.values()), sorted(first)
     assert not (out / "summary.csv").exists()  # killed before the end
 
-    r = subprocess.run(_cmd("sweep", SMOKE, "--out", out, *TINY), env=env, capture_output=True,
-                       text=True, timeout=900)
+    # identical seeds give identical results: one stored run is lost as well, so that the
+    # resumed sweep has two groups, which it runs side by side in two threads (run_sweep's
+    # lanes); the lost run must come back as the killed sweep (one group after another) made it
+    victim = sorted(first)[1]
+    (out / "runs" / victim / "result.json").unlink()
+    r = subprocess.run(_cmd("sweep", SMOKE, "--out", out, *TINY, "--set", "execution.workers=2"),
+                       env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
-    assert "8 runs (4 already stored)" in r.stdout
+    assert "8 runs (3 already stored)" in r.stdout
     done = _results(out)
     assert len(done) == 8 and {r["geometry"] for r in done.values()} == {"sg4", "msp6"}
     for name, rec in first.items():  # completed runs are kept, byte for byte
-        assert done[name] == rec
+        if name != victim:
+            assert done[name] == rec
+    assert _strip(done[victim]) == _strip(first[victim])
     for rec in done.values():
         assert list(rec)[:len(RESULT_FIELDS)] == list(RESULT_FIELDS)
         assert len(rec["A"]) == 6 and len(rec["B"][0]) == 3 and rec["feasible"]
@@ -85,18 +92,6 @@ def test_sweep_killed_midway_resumes_and_reproduces(tmp_path, cache_dir):
     for column in ("max_force_positioning_N", "max_force_manufacturing_N", "V_W_L"):
         assert column in summary
     assert (out / "summary.csv").read_text().count("\n") == 9
-
-    # identical seeds give identical results: redo one run of each family from scratch, the
-    # two groups now side by side in two threads (run_sweep's lanes), against the runs above
-    victims = [sorted(n for n in done if n.startswith(g))[1] for g in ("sg4", "msp6")]
-    for victim in victims:
-        (out / "runs" / victim / "result.json").unlink()
-    r = subprocess.run(_cmd("sweep", SMOKE, "--out", out, "--quiet", *TINY,
-                            "--set", "execution.workers=2"), env=env, capture_output=True,
-                       text=True, timeout=900)
-    assert r.returncode == 0, r.stderr[-3000:]
-    for victim in victims:
-        assert _strip(_results(out)[victim]) == _strip(done[victim])
 
 
 @pytest.mark.slow
@@ -115,11 +110,21 @@ def test_optimize_writes_result_and_figures(tmp_path, cache_dir):
 
 
 def test_bad_config_and_foreign_directory_give_clear_errors(tmp_path):
-    r = subprocess.run(_cmd("sweep", SMOKE, "--set", "geometries=[gd26]", "--out", tmp_path / "x"),
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2 and "use method two_stage_ga" in r.stderr and "Traceback" not in r.stderr
+    # in-process (typer's CliRunner; both errors come before any JAX set-up): a process of its
+    # own would cost ~3 CPU-seconds of imports for each
+    from typer.testing import CliRunner
+
+    from diffcell.cli import app
+
+    def invoke(*args):
+        r = CliRunner().invoke(app, list(map(str, args)))
+        assert isinstance(r.exception, SystemExit), r.exception  # no traceback: a clean exit
+        return r
+
+    r = invoke("sweep", SMOKE, "--set", "geometries=[gd26]", "--out", tmp_path / "x")
+    assert r.exit_code == 2 and "use method two_stage_ga" in r.stderr and "Traceback" not in r.stderr
     other = tmp_path / "other"
     other.mkdir()
     (other / "manifest.json").write_text(json.dumps({"command": "drill-config"}))
-    r = subprocess.run(_cmd("sweep", SMOKE, "--out", other), capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2 and "not a sweep run" in r.stderr and "Traceback" not in r.stderr
+    r = invoke("sweep", SMOKE, "--out", other)
+    assert r.exit_code == 2 and "not a sweep run" in r.stderr and "Traceback" not in r.stderr

@@ -12,9 +12,11 @@ from diffcell.optim import GASettings, Problem, ga, ga_run
 from diffcell.optim.ga import rank_order, reflect_into_box
 
 
-@pytest.mark.parametrize("k", [2, 4])
-def test_rastrigin_global_minimum_for_every_key(rastrigin_box, k):
+def test_rastrigin_global_minimum_for_every_key(rastrigin_box):
+    # four variables (rastrigin_box's): two, the other case this test had, run the same code
+    # and are the easier case
     cost, lo, hi = rastrigin_box
+    k = 4
     settings = GASettings(population=200, generations=300, stall_generations=30)
     run = jax.jit(jax.vmap(lambda key: ga_run(cost, lo[:k], hi[:k], key, None, settings)))
     out = run(jax.random.split(jax.random.PRNGKey(0), 4))
@@ -22,8 +24,14 @@ def test_rastrigin_global_minimum_for_every_key(rastrigin_box, k):
     np.testing.assert_allclose(np.asarray(out.best_x), 0.0, atol=1e-3)
 
 
+# The Rosenbrock runs below (rosenbrock2: default population 30) share ONE compiled program:
+# the same cost function, structural settings and shapes; stall window, budget and x0 are
+# values in the state. keep_population for test_x0_in_initial_population.
+ROSENBROCK_RUN = dict(generations=300, stall_generations=30, keep_population=True)
+
+
 def test_rosenbrock(rosenbrock2):
-    res = ga(rosenbrock2, 0, generations=300, stall_generations=30)
+    res = ga(rosenbrock2, 0, **ROSENBROCK_RUN)
     np.testing.assert_allclose(res.x, 1.0, atol=2e-2)
     assert res.f < 1e-3 and res.feasible
     assert res.termination in ("stall", "max_generations")
@@ -76,41 +84,41 @@ def test_bounds_never_violated(crossover, mutation, selection):
 
 
 def test_deterministic_for_a_key(rosenbrock2):
-    a = ga(rosenbrock2, 7, generations=300, stall_generations=30)
-    b = ga(rosenbrock2, 7, generations=300, stall_generations=30)
-    c = ga(rosenbrock2, 8, generations=300, stall_generations=30)
+    a = ga(rosenbrock2, 7, **ROSENBROCK_RUN)
+    b = ga(rosenbrock2, 7, **ROSENBROCK_RUN)
+    c = ga(rosenbrock2, 8, **ROSENBROCK_RUN)
     np.testing.assert_array_equal(a.x, b.x)
     np.testing.assert_array_equal(a.history["best"], b.history["best"])
     assert a.evaluations == b.evaluations
     assert not np.array_equal(a.x, c.x)
 
 
-def test_stall_on_flat_function():
-    problem = Problem(lambda x: jnp.zeros(x.shape[0]), -np.ones(3), np.ones(3))
-    res = ga(problem, 0, generations=50, stall_generations=2)
+def test_stall_when_the_best_does_not_improve(rosenbrock2):
+    # x0 at the optimum (f = 0): the best cost never changes, as on a flat function (the
+    # Rosenbrock program of the tests above)
+    problem = Problem(rosenbrock2.cost, rosenbrock2.lower, rosenbrock2.upper, x0=np.ones(2))
+    res = ga(problem, 0, **{**ROSENBROCK_RUN, "stall_generations": 2})
     assert res.termination == "stall"
     assert res.generations == 2
     assert res.history["best"].shape == (3,)
 
 
-def test_evaluation_budget_respected_exactly():
-    problem = Problem(lambda x: jnp.sum(x**2, axis=-1), -np.ones(2), np.ones(2))
-    res = ga(problem, 0, population=20, generations=1000, stall_generations=1000,
-             max_evaluations=500)
-    per_generation = 20 - 1  # ceil(0.05 * 20) = 1 elite, not re-evaluated
+def test_evaluation_budget_respected_exactly(rosenbrock2):
+    res = ga(rosenbrock2, 0, **{**ROSENBROCK_RUN, "stall_generations": None}, max_evaluations=500)
+    per_generation = 30 - 2  # ceil(0.05 * 30) = 2 elites, not re-evaluated
     assert res.termination == "max_evaluations"
-    assert res.evaluations == 20 + res.generations * per_generation
+    assert res.evaluations == 30 + res.generations * per_generation
     assert res.evaluations <= 500 < res.evaluations + per_generation
     assert res.history["evaluations"][-1] == res.evaluations
     np.testing.assert_array_equal(np.diff(res.history["evaluations"]), per_generation)
     with pytest.raises(ValueError, match="smaller than the initial population"):
-        ga(problem, 0, population=20, max_evaluations=10)
+        ga(rosenbrock2, 0, max_evaluations=10)
 
 
-def test_x0_in_initial_population():
-    x0 = np.array([0.123, -0.456, 0.789])
-    problem = Problem(lambda x: jnp.sum((x - x0) ** 2, axis=-1), -np.ones(3), np.ones(3), x0=x0)
-    res = ga(problem, 0, generations=1, keep_population=True)
+def test_x0_in_initial_population(rosenbrock2):
+    x0 = np.array([1.0, 1.0])  # the optimum, f = 0: nothing can replace it as the best design
+    problem = Problem(rosenbrock2.cost, rosenbrock2.lower, rosenbrock2.upper, x0=x0)
+    res = ga(problem, 0, **ROSENBROCK_RUN)
     np.testing.assert_array_equal(res.history["population"][0][0], x0)
     np.testing.assert_array_equal(res.x, x0)
     assert res.f == 0.0

@@ -4,6 +4,7 @@ host around it (``ga_host_loop``, the sweep's ``host_loop`` layout). Checked aga
 evaluation (the evaluator traced into the caller's program) and against ``ga_run``."""
 
 import dataclasses
+import functools
 import threading
 
 import jax
@@ -19,16 +20,30 @@ from diffcell.optim.ga import GASettings, ga_host_loop, ga_run
 FAST = dict(dt=0.1, n_slices=16)
 
 
+@functools.lru_cache(maxsize=None)
+def _fused_program(model):
+    """The fused evaluation of ``model`` (weights traced), one jitted function per model: the
+    tests below evaluate on the first test's shape, so they reuse its compiled program."""
+    return jax.jit(model.evaluate)
+
+
 def _designs(name, n, seed=0):
     g = geometry(name)
     return g.lower + (g.upper - g.lower) * np.random.default_rng(seed).random((n, g.dim))
 
 
-@pytest.mark.parametrize("family,case", [("sg4", "I"), ("msp6", "II")])
-def test_shared_evaluation_gives_the_fused_cost_constraints_and_report(family, case):
+def test_shared_evaluation_gives_the_fused_cost_constraints_and_report():
+    # One family and case (this test had msp6 on case II too): the shared program is the
+    # joints pseudo-family's, whatever the family. The shared evaluation against the fused one
+    # elsewhere: of case I as the SciPy baselines' batch (test_sweep.py::test_baselines_batch_
+    # of_the_shared_evaluation_is_the_fused_batch), of gd26u through a GA
+    # (test_ga_strategy_on_the_design_problem_is_the_host_driven_ga, below); msp6's GA and
+    # re-evaluations through it: test_sweep.py::test_deferred_other_evaluator_completes_
+    # records_and_resumes.
+    family, case = "sg4", "II"
     model = hx.hexapod_model(family, case, **FAST)
     X = _designs(family, 23)  # not a multiple of the 19-row blocks
-    fused = jax.jit(lambda x: model.evaluate(x, 0.1, 10.0))(jnp.asarray(X))
+    fused = _fused_program(model)(jnp.asarray(X), 0.1, 10.0)
     F, g = hx.shared_cost_and_constraints(model, 0.1, 10.0, model.case_args)(X)
     np.testing.assert_allclose(F, fused["F"], rtol=1e-12)
     np.testing.assert_allclose(g, fused["constraints"], rtol=1e-12, atol=1e-12)
@@ -42,7 +57,10 @@ def test_shared_evaluation_gives_the_fused_cost_constraints_and_report(family, c
 
 
 def test_a_designs_numbers_do_not_depend_on_the_other_rows_of_its_block():
-    runner = hx.shared_joints_runner(16, (0.45, 0.70), 1e-3)
+    # the runner of these settings (n_slices 16, the default leg range and singularity
+    # threshold) that every model of them holds: its program is the first test's
+    runner = hx.hexapod_model("sg8", "II", **FAST).joints_runner
+    assert runner is hx.shared_joints_runner(16, (0.45, 0.70), 1e-3, hx.WORKOBJECT)
     J, _ = hx.joints_of("sg8", _designs("sg8", hx.SHARED_ROWS + 5, seed=2))
     case_args = hx.case_arguments("II", 0.1)
     together = runner(J, 0.1, 100.0, case_args)
@@ -92,17 +110,18 @@ def test_host_loop_ga_group_reports_its_optimum_and_runs_in_threads():
     """The sweep's host_loop layout: the GA's best cost is the fused evaluation's at its
     optimum, the record's re-evaluation gives it bit for bit, and lanes in threads (the
     sweep's) give what one after another gives."""
-    spec = dict(geometry="sg4", case="I", k1=0.1, k2=100.0, method="ga",
+    spec = dict(geometry="sg4", case="II", k1=0.1, k2=100.0, method="ga",
                 options=sw.canonical({"population": 20, "generations": 4}),
                 model=sw.canonical(FAST))
     specs = [sw.RunSpec(seed=s, **spec) for s in (3, 4, 5)]
-    model = hx.hexapod_model("sg4", "I", **FAST)
+    model = hx.hexapod_model("sg4", "II", **FAST)  # the first test's
     settings = sw._ga_settings(specs[0], 4)
     out, _, _ = sw._host_loop_ga(specs[:1], model, settings)
     x = out["x"][0]
-    fused = float(model.evaluate(jnp.asarray(x[None]), 0.1, 100.0)["F"][0])
+    # the fused program of the first test (its 23 rows: this design and copies of it)
+    fused = float(_fused_program(model)(jnp.asarray(np.repeat(x[None], 23, 0)), 0.1, 100.0)["F"][0])
     np.testing.assert_allclose(out["f"][0], fused, rtol=1e-12)
-    rec = hx.reevaluate("sg4", x[None], "I", 0.1, 100.0, evaluation="shared", **FAST)
+    rec = hx.reevaluate("sg4", x[None], "II", 0.1, 100.0, evaluation="shared", **FAST)
     assert rec["F"][0] == out["f"][0]
     results = {}
 
@@ -139,10 +158,12 @@ def test_evaluation_and_ga_layout_choices_and_errors():
 
 
 def test_ga_host_loop_rejects_a_host_cost_of_the_wrong_shape():
-    lo, hi = -np.ones(2), np.ones(2)
-    with pytest.raises(ValueError, match="expected \\(19,\\) and \\(19, m\\)"):
-        ga_host_loop(lambda X: (np.zeros(len(X) + 1), np.zeros((len(X), 1))), lo, hi, 0, None,
-                     GASettings(population=20, generations=2))
+    # the settings and shapes of the test above: its compiled steps
+    lo, hi = -5.12 * np.ones(3), 5.12 * np.ones(3)
+    with pytest.raises(ValueError, match="expected \\(28,\\) and \\(28, m\\)"):
+        ga_host_loop(lambda X: (np.zeros(len(X) + 1), np.zeros((len(X), 1))), lo, hi, 0,
+                     np.array([2.0, 2.0, 2.0]),
+                     GASettings(population=30, generations=25, stall_generations=100))
 
 
 def test_nsga2_host_loop_is_nsga2_run_with_the_evaluation_on_the_host():
@@ -186,10 +207,14 @@ def test_two_stage_host_loop_is_the_fused_two_stage_ga():
     from diffcell.optim.ga import two_stage_ga
 
     calls = []
+    cost = jax.jit(_two_stage_cost)
 
     def on_host(xo, xi):
-        calls.append(xo.shape[0])
-        return tuple(np.asarray(v) for v in jax.jit(_two_stage_cost)(xo, xi))
+        n = xo.shape[0]
+        calls.append(n)
+        # one compiled shape: the rows padded to the largest call's (11 inner GAs x 9 children)
+        pad = lambda a: np.concatenate([a, np.repeat(a[-1:], 99 - n, axis=0)])  # noqa: E731
+        return tuple(np.asarray(v)[:n] for v in cost(pad(xo), pad(xi)))
 
     kw = dict(outer_settings=dict(population=12, generations=8, stall_generations=3),
               inner_settings=dict(population=10, generations=6, stall_generations=2),
@@ -218,31 +243,57 @@ def test_two_stage_host_loop_is_the_fused_two_stage_ga():
                      host_cost_and_constraints=lambda a, b: (np.zeros(len(a)), np.zeros(len(a))))
 
 
-def test_hexapod_problem_two_stage_and_baselines_use_the_shared_program_on_a_cpu():
-    """On a CPU a hexapod problem's two-stage GA and the SciPy baselines' batched calls go
-    through the shared program: the two-stage optimum's F is its re-evaluation's bit for bit,
-    and the baselines' batch gives the fused batch's numbers."""
-    from diffcell.optim import baselines
-    from diffcell.optim.minimize import minimize
+def test_gd26_two_stage_and_single_stage_ga_are_both_feasible():
+    """GD2+6 by the source's two-stage GA (on a CPU driven from the host around the shared
+    program) and by a single-stage GA on gd26u (the evaluation traced into its program)."""
+    from diffcell.hexapod.geometry import gd26_to_unit
+    from diffcell.optim import minimize
+    from diffcell.optim.hexapod import gd26_inner_bounds, hexapod_problem, reevaluate
 
-    if jax.default_backend() != "cpu":
-        pytest.skip("the shared evaluation is the CPU's default")
-    problem = hx.hexapod_problem("gd26", "I", 0.1, 100.0, **FAST)
-    res = minimize(problem, "two_stage_ga", key=1, n_outer=2, inner_bounds_fn=hx.gd26_inner_bounds,
-                   outer_settings={"population": 8, "generations": 2},
-                   inner_settings={"population": 8, "generations": 2})
-    assert res.extra["inner_map"] == "host_loop"
-    rec = hx.reevaluate("gd26", res.x[None], "I", 0.1, 100.0, evaluation="shared", **FAST)
-    assert rec["F"][0] == res.f
-    fused = float(hx.hexapod_model("gd26", "I", **FAST).evaluate(jnp.asarray(res.x[None]), 0.1, 100.0)["F"][0])
-    np.testing.assert_allclose(res.f, fused, rtol=1e-12)
+    two = minimize(hexapod_problem("gd26", "I", **FAST), "two_stage_ga", key=0, n_outer=2,
+                   inner_bounds_fn=gd26_inner_bounds,
+                   outer_settings=dict(population=6, generations=2),
+                   inner_settings=dict(population=8, generations=2))
+    one = minimize(hexapod_problem("gd26u", "I", **FAST), "ga", key=0, population=12,
+                   generations=3)
+    assert two.feasible and one.feasible
+    geometry("gd26").check(two.x)  # inside the side-dependent bounds
+    # both are GD2+6 designs: the single-stage optimum maps back into gd26 and both
+    # re-evaluate feasible (legs in range, away from singularity) with their costs
+    r_two = reevaluate("gd26", two.x[None], "I", 0.1, 100.0, **FAST)
+    r_one = reevaluate("gd26u", one.x[None], "I", 0.1, 100.0, **FAST)
+    assert r_two["feasible"][0] and r_one["feasible"][0]
+    np.testing.assert_allclose([r_two["F"][0], r_one["F"][0]], [two.f, one.f], rtol=1e-9)
+    if jax.default_backend() == "cpu":
+        # on a CPU the two-stage GA goes through the shared program, as the re-evaluation
+        # does: its optimum's F is the re-evaluation's bit for bit (the shared F against the
+        # fused one for a GD2+6 design: the next test, gd26u)
+        assert two.extra["inner_map"] == "host_loop"
+        assert r_two["F"][0] == two.f
+    np.testing.assert_allclose(gd26_to_unit(jnp.asarray(two.x))[:2], two.x[:2])
+    assert two.evaluations > two.extra["outer_evaluations"]
 
-    sg4 = hx.hexapod_problem("sg4", "II", 0.1, 10.0, **FAST)
-    X = _designs("sg4", 23, seed=5)
-    host = baselines.local_functions(sg4)
-    assert host.batch_rows is None
-    program = baselines.local_functions(hx.hexapod_problem("sg4", "II", 0.1, 10.0,
-                                                           evaluation="fused", **FAST))
-    assert program.batch_rows == baselines.BATCH_CHUNK
-    for a, b in zip(baselines._batch_eval(host, X), baselines._batch_eval(program, X)):
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+def test_ga_strategy_on_the_design_problem_is_the_host_driven_ga():
+    """The hexapod problem (fused cost and constraints) through the strategy runner (ONE
+    compiled loop with the evaluation traced into it) against the GA driven from the host
+    around the shared evaluation (``ga_host_loop``: the same steps as ``ga_run``, checked
+    against it above; another program for the evaluation): the same run. (Here rather than in
+    test_strategy.py, and on gd26u: the runner's program is the single-stage GA's of the test
+    above, the shared evaluation the program of this module; neither is compiled again.)"""
+    from diffcell.optim import GA, run
+    from diffcell.optim.hexapod import hexapod_problem
+
+    problem = hexapod_problem("gd26u", "I", **FAST)
+    settings = GASettings(population=12, generations=3)
+    res = run(GA(settings), problem, 0)
+    host = problem.host_cost_and_constraints  # a CPU's default; elsewhere a jitted fused call
+    if host is None:
+        both = jax.jit(problem.evaluator("cost", "constraints"))
+        host = lambda X: tuple(np.asarray(a) for a in both(X))  # noqa: E731
+    ref = ga_host_loop(host, problem.lower, problem.upper, jax.random.PRNGKey(0), problem.x0,
+                       settings)
+    np.testing.assert_allclose(res.x, ref.best_x, rtol=1e-12)
+    np.testing.assert_allclose(res.f, float(ref.best_f), rtol=1e-12)
+    assert res.evaluations == int(ref.evaluations)
+    assert res.extra["generations"] == int(ref.generations)

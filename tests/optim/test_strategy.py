@@ -28,12 +28,19 @@ def _same_output(ref, out):
                 np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=name)
 
 
+def _rastrigin_one(x):
+    """Rastrigin of ONE design, for Problem.from_single: the runs of the first two tests share
+    its batched function, hence their compiled programs."""
+    return rastrigin(x[None])[0]
+
+
 @pytest.mark.parametrize("which", ["rastrigin", "g06"])
 def test_run_of_the_ga_strategy_is_ga_run(rastrigin_box, g06, which):
     """Same key and settings: the same run as the pure GA loop, bit for bit."""
     if which == "rastrigin":
-        cost, lo, hi = rastrigin_box
-        problem, cons = Problem(cost, lo, hi, name="rastrigin4"), None
+        _, lo, hi = rastrigin_box
+        problem = Problem.from_single(_rastrigin_one, lo, hi, name="rastrigin4")
+        cost, cons = problem.cost, None
     else:
         problem, cost, cons, lo, hi = g06, g06.cost, g06.constraints, g06.lower, g06.upper
     settings = GASettings(population=30, generations=40, stall_generations=5)
@@ -55,25 +62,26 @@ def test_run_of_the_ga_strategy_is_ga_run(rastrigin_box, g06, which):
 
 
 def test_a_changed_budget_stall_window_or_rebuilt_problem_reuses_the_program():
-    lo, hi = -5.12 * np.ones(3), 5.12 * np.ones(3)
-    one = lambda x: rastrigin(x[None])[0]  # noqa: E731
-    p1 = Problem.from_single(one, lo, hi)
-    first = run(GA(GASettings(population=24, generations=30)), p1, 0)
+    # the structural settings and the single-design function of the first test's Rastrigin
+    # run: its program (this test asks for no new one, so the first run compiles none either)
+    lo, hi = -5.12 * np.ones(4), 5.12 * np.ones(4)
+    p1 = Problem.from_single(_rastrigin_one, lo, hi)
+    first = run(GA(GASettings(population=30, generations=40)), p1, 0)
     n_programs = len(st._RUNNERS)
-    p2 = Problem.from_single(one, lo, hi)  # a new Problem object, the same function
-    again = run(GA(GASettings(population=24, generations=30)), p2, 0)
-    budget = run(GA(GASettings(population=24, generations=30, max_evaluations=100,
+    p2 = Problem.from_single(_rastrigin_one, lo, hi)  # a new Problem object, the same function
+    again = run(GA(GASettings(population=30, generations=40)), p2, 0)
+    budget = run(GA(GASettings(population=30, generations=40, max_evaluations=120,
                                stall_generations=None)), p2, 0)
-    window = run(GA(GASettings(population=24, generations=30, stall_generations=7,
+    window = run(GA(GASettings(population=30, generations=40, stall_generations=7,
                                tolerance=1e-3)), p2, 0)
     assert len(st._RUNNERS) == n_programs
     assert again.extra["compile_time_s"] == budget.extra["compile_time_s"] == 0.0
     np.testing.assert_array_equal(again.x, first.x)
-    # the budget holds (never exceeded; 24 + 3 x 22 = 90 fits, a fourth generation would not)
-    assert budget.termination == "max_evaluations" and budget.evaluations == 90
+    # the budget holds (never exceeded; 30 + 3 x 28 = 114 fits, a fourth generation would not)
+    assert budget.termination == "max_evaluations" and budget.evaluations == 114
     # the traced window is the one used: the same as a program compiled with it as a constant
     ref = ga_run(rastrigin, lo, hi, jax.random.PRNGKey(0), None,
-                 GASettings(population=24, generations=30, stall_generations=7, tolerance=1e-3))
+                 GASettings(population=30, generations=40, stall_generations=7, tolerance=1e-3))
     assert window.evaluations == int(ref.evaluations) and window.f == float(ref.best_f)
 
 
@@ -90,14 +98,18 @@ def test_early_stopping_off_with_one_setting():
 
 def test_ga_settings_and_keywords_have_one_meaning():
     problem = Problem(rastrigin, -np.ones(2), np.ones(2))
-    a = ga(problem, 0, GASettings(population=12, generations=5), generations=3)
-    assert a.extra["settings"]["generations"] == 3 and a.extra["settings"]["population"] == 12
+    # the keyword wins over the settings' field, the settings' other fields stay: the run of
+    # the test above (population 20, 60 generations), whose program it reuses
+    a = ga(problem, 0, GASettings(population=20, generations=5), generations=60)
+    assert a.extra["settings"]["generations"] == 60 and a.extra["settings"]["population"] == 20
     with pytest.raises(ValueError, match="unknown setting"):
         ga(problem, 0, populaton=12)
     with pytest.raises(ValueError, match="smaller than the initial population"):
         GA(GASettings(population=20, max_evaluations=10)).init(0, problem)
     with pytest.raises(ValueError, match="needs Evaluation.cost"):
-        s = GA(GASettings(population=12)); state = s.init(0, problem)  # noqa: E702
+        # init and ask as for g06 in the first test (2 variables, an x0): their programs
+        with_x0 = Problem(rastrigin, -np.ones(2), np.ones(2), x0=np.zeros(2))
+        s = GA(GASettings(population=30, generations=40)); state = s.init(0, with_x0)  # noqa: E702
         x, state = s.ask(state)
         s.tell(state, x, Evaluation(constraints=jnp.zeros((x.shape[0], 1))))
 
@@ -130,18 +142,3 @@ def test_nsga2_strategy_is_nsga2_run_and_finds_the_zdt1_front():
                                rtol=1e-12, atol=1e-12)
     with pytest.raises(ValueError, match="needs problem.objectives"):
         NSGA2().init(0, Problem(rastrigin, -np.ones(2), np.ones(2)))
-
-
-def test_ga_strategy_on_the_sg4_design_problem_is_ga_run():
-    """The hexapod problem (fused cost and constraints): the runner's GA is ga_run's."""
-    from diffcell.optim.hexapod import hexapod_problem
-
-    problem = hexapod_problem("sg4", "I", 0.1, 100.0, dt=0.1, n_slices=16)
-    settings = GASettings(population=12, generations=3)
-    both = problem.evaluator("cost", "constraints")
-    ref = jax.jit(lambda k: ga_run(None, problem.lower, problem.upper, k, problem.x0, settings,
-                                   cost_and_constraints=both))(jax.random.PRNGKey(0))
-    res = run(GA(settings), problem, 0)
-    np.testing.assert_allclose(res.x, np.asarray(ref.best_x), rtol=1e-12)
-    np.testing.assert_allclose(res.f, float(ref.best_f), rtol=1e-12)
-    assert res.evaluations == int(ref.evaluations)

@@ -1,4 +1,6 @@
-"""Sweep core: run identity, batching groups, batched and sharded GA runs equal to single runs."""
+"""Sweep core: run identity, batching groups, batched and sharded GA runs equal to single runs;
+and, next to the sweep tests whose compiled programs they reuse, the MJX re-evaluation against
+the analytic one and the SciPy baselines' batch of the shared evaluation."""
 
 import json
 import os
@@ -7,6 +9,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -41,42 +44,53 @@ def test_ga_runs_differing_in_weights_seeds_and_cases_share_a_batch():
     assert groups[0] == specs[:4]
 
 
-def test_nsga2_runs_of_a_family_share_a_batch_equal_to_single_runs():
+def _two_objectives(x, k1, k2):  # two objectives, one constraint (x_0 <= 0.5), a weighted cost
     import jax.numpy as jnp
 
-    from diffcell.optim import Problem, minimize
+    F = jnp.stack([jnp.sum((x - 1) ** 2, -1), jnp.sum((x + 1) ** 2, -1)], -1)
+    return F, x[:, :1] - 0.5, k1 * F[:, 0] + k2 * F[:, 1]
+
+
+_BOX = (-np.ones(3), np.ones(3), np.zeros(3))
+_NSGA2_RUNS = ([1.0, 2.0], [0.1, 0.5], [0, 1])  # k1, k2, seeds
+
+
+@pytest.fixture(scope="module")
+def nsga2_batch():
+    """Two NSGA-II runs as one batched program, compiled once for the two tests below."""
     from diffcell.optim.nsga2 import NSGA2Settings
     from diffcell.optim.sweep import batched_nsga2
+
+    s = NSGA2Settings(population=12, generations=6)
+    return s, batched_nsga2(_two_objectives, *_BOX, s, *_NSGA2_RUNS)[0]
+
+
+def test_nsga2_runs_of_a_family_share_a_batch_equal_to_single_runs(nsga2_batch):
+    from diffcell.optim import Problem, minimize
 
     pareto = [_spec(method="nsga2", case=c) for c in ("I", "II")]
     assert [len(g) for g in batch_groups(pareto + [_spec()])] == [2, 1]
 
-    def model(x, k1, k2):  # two objectives, one constraint (x_0 <= 0.5), a weighted cost
-        F = jnp.stack([jnp.sum((x - 1) ** 2, -1), jnp.sum((x + 1) ** 2, -1)], -1)
-        return F, x[:, :1] - 0.5, k1 * F[:, 0] + k2 * F[:, 1]
+    s, out = nsga2_batch
+    # the second row (its own weights and seed) against the same run alone through minimize;
+    # both rows against their unbatched programs: test_per_run_layout_equals_the_batched_program
+    i, k1, k2, seed = 1, 2.0, 0.5, 1
 
-    s = NSGA2Settings(population=12, generations=8)
-    box = (-np.ones(3), np.ones(3), np.zeros(3))
-    out, _, _ = batched_nsga2(model, *box, s, [1.0, 2.0], [0.1, 0.5], [0, 1])
-    for i, (k1, k2, seed) in enumerate([(1.0, 0.1, 0), (2.0, 0.5, 1)]):
-        def fused(x, k1=k1, k2=k2):
-            F, g, c = model(x, k1, k2)
-            return {"objectives": F, "constraints": g, "cost": c}
+    def fused(x):
+        F, g, c = _two_objectives(x, k1, k2)
+        return {"objectives": F, "constraints": g, "cost": c}
 
-        alone = minimize(Problem(None, *box[:2], x0=box[2], fused=fused), "nsga2", seed,
-                         settings=s)
-        np.testing.assert_allclose(out.population[i], alone.extra["population"], rtol=1e-12)
-        np.testing.assert_allclose(out.objectives[i], alone.extra["population_objectives"],
-                                   rtol=1e-12)
+    alone = minimize(Problem(None, *_BOX[:2], x0=_BOX[2], fused=fused), "nsga2", seed, settings=s)
+    np.testing.assert_allclose(out.population[i], alone.extra["population"], rtol=1e-12)
+    np.testing.assert_allclose(out.objectives[i], alone.extra["population_objectives"], rtol=1e-12)
 
 
-def test_per_run_layout_equals_the_batched_program(monkeypatch):
+def test_per_run_layout_equals_the_batched_program(nsga2_batch):
     """The CPU layout (one unbatched program called run after run) against the vmapped batch:
     the same GA and NSGA-II runs, so the same optima, counts and histories."""
     import jax.numpy as jnp
 
     from diffcell.optim import GASettings
-    from diffcell.optim.nsga2 import NSGA2Settings
     from diffcell.optim.sweep import batched_ga, batched_nsga2, ga_layout
 
     def model(x, k1, k2):  # weighted cost with one constraint, x_0 <= 0.5
@@ -93,13 +107,8 @@ def test_per_run_layout_equals_the_batched_program(monkeypatch):
         np.testing.assert_allclose(per_run[name], batched[name], rtol=1e-12, err_msg=name)
     assert per_run["run_seconds"].shape == (3,) and t_all == pytest.approx(per_run["run_seconds"].sum())
 
-    def two(x, k1, k2):
-        F = jnp.stack([jnp.sum((x - 1) ** 2, -1), jnp.sum((x + 1) ** 2, -1)], -1)
-        return F, x[:, :1] - 0.5, k1 * F[:, 0] + k2 * F[:, 1]
-
-    n = NSGA2Settings(population=12, generations=6)
-    a, _, _ = batched_nsga2(two, *box, n, [1.0, 2.0], [0.1, 0.5], [0, 1])
-    b, _, _ = batched_nsga2(two, *box, n, [1.0, 2.0], [0.1, 0.5], [0, 1], layout="per_run")
+    n, a = nsga2_batch  # the batched program of the test above
+    b, _, _ = batched_nsga2(_two_objectives, *_BOX, n, *_NSGA2_RUNS, layout="per_run")
     np.testing.assert_allclose(b.population, a.population, rtol=1e-12)
     np.testing.assert_allclose(b.objectives, a.objectives, rtol=1e-12)
 
@@ -137,7 +146,9 @@ _SHARDED = textwrap.dedent("""
     k1, k2, seeds = [1.0, 1.0, 2.0, 0.5, 1.0], [0.1, 0.2, 0.1, 0.0, 0.3], [0, 1, 2, 3, 4]
     sharded, _, _ = batched_ga(model, *box, s, k1, k2, seeds, n_devices=4)
     one_device, _, _ = batched_ga(model, *box, s, k1, k2, seeds, n_devices=1)
-    alone, _, _ = batched_ga(model, *box, s, k1[2:3], k2[2:3], seeds[2:3], n_devices=1)
+    # run 2 alone, padded to its group's batch size as a resumed sweep runs it: the program
+    # compiled for one_device, its numbers those of the full batch bit for bit
+    alone, _, _ = batched_ga(model, *box, s, k1[2:3], k2[2:3], seeds[2:3], n_devices=1, batch=5)
     same = lambda a, b: bool(np.array_equal(a, b, equal_nan=True))
     print(json.dumps({"sharded_vs_one": all(same(sharded[k], one_device[k]) for k in sharded),
                       "batch_vs_alone": all(same(sharded[k][2], alone[k][0]) for k in sharded),
@@ -228,6 +239,9 @@ def test_deferred_other_evaluator_completes_records_and_resumes(monkeypatch):
     specs = [_spec(k2=100.0, model=model, options=canonical({"generations": 2, "population": 12})),
              _spec(k2=10.0, case="II", model=model, options=canonical({"generations": 2, "population": 12})),
              _spec(geometry="msp6", model=model, options=canonical({"generations": 2, "population": 12}))]
+    # The deferred call's rows: 3 instead of 32 (no call here has more designs; each padded
+    # MJX row costs ~1 CPU-second).
+    monkeypatch.setattr(sweep, "OTHER_EVALUATOR_CHUNK", 3)
     one = SweepExecution(workers=1)
     now = {s.id: r for s, r in sweep.run_sweep(specs, reevaluate_other=True, execution=one)}
     assert all(r["other_evaluator"]["evaluator"] == "mjx" for r in now.values())
@@ -246,7 +260,7 @@ def test_deferred_other_evaluator_completes_records_and_resumes(monkeypatch):
         assert a["evaluator"] == "mjx" and a["feasible"] == b["feasible"]
         np.testing.assert_allclose([a[f] for f in ("F", "W1", "max_force_manufacturing")],
                                    [b[f] for f in ("F", "W1", "max_force_manufacturing")],
-                                   rtol=2e-8)  # 4-row MJX calls against one design a call: round-off
+                                   rtol=2e-8)  # 3-row MJX calls against one design a call: round-off
         assert rec["variables"] == now[spec.id]["variables"]
 
     for s in specs:
@@ -270,6 +284,42 @@ def test_deferred_other_evaluator_completes_records_and_resumes(monkeypatch):
     assert all(r["other_evaluator"] == last[s.id]["other_evaluator"] for s, r in resumed)
 
 
+def test_mjx_evaluator_agrees_with_the_analytic_models():
+    """The MJX forward simulation (the source's SimMechanics route) as the problem's evaluator:
+    same workspace and kinematics, leg forces within the MJX model's measured 1e-3 agreement.
+
+    (A test of the hexapod problem's re-evaluation, here rather than in test_hexapod_problem.py
+    so that it reuses the MJX programs (~45 CPU-seconds each to compile) that the test above
+    compiled for these settings: the single-design program on the default device, and the
+    same program on the host's CPU device, which the host layout compiles again; and the
+    analytic shared program.)"""
+    from diffcell.hexapod.geometry import geometry
+    from diffcell.optim.hexapod import reevaluate
+
+    FAST = dict(dt=0.1, n_slices=16)  # the model of the sweep above
+    g = geometry("sg4")
+    # two regular designs (the box centre, th_b = th, is architecturally singular: the analytic
+    # forces are clipped there, the simulation's are not)
+    X = np.stack([g.x0, g.lower + 0.3 * (g.upper - g.lower)])
+    ana = reevaluate("sg4", X, ["I", "II"], 0.1, [100.0, 10.0], **FAST)
+    assert ana["feasible"].all()
+    X3 = np.concatenate([X, g.lower + 0.6 * (g.upper - g.lower)[None]])
+    sim = reevaluate("sg4", X3, ["I", "II", "I"], 0.1, [100.0, 10.0, 10.0], evaluator="mjx",
+                     layout="per_design", **FAST)
+    np.testing.assert_array_equal(sim["V_W"][:2], ana["V_W"])
+    np.testing.assert_allclose(sim["W1"][:2], ana["W1"], rtol=3e-3)
+    np.testing.assert_allclose(sim["max_force_positioning"][:2], ana["max_force_positioning"], rtol=1e-2)
+    np.testing.assert_array_equal(sim["feasible"][:2], ana["feasible"])
+    # the host layout (a GPU machine's CPU cores, a thread per design) runs the same
+    # single-design program: the same numbers, bit for bit, whatever the threads' order
+    host = reevaluate("sg4", X3, ["I", "II", "I"], 0.1, [100.0, 10.0, 10.0], evaluator="mjx",
+                      layout="host", **FAST)
+    for f in sim:
+        np.testing.assert_array_equal(host[f], sim[f])
+    with pytest.raises(ValueError, match="re-evaluation layout must be one of"):
+        reevaluate("sg4", X, "I", 0.1, 100.0, layout="gpu", **FAST)
+
+
 def test_warm_baseline_batch_compiles_the_program_the_baseline_then_uses(monkeypatch):
     """Off the CPU the sweep compiles the SciPy baselines' batched evaluation in a thread while
     their lane compiles the lockstep program: the warm-up must hit the very program (shape,
@@ -291,3 +341,26 @@ def test_warm_baseline_batch_compiles_the_program_the_baseline_then_uses(monkeyp
     raw = sweep.run_one(spec, fused)
     assert raw["extra"]["local_solves"] == "lockstep" and raw["evaluations"] == 3
     assert batch._cache_size() == 1  # the run compiled no second batch program
+
+
+def test_baselines_batch_of_the_shared_evaluation_is_the_fused_batch():
+    """On a CPU the SciPy baselines' batched calls of a hexapod problem go through the shared
+    program (a host evaluation, any number of rows): the fused batch's numbers, cost,
+    violation and largest constraint. (Here for the fused batch that the test above compiled
+    and the shared program of the sweep tests.)"""
+    from diffcell.hexapod.geometry import geometry
+    from diffcell.optim import baselines
+    from diffcell.optim.hexapod import hexapod_problem
+
+    if jax.default_backend() != "cpu":
+        pytest.skip("the shared evaluation is the CPU's default")
+    g = geometry("sg4")
+    X = g.lower + (g.upper - g.lower) * np.random.default_rng(5).random((23, g.dim))
+    host = baselines.local_functions(hexapod_problem("sg4", "I", 0.1, 100.0, dt=0.1, n_slices=16))
+    assert host.batch_rows is None
+    program = baselines.local_functions(hexapod_problem("sg4", "I", 0.1, 100.0, evaluation="fused",
+                                                        dt=0.1, n_slices=16))
+    assert program.batch_rows == baselines.BATCH_CHUNK
+    for a, b in zip(baselines._batch_eval(host, X), baselines._batch_eval(program, X)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    assert program.batch._cache_size() == 1  # the test above's program, not another

@@ -22,10 +22,14 @@ def cost(outer, inner):
     return jnp.where(outside, -1e6, (a - 2.0) ** 2 + (b - 2.5) ** 2)
 
 
+# The settings of the runs below: one compiled program per inner_map (``"map"``, the CPU's
+# choice for ``"auto"``, is shared by the first and the last test).
+SETTINGS = dict(outer_settings=dict(generations=40, stall_generations=8),
+                inner_settings=dict(population=12, generations=25, stall_generations=4))
+
+
 def test_two_stage_ga_dependent_bounds():
-    res = two_stage_ga(np.array([1.0]), np.array([3.0]), inner_bounds, cost, 0,
-                       outer_settings=dict(generations=40, stall_generations=8),
-                       inner_settings=dict(population=12, generations=25, stall_generations=4))
+    res = two_stage_ga(np.array([1.0]), np.array([3.0]), inner_bounds, cost, 0, **SETTINGS)
     assert res.f >= 0.125 - 1e-12
     assert res.f < 0.125 + 2e-3
     np.testing.assert_allclose(res.x, [2.25, 2.25], atol=4e-2)
@@ -73,8 +77,7 @@ def test_two_stage_is_one_program():
 def test_inner_gas_one_after_another_equal_side_by_side():
     """``inner_map="map"`` (the CPU's choice: each inner GA to its own stop) against ``"vmap"``
     (side by side, finished ones masked): the same inner GAs, so the same run."""
-    kw = dict(outer_settings=dict(generations=15, stall_generations=3),
-              inner_settings=dict(population=10, generations=12, stall_generations=2))
+    kw = SETTINGS
     a = two_stage_ga(np.array([1.0]), np.array([3.0]), inner_bounds, cost, 3, inner_map="map", **kw)
     b = two_stage_ga(np.array([1.0]), np.array([3.0]), inner_bounds, cost, 3, inner_map="vmap", **kw)
     assert (a.extra["inner_map"], b.extra["inner_map"]) == ("map", "vmap")
