@@ -4,6 +4,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
+
+from diffcell.cli import app
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "configs" / "hexapod" / "evaluate_sg4_initial.yaml"
@@ -38,7 +41,13 @@ def test_hexapod_evaluate_writes_result_and_figures(tmp_path):
     ("geometry=sg5", "geometry"),
     ("leg_length_range=[0.7, 0.45]", "inverted"),
 ])
-def test_bad_designs_give_clear_errors(tmp_path, override, message):
-    r = _cli("hexapod", "evaluate", CONFIG, "--set", override, cwd=tmp_path)
-    assert r.returncode == 2, r.stderr
+def test_bad_designs_give_clear_errors(tmp_path, monkeypatch, override, message):
+    # In process (a subprocess is mostly Python start-up and imports; the evaluate test above
+    # runs the real `python -m diffcell.cli`): the config is rejected before a run directory
+    # or JAX is set up, and the user sees the message of cli._fail on stderr, exit code 2.
+    monkeypatch.chdir(tmp_path)  # a run directory, if one were made, lands here
+    r = CliRunner().invoke(app, ["hexapod", "evaluate", str(CONFIG), "--set", override])
+    assert r.exit_code == 2, (r.output, r.exception)
+    assert isinstance(r.exception, SystemExit)  # handled: no exception escaped to a traceback
     assert message in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "runs").exists()

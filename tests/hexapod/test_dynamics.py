@@ -65,20 +65,45 @@ def test_massless_legs_dynamics_equal_newton_euler_of_the_platform(rng):
                                rtol=1e-9, atol=1e-8)
 
 
-def test_power_balance_along_case_II():
+# sg4's x0 and a 2 % larger design along case II (moving, holding, then the 500 N thrust): the
+# batched inverse dynamics is compiled once here and shared by the two tests below.
+_SG4 = geometry("sg4")
+CASE_II = case_study("II", dt=0.1)
+
+
+def _sg4_forces(p):
+    A, B = _SG4.build(p)
+    return dyn.inverse_dynamics(A, B, hexapod_bodies(A, B), CASE_II)
+
+
+_batched_sg4_forces = jax.jit(jax.vmap(_sg4_forces))
+
+
+@pytest.fixture(scope="module")
+def sg4_forces():
+    P = jnp.stack([jnp.asarray(_SG4.x0), jnp.asarray(_SG4.x0) * 1.02])
+    return P, _batched_sg4_forces(P)
+
+
+def test_power_balance_along_case_II(sg4_forces):
     A, B = _design("sg4")
     bodies = hexapod_bodies(A, B, WORKOBJECT)
-    case = case_study("II", dt=0.05)
-    tau = dyn.inverse_dynamics(A, B, bodies, case)
+    case = CASE_II  # the balance holds sample by sample: dt=0.1 checks it at 81 states
+    tau = sg4_forces[1][0]  # x0's leg forces (hexapod_bodies' default payload is WORKOBJECT)
     R0 = leg_home_frames(A, B, jnp.asarray(INITIAL_POSE))
-    ldot = jax.vmap(lambda x, xd: analytic_jacobian(A, B, x) @ xd)(case.pose, case.velocity)
+
+    @jax.jit  # one small compile instead of op-by-op dispatch of the vmapped energies
+    def reference(case):
+        ldot = jax.vmap(lambda x, xd: analytic_jacobian(A, B, x) @ xd)(case.pose, case.velocity)
+        dE = jax.vmap(lambda x, xd, xdd: dyn.mechanical_power(A, B, bodies, R0, x, xd, xdd))(
+            case.pose, case.velocity, case.acceleration)
+        # External power: force . velocity of its point of application.
+        point_vel = jax.vmap(lambda x, xd: jax.jvp(lambda y: y[:3] + xyz_to_matrix(y[3:]) @ case.force_point,
+                                                   (x,), (xd,))[1])(case.pose, case.velocity)
+        return ldot, dE, jnp.sum(case.force * point_vel, axis=-1)
+
+    ldot, dE, p_ext = reference(case)
     power_legs = jnp.sum(tau * ldot, axis=-1)
-    dE = jax.vmap(lambda x, xd, xdd: dyn.mechanical_power(A, B, bodies, R0, x, xd, xdd))(
-        case.pose, case.velocity, case.acceleration)
-    # External power: force . velocity of its point of application.
-    point_vel = jax.vmap(lambda x, xd: jax.jvp(lambda y: y[:3] + xyz_to_matrix(y[3:]) @ case.force_point,
-                                               (x,), (xd,))[1])(case.pose, case.velocity)
-    p_ext = jnp.sum(case.force * point_vel, axis=-1)
     scale = float(jnp.max(jnp.abs(dE)))
     assert scale > 1.0  # the platform really moves
     np.testing.assert_allclose(power_legs, dE - p_ext, atol=1e-9 * scale)
@@ -121,24 +146,23 @@ def test_static_leg_forces_with_leg_weights_match_finite_differences_of_potentia
     assert np.max(np.abs(np.asarray(tau) - np.asarray(tau_massless))) > 0.5
 
 
-def test_inverse_dynamics_is_batched_jittable_and_differentiable():
-    g = geometry("sg4")
-    case = case_study("I", dt=0.1)
-    P = jnp.stack([jnp.asarray(g.x0), jnp.asarray(g.x0) * 1.02])
+def test_inverse_dynamics_is_batched_jittable_and_differentiable(sg4_forces):
+    P, batched = sg4_forces
+    mean_norm = lambda tau: jnp.mean(jnp.linalg.norm(tau, axis=-1))
 
-    def forces(p):
-        A, B = g.build(p)
-        return dyn.inverse_dynamics(A, B, hexapod_bodies(A, B), case)
+    def cost(p):
+        tau = _sg4_forces(p)
+        return mean_norm(tau), tau
 
-    batched = jax.jit(jax.vmap(forces))(P)
-    np.testing.assert_allclose(batched[1], jax.jit(forces)(P[1]), atol=1e-10)
-    mean_norm = jax.jit(lambda p: jnp.mean(jnp.linalg.norm(forces(p), axis=-1)))
-    grad = jax.jit(jax.grad(mean_norm))(P[0])
+    # One program for the unbatched forces and the gradient (the forces are its auxiliary output).
+    (value, single), grad = jax.jit(jax.value_and_grad(cost, has_aux=True))(P[1])
+    np.testing.assert_allclose(batched[1], single, atol=1e-10)
+    np.testing.assert_allclose(value, mean_norm(batched[1]), rtol=1e-12)
     assert np.all(np.isfinite(np.asarray(grad)))
     h = 1e-6
     e = jnp.zeros(4).at[2].set(h)
-    f = lambda p: float(mean_norm(p))
-    np.testing.assert_allclose(grad[2], (f(P[0] + e) - f(P[0] - e)) / (2 * h), rtol=1e-5)
+    plus, minus = _batched_sg4_forces(jnp.stack([P[1] + e, P[1] - e]))  # the batched program again
+    np.testing.assert_allclose(grad[2], (float(mean_norm(plus)) - float(mean_norm(minus))) / (2 * h), rtol=1e-5)
 
 
 def test_case_data():
@@ -158,13 +182,5 @@ def test_case_data():
         case_study("III")
 
 
-@pytest.mark.parametrize("name", ["gd26u"])
-def test_kane_and_lagrange_agree(name):
-    A, B = _design(name)
-    bodies = hexapod_bodies(A, B, WORKOBJECT)
-    case = case_study("robust", dt=0.1)
-    np.testing.assert_allclose(dyn.inverse_dynamics(A, B, bodies, case, method="kane"),
-                               dyn.inverse_dynamics(A, B, bodies, case, method="lagrange"),
-                               rtol=1e-10, atol=1e-8)
-    with pytest.raises(ValueError, match="unknown inverse-dynamics method"):
-        dyn.inverse_dynamics(A, B, bodies, case, method="euler")
+# Kane against Lagrange along a case study: tests/hexapod/test_newton_euler.py::test_kane_and_lagrange_agree
+# (moved there to share the compiled routes with its Newton-Euler comparison).

@@ -261,7 +261,9 @@ def test_batched_models_of_a_family_and_vmap_over_designs():
 
 @pytest.fixture(scope="module")
 def sim(batch):
-    """Case II (801 samples at 0.01 s) for designs 0 and 1; the others hold a pose."""
+    """Case II (801 samples at 0.01 s) for designs 0 and 1; the others hold a pose. Simulated
+    with ``n_samples`` = all of them: the MJX evaluator's program (its cases are padded and
+    ``n_samples`` skips the padding), which the padded-tail test runs again with fewer."""
     case = case_study("II")
     T = case.t.shape[0]
     hold = lambda x: np.tile(x, (T, 1))
@@ -271,10 +273,11 @@ def sim(batch):
     rates = [case.velocity, case.velocity] + [np.zeros((T, 6))] * 4
     forces = [case.force, case.force, hold(held_force)] + [np.zeros((T, 3))] * 3
     actuation = ["prescribed"] * 5 + ["servo"]
-    result = hx.simulate_leg_forces(batch, np.stack(poses), dt=case.dt, forces=np.stack(forces),
-                                    force_point=point, trajectory_rates=np.stack(rates), actuation=actuation)
+    kwargs = dict(dt=case.dt, forces=np.stack(forces), force_point=point, trajectory_rates=np.stack(rates),
+                  actuation=actuation)
+    result = hx.simulate_leg_forces(batch, np.stack(poses), **kwargs, n_samples=T)
     return dict(case=case, result=jax.tree_util.tree_map(np.asarray, result), poses=poses, forces=forces,
-                point=point, held_force=held_force)
+                point=point, held_force=held_force, batch=batch, kwargs=kwargs)
 
 
 def test_closure_error_at_rest_and_along_the_case_studies(sim):
@@ -344,14 +347,17 @@ def test_leg_forces_follow_the_analytic_inverse_dynamics_along_cases_I_and_II(si
     case2 = sim["case"]
     case1 = case_study("I")
     n1 = case1.t.shape[0]
-    np.testing.assert_array_equal(np.asarray(case2.pose[:n1]), np.asarray(case1.pose))  # case II starts as case I
+    # Case II starts as case I (same samples, no external force yet), so case I's inverse
+    # dynamics is the start of case II's: one compiled program for both designs and both cases.
+    for field in ("pose", "velocity", "acceleration", "force"):
+        np.testing.assert_array_equal(np.asarray(getattr(case2, field)[:n1]), np.asarray(getattr(case1, field)))
     A, B = _joints(*_BATCH[design])
     bodies = hexapod_bodies(jnp.asarray(A), jnp.asarray(B), WORKOBJECT)
     tau = sim["result"].leg_force[design]
     rms = lambda x: float(np.sqrt(np.mean(np.square(x))))
-    ref1 = np.asarray(_inverse_dynamics(jnp.asarray(A), jnp.asarray(B), bodies, case1))
-    rel1 = rms(tau[:n1] - ref1) / rms(ref1)
     ref2 = np.asarray(_inverse_dynamics(jnp.asarray(A), jnp.asarray(B), bodies, case2))
+    ref1 = ref2[:n1]
+    rel1 = rms(tau[:n1] - ref1) / rms(ref1)
     keep = _transient_free(case2)
     rel2 = rms(tau[keep] - ref2[keep]) / rms(ref2[keep])
     print(f"design {design}: RMS(sim - inverse dynamics) / RMS(force): case I {rel1:.2e}, case II {rel2:.2e} "
@@ -360,10 +366,20 @@ def test_leg_forces_follow_the_analytic_inverse_dynamics_along_cases_I_and_II(si
     assert rel1 < 2e-3 and rel2 < 5e-3  # what the model actually reaches (1e-3 level)
 
 
+# One compiled MJX step for the two tests below. A plain mjx.put_model keeps a numpy copy of
+# geom_rbound (height fields only; there are none) that makes every design its own jit cache key;
+# hx._design_independent neutralises it, as the batched models do.
+_step = jax.jit(mjx.step)
+
+
+def _put_model(m):
+    return hx._design_independent(mjx.put_model(m))
+
+
 def test_mjx_step_matches_mujoco_cpu():
     A, B = _joints("oa12", 0.8)
     m = hx.hexapod_model(A, B)
-    step = jax.jit(mjx.step)
+    step = _step
     pose = FINAL_POSE_2
     s_ref = np.asarray(leg_lengths(jnp.asarray(A), jnp.asarray(B), jnp.asarray(pose))
                        - leg_lengths(jnp.asarray(A), jnp.asarray(B), jnp.asarray(INITIAL_POSE)))
@@ -375,7 +391,7 @@ def test_mjx_step_matches_mujoco_cpu():
         d.eq_active[6:] = drives
         m.eq_data[6:, 0] = s_ref + 1e-5 * np.arange(6)
         d.xfrc_applied[hx.PLATFORM_BODY] = [40.0, -30.0, 20.0, 3.0, -2.0, 1.0]
-        mx = mjx.put_model(m)
+        mx = _put_model(m)
         dx = mjx.put_data(m, d)
         # First step from rest: the two engines agree to round-off.
         mujoco.mj_step(m, d)
@@ -416,25 +432,26 @@ def test_cpu_and_mjx_differ_by_the_velocity_product_term_of_the_connects(rng):
     mujoco.mj_integratePos(m, qm, d.qvel, -h)
     jdot_qvel = (jacobian(qp) - jacobian(qm)) @ d.qvel / (2 * h)
     np.testing.assert_allclose(d.efc_aref[:18], -jdot_qvel, rtol=1e-5, atol=1e-9 * np.abs(jdot_qvel).max())
-    dx = jax.jit(mjx.forward)(mjx.put_model(m), mjx.put_data(m, d))
+    # mjx.step's data carries the constraint rows of its forward pass at the state it started
+    # from (the integrator then only advances qpos, qvel, act and time).
+    dx = _step(_put_model(m), mjx.put_data(m, d))
     assert np.abs(np.asarray(dx._impl.efc_aref)[:18]).max() < 1e-9 < np.abs(jdot_qvel).max()
 
 
-def test_a_padded_tail_is_not_simulated_and_the_real_samples_are_unchanged():
-    """``n_samples``: a trajectory padded to a common length by holding its last pose (the
-    MJX evaluator's cases) simulates only its real samples; the simulation is causal, so they
-    are those of the whole padded run (to round-off: another program), and the skipped tail is
-    zeros. (The last real sample sees the held pose after it, so it is the padded run's, not
-    an unpadded run's, whose end condition differs.)"""
-    A, B = _joints("sg4", None)
-    models = hx.batched_models_from_joints(jnp.asarray(A)[None], jnp.asarray(B)[None])
-    case = case_study("I")
-    poses = np.asarray(case.pose[:12])
-    padded = np.concatenate([poses, np.repeat(poses[-1:], 5, axis=0)])
-    whole = hx.simulate_leg_forces(models, padded, dt=case.dt, settle_time=0.02)
-    cut = hx.simulate_leg_forces(models, padded, dt=case.dt, settle_time=0.02, n_samples=12)
-    real = np.asarray(whole.leg_force)[:, :12]
-    np.testing.assert_allclose(np.asarray(cut.leg_force)[:, :12], real, rtol=1e-8,
+def test_a_padded_tail_is_not_simulated_and_the_real_samples_are_unchanged(sim):
+    """``n_samples``: only the first ``n_samples`` samples of a trajectory are simulated (the
+    MJX evaluator's cases are padded to a common length by holding their last pose, and the
+    padding is skipped); the simulation is causal, so they are those of the whole run, and the
+    skipped tail is zeros. The whole run is the shared simulation (``n_samples`` = all 801:
+    the same compiled program, so no second compile); its samples after the cut play the
+    padding. (The last real sample sees the sample after it, here as in the whole run.)"""
+    n = 12
+    cut = hx.simulate_leg_forces(sim["batch"], np.stack(sim["poses"]), **sim["kwargs"], n_samples=n)
+    whole = sim["result"]
+    real = whole.leg_force[:, :n]
+    np.testing.assert_allclose(np.asarray(cut.leg_force)[:, :n], real, rtol=1e-8,
                                atol=1e-8 * np.max(np.abs(real)))
-    assert np.all(np.asarray(cut.leg_force)[:, 12:] == 0.0)
+    np.testing.assert_allclose(np.asarray(cut.platform_pos)[:, :n], whole.platform_pos[:, :n], rtol=0, atol=1e-12)
+    for field in ("leg_force", "closure_error", "platform_pos", "platform_quat", "leg_length_error"):
+        assert np.all(np.asarray(getattr(cut, field))[:, n:] == 0.0), field
     assert np.max(np.abs(real)) > 10.0  # the payload's weight: a real record, not zeros

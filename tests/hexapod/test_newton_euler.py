@@ -1,5 +1,5 @@
-"""The closed-form Newton–Euler route against the two autodiff routes, and its element-wise
-linear algebra against numpy."""
+"""The closed-form Newton–Euler route against the two autodiff routes (and those two against each
+other), and its element-wise linear algebra against numpy."""
 
 import jax
 import jax.numpy as jnp
@@ -9,10 +9,27 @@ import pytest
 from diffcell.hexapod import dynamics as dyn
 from diffcell.hexapod import newton_euler as ne
 from diffcell.hexapod.bodies import WORKOBJECT, hexapod_bodies, leg_home_frames
-from diffcell.hexapod.cases import case_study, compress_case
-from diffcell.hexapod.design import evaluate
+from diffcell.hexapod.cases import Case, case_study
 from diffcell.hexapod.geometry import INITIAL_POSE, geometry
 from diffcell.hexapod.kinematics import inverse_condition_number, leg_lengths
+
+
+@jax.jit
+def _kane_and_lagrange(A, B, bodies, case):
+    """Leg forces of the two autodiff routes along ``case`` (``inverse_dynamics``, leg home frames
+    at the initial pose): one program (the Lagrangian route is slow to compile), shared by every
+    design and every case of 27 samples (:func:`_every_third`), since they enter as arguments."""
+    return [dyn.inverse_dynamics(A, B, bodies, case, method=m) for m in ("kane", "lagrange")]
+
+
+def _every_third(case, **states):
+    """Every third sample of a case study at dt=0.1 (27 samples), ``states`` replacing its pose
+    rates or forces; nameless, so that every such case is the same jit cache key."""
+    take = lambda x: x[::3]
+    fields = dict(t=take(case.t), pose=take(case.pose), velocity=take(case.velocity),
+                  acceleration=take(case.acceleration), force=take(case.force),
+                  positioning=take(case.positioning), manufacturing=take(case.manufacturing))
+    return Case(**{**fields, **states}, force_point=case.force_point)
 
 
 @pytest.mark.parametrize("name", ["sg4", "gd26u"])
@@ -30,10 +47,7 @@ def test_newton_euler_equals_kane_and_lagrange_at_random_states(name, rng):
     f = jnp.asarray(rng.normal(size=(n, 3)) * 300.0)
     tau, lengths = ne.leg_forces_and_lengths(A, B, bodies, R0, ne.platform_motion(pose, xd, xdd),
                                              f, case.force_point)
-    # The Lagrangian route is the reference but slow to compile: one family checks against it.
-    for method in ("kane", "lagrange") if name == "sg4" else ("kane",):
-        ref = jax.jit(jax.vmap(lambda x, v, a, F: dyn.inverse_dynamics_at(A, B, bodies, R0, x, v, a, F, case.force_point,
-                                                                  method=method)))(pose, xd, xdd, f)
+    for ref in _kane_and_lagrange(A, B, bodies, _every_third(case, velocity=xd, acceleration=xdd, force=f)):
         np.testing.assert_allclose(tau, ref, rtol=1e-9, atol=1e-8 * float(jnp.max(jnp.abs(ref))))
     np.testing.assert_allclose(lengths, jax.vmap(lambda x: leg_lengths(A, B, x))(pose), rtol=1e-13)
     one = dyn.inverse_dynamics_at(A, B, bodies, R0, pose[3], xd[3], xdd[3], f[3], case.force_point,
@@ -72,9 +86,12 @@ def test_householder_solve_derivatives_in_both_modes_match_a_dense_solve(rng):
         return jnp.linalg.solve(m, v)
 
     args = (jnp.asarray(M), jnp.asarray(b))
-    for transform in (jax.jacfwd, jax.jacrev):
-        for got, ref in zip(transform(ours, argnums=(0, 1))(*args), transform(dense, argnums=(0, 1))(*args)):
-            np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-12)
+    # all four derivatives in one compiled program (eager, the unrolled solve's derivatives
+    # dispatch op by op)
+    jacobians = jax.jit(lambda *a: [[t(f, argnums=(0, 1))(*a) for f in (ours, dense)] for t in (jax.jacfwd, jax.jacrev)])
+    for (got, ref) in jacobians(*args):  # forward mode, then reverse mode
+        for g_, r_ in zip(got, ref):
+            np.testing.assert_allclose(g_, r_, rtol=1e-10, atol=1e-12)
 
 
 def test_elementwise_conditioning_matches_svd(rng):
@@ -85,20 +102,22 @@ def test_elementwise_conditioning_matches_svd(rng):
                                jax.vmap(lambda x: inverse_condition_number(A, B, x))(poses), rtol=1e-9)
 
 
-def test_compressed_case_and_every_route_give_the_same_evaluation(rng):
-    case = case_study("II", dt=0.05)  # hold phases of 19 and 40 identical samples
-    small = compress_case(case)
-    assert small.t.shape[0] < 0.65 * case.t.shape[0]
-    np.testing.assert_allclose(float(small.samples), case.t.shape[0])
-    g = geometry("sg4")
-    p = jnp.asarray(rng.uniform(g.lower, g.upper))
-    full = jax.jit(lambda q: evaluate(g, q, case, n_slices=16, compress=False, method="kane", time_chunk=32))(p)
-    for kw in ({}, {"time_chunk": 40, "slice_batch": 5}):
-        ev = jax.jit(lambda q: evaluate(g, q, case, n_slices=16, **kw))(p)
-        for field in ("F", "W1", "V_W", "max_force_positioning", "max_force_manufacturing",
-                      "min_leg_margin", "min_inverse_condition"):
-            np.testing.assert_allclose(getattr(ev, field), getattr(full, field), rtol=1e-9, err_msg=f"{kw} {field}")
-        assert bool(ev.feasible) == bool(full.feasible)
-    # A traced case cannot be compressed: evaluated as it is, same numbers.
-    traced = jax.jit(lambda c: evaluate(g, p, c, n_slices=16).F)(case)
-    np.testing.assert_allclose(traced, full.F, rtol=1e-9)
+# The compressed case and the Kane route of evaluate against its default Newton-Euler route:
+# tests/hexapod/test_design.py::test_compressed_case_and_every_route_give_the_same_evaluation (moved
+# there: its Newton-Euler evaluation is that file's compiled cost).
+
+
+@pytest.mark.parametrize("name", ["gd26u"])
+def test_kane_and_lagrange_agree(name):
+    """Along a case study (moved here from test_dynamics.py: it shares the compiled routes of
+    the random-state test above)."""
+    g = geometry(name)
+    A, B = g.build(jnp.asarray(g.x0))
+    bodies = hexapod_bodies(A, B, WORKOBJECT)
+    # every third sample: the move, the hold and the -y force (t = 6.0, 6.3, .., 7.8 s)
+    case = _every_third(case_study("robust", dt=0.1))
+    assert np.any(np.asarray(case.force)[:, 1] < 0) and np.ptp(np.asarray(case.pose)[:, 2]) > 0.1
+    kane, lagrange = _kane_and_lagrange(A, B, bodies, case)
+    np.testing.assert_allclose(kane, lagrange, rtol=1e-10, atol=1e-8)
+    with pytest.raises(ValueError, match="unknown inverse-dynamics method"):
+        dyn.inverse_dynamics(A, B, bodies, case, method="euler")

@@ -24,10 +24,18 @@ slice_area = jax.jit(ws.slice_area)
 slice_areas = jax.jit(ws.slice_areas)
 z_range = jax.jit(ws.workspace_z_range)
 inside = jax.jit(ws.inside_workspace)
-N_GRAD = 32  # slices of the volume whose gradient is checked
-grad_volume = jax.jit(jax.grad(lambda A, B, lmin, lmax: ws.workspace_volume(A, B, lmin, lmax, n_slices=N_GRAD),
+# The volume's gradient, at the default 64 slices (so that its finite differences and the
+# one-by-one volumes of the vmap test share the forward program of the other tests), all slices
+# side by side (slice_batch=0, a knob that changes only the speed: the program has no loop and
+# compiles ~40 % faster; reverse mode through the default lax.map of slice batches is
+# differentiated in tests/hexapod/test_design.py::test_batched_equals_one_by_one_and_gradients_are_finite).
+grad_volume = jax.jit(jax.grad(lambda A, B, lmin, lmax: ws.workspace_volume(A, B, lmin, lmax, slice_batch=0),
                                argnums=(0, 1)))
 grad_slice = jax.jit(jax.grad(ws.slice_area, argnums=(0, 1, 2, 3, 4)))
+# Every grid count uses this resolution (one compile per rotation/bounds variant); its error, a
+# cell count's, is ~1e-3 relative for the SPEC designs (workspace_volume_grid), well inside the
+# 1e-2 the tests allow.
+GRID_RES = 128
 
 
 # ----------------------------------------------------------------------------- references
@@ -106,7 +114,12 @@ ZS = (0.07, 0.25, 0.42, 0.50, 0.52, 0.60, 0.70)
 
 # ----------------------------------------------------------------------------- slice area
 
-@pytest.mark.parametrize("label,A,B", DESIGNS, ids=[d[0] for d in DESIGNS])
+# The x0 designs and the first random design of each family (the numpy scan line costs ~0.1 s a
+# height; the second random designs add no other family or kind of design).
+SCANLINE_DESIGNS = DESIGNS[:3] + DESIGNS[3::2]
+
+
+@pytest.mark.parametrize("label,A,B", SCANLINE_DESIGNS, ids=[d[0] for d in SCANLINE_DESIGNS])
 def test_slice_area_matches_scanline_integration(label, A, B):
     c = _centres(A, B)
     exact = np.asarray(slice_areas(A, B, jnp.asarray(ZS), L_MIN, L_MAX))
@@ -182,7 +195,7 @@ def test_six_circles_through_one_point():
     c = _centres(A, B)
     rho = np.linalg.norm(c[:, :2], axis=1)
     assert np.ptp(rho) < 1e-12
-    z = c[0, 2] + np.sqrt(L_MIN**2 - rho[0] ** 2)
+    z = float(c[0, 2] + np.sqrt(L_MIN**2 - rho[0] ** 2))  # a Python float, as elsewhere: one jit cache key
     ref = scanline_area(c, z)
     assert float(slice_area(A, B, z, L_MIN, L_MAX)) == pytest.approx(ref, rel=2e-5)
     a32 = slice_area(A.astype(jnp.float32), B.astype(jnp.float32), jnp.float32(z), L_MIN, L_MAX)
@@ -195,15 +208,17 @@ def test_hemispherical_shell_volume_when_all_legs_are_co_centred():
     A = jnp.tile(jnp.array([0.1, -0.05, 0.04]), (6, 1))
     B = jnp.tile(jnp.array([0.02, 0.03, -0.0185]), (6, 1))
     exact = 2.0 / 3.0 * np.pi * (L_MAX**3 - L_MIN**3)
-    assert float(volume(A, B, L_MIN, L_MAX, n_slices=16)) == pytest.approx(exact, rel=1e-10)
-    assert float(volume_grid(A, B, L_MIN, L_MAX, resolution=96)) == pytest.approx(exact, rel=1e-2)
+    # The slice area is piecewise polynomial in z here and the panels end at its break, so the
+    # quadrature is exact at any n_slices: the default (64, the program the other tests use).
+    assert float(volume(A, B, L_MIN, L_MAX)) == pytest.approx(exact, rel=1e-10)
+    assert float(volume_grid(A, B, L_MIN, L_MAX, resolution=GRID_RES)) == pytest.approx(exact, rel=1e-2)
 
 
 @pytest.mark.parametrize("idx", [0, 2, 9], ids=[DESIGNS[i][0] for i in (0, 2, 9)])
 def test_volume_matches_grid_count(idx):
     label, A, B = DESIGNS[idx]
     v = float(volume(A, B, L_MIN, L_MAX))
-    g = float(volume_grid(A, B, L_MIN, L_MAX, resolution=128))
+    g = float(volume_grid(A, B, L_MIN, L_MAX, resolution=GRID_RES))
     assert v > 0.01
     assert v == pytest.approx(g, rel=1e-2)
 
@@ -212,7 +227,7 @@ def test_volume_with_rotation_matches_grid_count():
     label, A, B = DESIGNS[0]
     rot = jnp.deg2rad(jnp.array([8.0, -3.0, -1.0]))
     v = float(volume(A, B, L_MIN, L_MAX, rotation=rot))
-    g = float(volume_grid(A, B, L_MIN, L_MAX, rotation=rot, resolution=128))
+    g = float(volume_grid(A, B, L_MIN, L_MAX, rotation=rot, resolution=GRID_RES))
     assert v == pytest.approx(g, rel=1e-2)
     assert v != pytest.approx(float(volume(A, B, L_MIN, L_MAX)), rel=1e-3)
 
@@ -227,8 +242,11 @@ def test_volume_quadrature_converges_with_n_slices():
         m = 24000
         zs = z_lo + (z_hi - z_lo) * (np.arange(m) + 0.5) / m
         ref = sum(float(area(A, B, jnp.asarray(chunk)).sum()) for chunk in np.split(zs, 8)) * (z_hi - z_lo) / m
-        errs = [abs(float(volume(A, B, L_MIN, L_MAX, n_slices=n)) / ref - 1) for n in (16, 64, 128)]
-        assert errs[1] < 5e-4 and errs[2] < 3e-5, (label, errs)
+        # 64 slices: the default, called as the other tests call it (an explicit n_slices=64 is
+        # another jit cache key: another compile of the same program)
+        vols = (volume(A, B, L_MIN, L_MAX), volume(A, B, L_MIN, L_MAX, n_slices=128))
+        errs = [abs(float(v) / ref - 1) for v in vols]
+        assert errs[0] < 5e-4 and errs[1] < 3e-5, (label, errs)
 
 
 def test_z_range_brackets_the_workspace():
@@ -253,7 +271,7 @@ def test_empty_workspace_is_zero_with_finite_gradient():
     assert np.all(np.isfinite(gA)) and np.all(np.isfinite(gB))
     z_lo, z_hi = z_range(A, B, 0.05, 0.06)
     assert float(z_hi) == float(z_lo)
-    assert float(volume_grid(A, B, 0.05, 0.06, resolution=32)) == 0.0
+    assert float(volume_grid(A, B, 0.05, 0.06, resolution=GRID_RES)) == 0.0
 
 
 # ----------------------------------------------------------------------------- API
@@ -263,8 +281,9 @@ def test_inside_workspace_agrees_with_leg_lengths():
     rng = np.random.default_rng(0)
     p = rng.uniform([-0.35, -0.35, -0.1], [0.35, 0.35, 0.8], size=(2000, 3))
     rot = np.deg2rad([5.0, -4.0, 10.0])
+    lengths_at = jax.jit(jax.vmap(lambda q, angles: leg_lengths(A, B, jnp.concatenate([q, angles])), in_axes=(0, None)))
     for angles in (np.zeros(3), rot):
-        lengths = jax.vmap(lambda q: leg_lengths(A, B, jnp.concatenate([q, jnp.asarray(angles)])))(jnp.asarray(p))
+        lengths = lengths_at(jnp.asarray(p), jnp.asarray(angles))
         c = _centres(A, B, angles)
         expect = np.all((lengths >= L_MIN) & (lengths <= L_MAX), axis=1) & (p[:, 2] > c[:, 2].max())
         got = inside(A, B, jnp.asarray(p), L_MIN, L_MAX, rotation=jnp.asarray(angles))
@@ -281,9 +300,9 @@ def test_inside_workspace_agrees_with_leg_lengths():
 def test_grid_bounds_argument():
     label, A, B = DESIGNS[0]
     c = _centres(A, B)
-    auto = float(volume_grid(A, B, L_MIN, L_MAX, resolution=64))
+    auto = float(volume_grid(A, B, L_MIN, L_MAX, resolution=GRID_RES))
     box = (jnp.array([-0.8, -0.8, c[0, 2]]), jnp.array([0.8, 0.8, 0.8]))
-    given = float(volume_grid(A, B, L_MIN, L_MAX, resolution=64, bounds=box))
+    given = float(volume_grid(A, B, L_MIN, L_MAX, resolution=GRID_RES, bounds=box))
     assert given == pytest.approx(auto, rel=3e-2)
 
 
@@ -292,18 +311,19 @@ def test_vmap_and_jit_match_one_by_one():
     rng = np.random.default_rng(3)
     X = jnp.asarray(g.lower + (g.upper - g.lower) * rng.random((5, g.dim)))
     A, B = jax.vmap(g.build)(X)
-    batched = jax.jit(jax.vmap(lambda A, B: volume(A, B, L_MIN, L_MAX, n_slices=32)))(A, B)
-    single = np.array([float(volume(A[i], B[i], L_MIN, L_MAX, n_slices=32)) for i in range(5)])
-    np.testing.assert_allclose(np.asarray(batched), single, rtol=1e-12)
     zs = jnp.linspace(0.1, 0.7, 7)
-    areas = jax.jit(jax.vmap(lambda A, B: slice_areas(A, B, zs, L_MIN, L_MAX)))(A, B)
-    np.testing.assert_allclose(np.asarray(areas[2]), [float(slice_area(A[2], B[2], z, L_MIN, L_MAX)) for z in zs],
-                               rtol=1e-12)
+    # one batched program for both (the default 64 slices: the one-by-one volumes are the
+    # program of the other tests)
+    batched, areas = jax.jit(jax.vmap(lambda A, B: (volume(A, B, L_MIN, L_MAX), slice_areas(A, B, zs, L_MIN, L_MAX))))(A, B)
+    single = np.array([float(volume(A[i], B[i], L_MIN, L_MAX)) for i in range(5)])
+    np.testing.assert_allclose(np.asarray(batched), single, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(areas[2]), [float(slice_area(A[2], B[2], float(z), L_MIN, L_MAX)) for z in zs],
+                               rtol=1e-12)  # (Python-float heights, as in the other tests: the same compiled program)
 
 
 def test_gradients_match_finite_differences():
     label, A, B = DESIGNS[7]  # a random OA12 design: no symmetry
-    f = lambda A, B: volume(A, B, L_MIN, L_MAX, n_slices=N_GRAD)
+    f = lambda A, B: volume(A, B, L_MIN, L_MAX)
     gA, gB = grad_volume(A, B, L_MIN, L_MAX)
     assert np.all(np.isfinite(gA)) and np.all(np.isfinite(gB)) and np.abs(gA).max() > 1e-2
     h = 1e-6
