@@ -489,12 +489,14 @@ def _run_figures(run: RunDir, folder: str, records, data) -> list:
 def _execute(cfg, specs, run: RunDir, folder: str, stages, on_record=None) -> dict:
     """Run the specs not stored yet, writing each result.json as soon as it exists (then
     ``on_record(spec, record)``)."""
+    import jax
+
     from diffcell.optim.sweep import run_sweep
 
     records = _stored_records(run, specs, folder)
     try:
         for spec, rec in run_sweep(specs, done=records, reevaluate_other=cfg.reevaluate, progress=stages,
-                                   execution=cfg.execution.sweep_execution()):
+                                   execution=cfg.execution.sweep_execution(jax.default_backend())):
             run.write_json(f"{folder}/{spec.id}/result.json" if folder else "result.json", rec)
             records[spec.id] = rec
             if on_record is not None:

@@ -563,17 +563,26 @@ class ExecutionSection(StrictModel):
     choices of speed, not of results. ``auto`` picks by the backend (docs/optim.md)."""
 
     workers: PositiveInt | None = Field(
-        None, description="batch groups optimised concurrently (null: the host's cores, at most "
-        "4 on a CPU, 8 next to an accelerator; 1: one after another)")
-    ga_layout: Literal["auto", "batched", "per_run", "host_loop"] = "auto"
+        None, description="lanes optimised concurrently (null: the host's cores, at most 4; "
+        "1: one after another)")
+    ga_layout: Literal["engine", "batched", "per_run"] = Field(
+        "engine", description="engine: every GA and NSGA-II run advances together through one "
+        "shared evaluation; batched / per_run: a compiled while_loop per group or run")
+    evaluation_rows: PositiveInt | None = Field(
+        None, description="rows per call of the engine's shared evaluation (null: 19 on a CPU, "
+        "whose calls go to a thread per core, 1024 on an accelerator: one call a step)")
     evaluation_layout: Literal["auto", "fused", "shared"] = "auto"
     reevaluate_layout: Literal["auto", "per_design", "chunked", "host"] = "auto"
 
-    def sweep_execution(self):
-        """The :class:`~diffcell.optim.sweep.SweepExecution` of this section."""
+    def sweep_execution(self, platform: str = "cpu"):
+        """The :class:`~diffcell.optim.sweep.SweepExecution` of this section; ``platform``
+        (the device kind the run uses, ``"cpu"``, ``"gpu"``, ...) fills the choices left
+        null. The one place where an execution choice follows the platform."""
         from diffcell.optim.sweep import SweepExecution
 
+        rows = self.evaluation_rows or (19 if platform == "cpu" else 1024)
         return SweepExecution(workers=self.workers, ga_layout=self.ga_layout,
+                              evaluation_rows=rows,
                               evaluation_layout=self.evaluation_layout,
                               reevaluate_layout=self.reevaluate_layout)
 

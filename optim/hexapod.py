@@ -323,39 +323,43 @@ class _SharedJoints:
         self._programs: dict = {}
         self._lock = threading.Lock()
 
-    def program(self, dtype, case_args) -> Callable:
+    def program(self, dtype, case_args, rows: int = SHARED_ROWS) -> Callable:
         leaves, tree = jax.tree_util.tree_flatten(case_args)
-        key = (np.dtype(dtype), tree, tuple((np.shape(a), np.dtype(a.dtype)) for a in leaves))
+        key = (np.dtype(dtype), int(rows), tree,
+               tuple((np.shape(a), np.dtype(a.dtype)) for a in leaves))
         exe = self._programs.get(key)
         if exe is None:
             with self._lock:
                 exe = self._programs.get(key)
                 if exe is None:
-                    rows = jax.ShapeDtypeStruct((SHARED_ROWS,), dtype)
+                    weights = jax.ShapeDtypeStruct((rows,), dtype)
                     shapes = jax.tree_util.tree_map(
                         lambda a: jax.ShapeDtypeStruct(np.shape(a), a.dtype), case_args)
                     exe = jax.jit(self.block).lower(
-                        jax.ShapeDtypeStruct((SHARED_ROWS, 36), dtype), rows, rows, shapes).compile()
+                        jax.ShapeDtypeStruct((rows, 36), dtype), weights, weights, shapes).compile()
                     self._programs[key] = exe
         return exe
 
-    def __call__(self, J, k1, k2, case_args) -> tuple[np.ndarray, ...]:
+    def __call__(self, J, k1, k2, case_args, rows: int = SHARED_ROWS) -> tuple[np.ndarray, ...]:
         """``J`` (N, 36), ``k1``, ``k2`` (N,) or scalars, one case -> the fields of
-        ``_SHARED_FIELDS``, each (N,) NumPy in ``J``'s dtype."""
+        ``_SHARED_FIELDS``, each (N,) NumPy in ``J``'s dtype; in blocks of ``rows`` rows (one
+        compiled program per block size; a row's numbers depend on the block size at most in
+        the last bits, never on the other rows)."""
         J = np.asarray(J)
         n = J.shape[0]
+        rows = int(rows)
         k1 = np.broadcast_to(np.asarray(k1, J.dtype), (n,))
         k2 = np.broadcast_to(np.asarray(k2, J.dtype), (n,))
-        exe = self.program(J.dtype, case_args)
-        m = -(-n // SHARED_ROWS) * SHARED_ROWS
+        exe = self.program(J.dtype, case_args, rows)
+        m = -(-n // rows) * rows
         pad = lambda a: np.concatenate([a, np.repeat(a[-1:], m - n, axis=0)])  # noqa: E731
         J, k1, k2 = pad(J), pad(k1), pad(k2)
 
         def block(i):
-            out = exe(J[i:i + SHARED_ROWS], k1[i:i + SHARED_ROWS], k2[i:i + SHARED_ROWS], case_args)
+            out = exe(J[i:i + rows], k1[i:i + rows], k2[i:i + rows], case_args)
             return [np.asarray(a) for a in out]
 
-        starts = range(0, m, SHARED_ROWS)
+        starts = range(0, m, rows)
         # A block runs on one core (19 rows are too few for XLA to split), and one device runs
         # its calls one after another: the blocks of a call go to a thread per core, so that a
         # sweep's last lane alone still keeps every core busy. Each block is the same program

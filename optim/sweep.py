@@ -6,32 +6,32 @@ per run as soon as it exists, so the caller (the CLI, the only writer) can store
 kill loses at most the runs in flight, and a rerun that skips the stored runs ends with the same
 results (every run's PRNG key is ``PRNGKey(seed)``; nothing depends on which runs share a batch).
 
-Batching: GA runs that differ only in ``case``, ``k1``, ``k2`` and ``seed`` have the same shapes
-(the case is a traced argument, every case padded to one length,
-:func:`~diffcell.optim.hexapod.case_arguments`); they share ONE compiled program. On a single
-device (:func:`ga_layout` ``"per_run"``, CPU or GPU) it is the unbatched GA
-(:func:`diffcell.optim.ga_run`), called run after run: a vmapped ``while_loop`` computes every
-run until the slowest stops, compiles twice as long and traces longer, and the runs take
-milliseconds each. On a CPU (``"host_loop"``) the GA's and NSGA-II's generations are driven
-from the host (:func:`diffcell.optim.ga.ga_host_loop`, :func:`diffcell.optim.nsga2.
-nsga2_host_loop`) and every family's designs go through ONE compiled
-evaluation program (:func:`~diffcell.optim.hexapod.evaluation_layout` ``"shared"``), which
-compiles once per sweep instead of once per family. With several local devices (``"batched"``) it is the GA vmapped over the
-runs and sharded over the devices with :func:`jax.shard_map` (each device runs its slice of
-the runs; the batch is padded to a multiple of the device count with copies of its last run,
-whose results are dropped). NSGA-II groups likewise. Other methods run one after another
-through :func:`diffcell.optim.minimize` (the SciPy baselines evaluate their local solves in
-lockstep off the CPU, :func:`diffcell.optim.baselines.local_solves_mode`).
+Layout (:func:`ga_layout`, an explicit choice of :class:`SweepExecution`): by default
+(``"engine"``) every GA and NSGA-II run with the analytic evaluator advances together,
+generation by generation (:func:`diffcell.jobs.engine.advance_together`): each generation's
+designs of every run -- every family, case and weighting -- go through ONE call of the
+evaluation program that all families share (:class:`diffcell.hexapod.problem.
+SharedDesignEvaluation`, blocks of :attr:`SweepExecution.evaluation_rows` rows), compiled once
+per sweep; each run's GA or NSGA-II logic is its strategy's own small programs
+(:class:`diffcell.optim.GA`, :class:`diffcell.optim.NSGA2`), compiled once per family. Runs with
+the MJX evaluator, and the other layouts, run per batch group: GA runs that differ only in
+``case``, ``k1``, ``k2`` and ``seed`` have the same shapes (the case is a traced argument, every
+case padded to one length, :func:`~diffcell.optim.hexapod.case_arguments`) and share ONE
+compiled ``while_loop`` program, called run after run (``"per_run"``) or vmapped over the runs
+and sharded over the devices with :func:`jax.shard_map` (``"batched"``; the batch is padded to a
+multiple of the device count with copies of its last run, whose results are dropped). Other
+methods run one after another through :func:`diffcell.optim.minimize`.
 
 Re-evaluation with the other evaluator (``reevaluate_other``): on a CPU per group as it finishes;
 elsewhere in the background on the host's cores as each group finishes (or, with the
 ``chunked`` layout, in ONE batched call over every optimum once all groups are done), the
 records yielded twice (see :func:`run_sweep`).
 
-Timing fields of a record: ``wall_time_s`` is the run's own time after compilation with the
-``per_run`` layout, its share of its batch program with ``batched`` (the batch time divided by
-the runs in it; a batched run cannot be timed alone), ``batch_wall_time_s`` the whole group,
-``compile_time_s`` the compilation (0 when cached).
+Timing fields of a record: ``wall_time_s`` is, in the engine, the time from the engine's start
+to the run's last generation (compilation included); with ``per_run`` the run's own time after
+compilation; with ``batched`` its share of its batch program (the batch time divided by the runs
+in it). ``batch_wall_time_s`` is the whole group's (the engine: as ``wall_time_s``),
+``compile_time_s`` the compilation where it is timed apart (0 when cached or in the engine).
 """
 
 from __future__ import annotations
@@ -47,12 +47,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .ga import GASettings, TERMINATION_CODES, ga_host_loop, ga_run
-from .hexapod import (REPORT_FIELDS, HexapodModel, evaluation_layout, gd26_inner_bounds,
+from .ga import GASettings, TERMINATION_CODES, ga_run
+from .hexapod import (REPORT_FIELDS, SHARED_ROWS, HexapodModel, evaluation_layout, gd26_inner_bounds,
                       hexapod_model, hexapod_problem, host_build, joints_of, reevaluate,
-                      reevaluate_joints, reevaluate_layout, shared_cost_and_constraints)
+                      reevaluate_joints, reevaluate_layout)
 from .minimize import minimize
-from .nsga2 import NSGA2Output, NSGA2Settings, nsga2_host_loop, nsga2_result, nsga2_run
+from .nsga2 import NSGA2Output, NSGA2Settings, nsga2_result, nsga2_run
 from .result import to_jsonable
 
 __all__ = ["RunSpec", "SweepExecution", "run_id", "batch_groups", "batched_ga", "ga_layout", "LAYOUTS", "run_sweep",
@@ -200,35 +200,29 @@ def batched_nsga2(evaluate: Callable, lower, upper, x0, settings: NSGA2Settings,
     return NSGA2Output(**out), t_compile, t_run
 
 
-LAYOUTS = ("auto", "batched", "per_run", "host_loop")
+LAYOUTS = ("engine", "batched", "per_run")
 
 
-def ga_layout(layout: str = "auto", n_devices: int = 1, evaluation: str = "auto") -> str:
-    """How a sweep runs a group of GA / NSGA-II runs: ``"batched"``, ``"per_run"`` or
-    ``"host_loop"``.
+def ga_layout(layout: str = "engine") -> str:
+    """How a sweep runs its GA and NSGA-II runs, checked: ``"engine"``, ``"batched"`` or
+    ``"per_run"``.
 
-    ``"host_loop"`` (the analytic evaluator): each run is
-    :func:`~diffcell.optim.ga.ga_host_loop` (NSGA-II: :func:`~diffcell.optim.nsga2.
-    nsga2_host_loop`), the algorithm's logic compiled per family and the evaluation ONE
-    program shared by every family; with the MJX evaluator it means ``"per_run"``.
-    ``"auto"`` (the default) picks ``"batched"`` when the runs are sharded over several devices
-    (``n_devices > 1``), else ``"host_loop"`` where the evaluation layout ``evaluation``
-    (:func:`~diffcell.optim.hexapod.evaluation_layout`) is shared (a CPU's default), else
-    ``"per_run"``. Why: a vmapped ``while_loop`` computes every run until the slowest one
-    stops, and vmapping the GA over runs with their own case data doubles XLA's compile time
-    and traces longer. On a CPU, which is compute-bound at one run's population, batching buys
-    nothing (the thesis grid's five family programs: 84 instead of 124 CPU-seconds, compile
-    and run, with the same optima bit for bit). On one H100 it buys nothing either: the thesis
-    sweep after compilation took 6.05 s per run against 6.07 s batched, and its first pass 59.0
-    instead of 73.0 s (less tracing under the GIL, which the sweep's lanes share;
-    BENCHMARKS.md).
+    * ``"engine"`` (the default, on every backend): every GA and NSGA-II run of the sweep
+      with the analytic evaluator advances together, generation by generation
+      (:func:`diffcell.jobs.engine.advance_together`), each generation's designs of every
+      run in ONE call of the evaluation program that every family shares
+      (:class:`diffcell.hexapod.problem.SharedDesignEvaluation`, blocks of
+      :attr:`SweepExecution.evaluation_rows` rows). Runs with the MJX evaluator go
+      ``"per_run"``.
+    * ``"batched"``: a group's runs vmapped in one compiled ``while_loop`` program each, sharded
+      over :attr:`SweepExecution.n_devices` devices.
+    * ``"per_run"``: one compiled single-run ``while_loop`` program per group, called run after
+      run.
+
+    The layouts give the same optima up to round-off where their evaluation programs differ.
     """
     if layout not in LAYOUTS:
         raise ValueError(f"GA layout must be one of {', '.join(LAYOUTS)}, got {layout!r}")
-    if layout == "auto":
-        if n_devices > 1:
-            return "batched"
-        return "host_loop" if evaluation_layout(evaluation) == "shared" else "per_run"
     return layout
 
 
@@ -241,7 +235,10 @@ class SweepExecution:
     Attributes:
       workers: batch groups optimised concurrently, in threads (``None``:
         :func:`default_workers`; 1: one after another in the caller's thread).
-      ga_layout: GA and NSGA-II groups, :func:`ga_layout`.
+      ga_layout: GA and NSGA-II runs, :func:`ga_layout` (default ``"engine"``).
+      evaluation_rows: rows of one call of the shared evaluation program in the ``"engine"``
+        layout (:class:`~diffcell.hexapod.problem.SharedDesignEvaluation`; 19 suits a CPU,
+        ~1024 a GPU).
       evaluation_layout: the analytic evaluation of host-driven code,
         :func:`~diffcell.optim.hexapod.evaluation_layout`.
       reevaluate_layout: the re-evaluation of optima, :func:`~diffcell.optim.hexapod.
@@ -250,7 +247,8 @@ class SweepExecution:
     """
 
     workers: int | None = None
-    ga_layout: str = "auto"
+    ga_layout: str = "engine"
+    evaluation_rows: int = SHARED_ROWS
     evaluation_layout: str = "auto"
     reevaluate_layout: str = "auto"
     n_devices: int | None = None
@@ -261,6 +259,8 @@ class SweepExecution:
         if self.n_devices is not None and int(self.n_devices) < 1:
             raise ValueError(f"n_devices must be a positive integer or None, got {self.n_devices!r}")
         ga_layout(self.ga_layout)
+        if int(self.evaluation_rows) < 1:
+            raise ValueError(f"evaluation_rows must be a positive integer, got {self.evaluation_rows!r}")
         evaluation_layout(self.evaluation_layout)
         reevaluate_layout(self.reevaluate_layout)
 
@@ -415,11 +415,78 @@ def _group_evaluator(specs: Sequence[RunSpec], model, with_case, without_case):
     return with_case(model.evaluate_case), jax.tree_util.tree_map(lambda *a: jnp.stack(a), *per_run)
 
 
-def _group_layout(model: HexapodModel, n_devices: int, execution: SweepExecution) -> str:
-    """:func:`ga_layout` for a group of ``model``: ``host_loop`` needs the shared analytic
-    evaluation (``model.joints_runner``); without it (the MJX evaluator) ``per_run``."""
-    layout = ga_layout(execution.ga_layout, n_devices, execution.evaluation_layout)
-    return "per_run" if layout == "host_loop" and model.joints_runner is None else layout
+def _group_layout(model: HexapodModel, execution: SweepExecution) -> str:
+    """The layout of a GA / NSGA-II group of ``model`` outside the engine: ``"per_run"`` for
+    the ``"engine"`` layout (its groups with the MJX evaluator), else the layout asked for."""
+    layout = ga_layout(execution.ga_layout)
+    return "per_run" if layout == "engine" else layout
+
+
+def _in_engine(spec: RunSpec, execution: SweepExecution) -> bool:
+    """Whether ``spec`` runs in the sweep engine: a GA or NSGA-II run with the analytic
+    evaluator in the ``"engine"`` layout."""
+    return (execution.ga_layout == "engine" and spec.method in BATCHED
+            and spec.model_dict().get("evaluator", "analytic") == "analytic")
+
+
+def _engine_runs(specs: Sequence[RunSpec], execution: SweepExecution):
+    """Yield ``([spec], [raw])`` as each of ``specs`` (GA and NSGA-II runs, analytic) finishes,
+    all of them advanced together through one shared evaluation
+    (:func:`diffcell.jobs.engine.advance_together`)."""
+    from diffcell.hexapod.problem import DesignRequest, SharedDesignEvaluation
+    from diffcell.jobs.engine import EngineRun, advance_together, warm_up
+
+    from .strategy import GA, NSGA2
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    def build(s: RunSpec) -> EngineRun:
+        model = hexapod_model(s.geometry, s.case, **s.model_dict())
+        problem = hexapod_problem(s.geometry, s.case, s.k1, s.k2, evaluation="fused", **s.model_dict())
+        key = jax.random.PRNGKey(int(s.seed))
+        if s.method == "ga":
+            strategy = GA(_ga_settings(s, model.geometry.dim))
+        else:
+            strategy = NSGA2(NSGA2Settings(**s.options_dict()))
+        return EngineRun(strategy, strategy.init(key, problem),
+                         DesignRequest(model, s.k1, s.k2, objectives=s.method == "nsga2"))
+
+    evaluation = SharedDesignEvaluation(rows=int(execution.evaluation_rows))
+    runs: list = [None] * len(specs)
+    # Runs of one kind (method, settings, family, case, model) share every program: the
+    # first of each kind is built and takes a discarded step in a thread of its own, so
+    # the kinds' programs compile in parallel rather than in the first step, one by one.
+    kinds: dict = {}
+    for i, s in enumerate(specs):
+        kinds.setdefault((s.method, s.options, s.geometry, s.case, s.model), []).append(i)
+
+    def build_kind(members):
+        runs[members[0]] = build(specs[members[0]])
+        warm_up(runs[members[0]], evaluation)
+        for i in members[1:]:
+            runs[i] = build(specs[i])
+
+    workers = default_workers() if execution.workers is None else int(execution.workers)
+    with ThreadPoolExecutor(max(1, workers)) as pool:
+        list(pool.map(build_kind, kinds.values()))
+    for i, state, seconds in advance_together(runs, evaluation):
+        s, strategy = specs[i], runs[i].strategy
+        if s.method == "ga":
+            out = jax.tree_util.tree_map(np.asarray, strategy.output(state))
+            settings = strategy.settings
+            gens = int(out.generations)
+            raw = {
+                "x": out.best_x, "evaluations": int(out.evaluations),
+                "termination": TERMINATION_CODES[int(out.termination)],
+                "optimizer_f": float(out.best_f),
+                "optimizer_feasible": bool(out.best_violation <= settings.constraint_tolerance),
+                "history": {k: np.asarray(out.history[k])[:gens + 1] for k in ("best", "mean", "evaluations")},
+                "wall_time_s": seconds, "extra": {"generations": gens}}
+        else:
+            raw = _raw_from_result(s, strategy.result(state, None, run_time_s=seconds, wall_time_s=seconds))
+        raw.update(batch_wall_time_s=seconds, compile_time_s=0.0, batch_size=len(specs), devices=1)
+        raw["extra"]["layout"] = "engine"
+        yield [s], [raw]
 
 
 def _run_nsga2_group(specs: Sequence[RunSpec], n_devices: int, batch: int,
@@ -433,14 +500,11 @@ def _run_nsga2_group(specs: Sequence[RunSpec], n_devices: int, batch: int,
     settings = NSGA2Settings(**s0.options_dict())
     evaluate, case_args = _group_evaluator(specs, model, _objectives_constraints_cost_case,
                                            _objectives_constraints_cost)
-    layout = _group_layout(model, n_devices, execution)
-    if layout == "host_loop":
-        out, t_compile, t_batch = _host_loop_nsga2(specs, model, settings)
-    else:
-        out, t_compile, t_batch = batched_nsga2(
-            evaluate, g.lower, g.upper, g.x0, settings, [s.k1 for s in specs],
-            [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch, case_args, layout)
-    per_run = layout in ("per_run", "host_loop")
+    layout = _group_layout(model, execution)
+    out, t_compile, t_batch = batched_nsga2(
+        evaluate, g.lower, g.upper, g.x0, settings, [s.k1 for s in specs],
+        [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch, case_args, layout)
+    per_run = layout == "per_run"
     raws = []
     for i, s in enumerate(specs):
         one = jax.tree_util.tree_map(lambda a: a[i], out)  # with its costs: no problem needed
@@ -461,16 +525,13 @@ def _run_ga_group(specs: Sequence[RunSpec], n_devices: int, batch: int,
     model = hexapod_model(s0.geometry, s0.case, **s0.model_dict())
     g = model.geometry
     settings = _ga_settings(s0, g.dim)
-    layout = _group_layout(model, n_devices, execution)
-    if layout == "host_loop":
-        out, t_compile, t_batch = _host_loop_ga(specs, model, settings)
-    else:
-        evaluate, case_args = _group_evaluator(specs, model, _cost_and_constraints_case,
-                                               _cost_and_constraints)
-        out, t_compile, t_batch = batched_ga(
-            evaluate, g.lower, g.upper, g.x0, settings, [s.k1 for s in specs],
-            [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch, case_args, layout)
-    per_run = layout in ("per_run", "host_loop")
+    layout = _group_layout(model, execution)
+    evaluate, case_args = _group_evaluator(specs, model, _cost_and_constraints_case,
+                                           _cost_and_constraints)
+    out, t_compile, t_batch = batched_ga(
+        evaluate, g.lower, g.upper, g.x0, settings, [s.k1 for s in specs],
+        [s.k2 for s in specs], [s.seed for s in specs], n_devices, batch, case_args, layout)
+    per_run = layout == "per_run"
     raws = []
     for i, s in enumerate(specs):
         gens = int(out["generations"][i])
@@ -487,45 +548,6 @@ def _run_ga_group(specs: Sequence[RunSpec], n_devices: int, batch: int,
             "extra": {"generations": gens, "layout": layout},
         })
     return raws
-
-
-def _host_loop_runs(specs: Sequence[RunSpec], model: HexapodModel, run: Callable,
-                    objectives: bool = False) -> tuple[list, list]:
-    """The runs of a GA or NSGA-II group one after another, each ``run(evaluate, key)`` with
-    ``evaluate`` its weights' and case's host evaluation through the shared program
-    (:func:`~diffcell.optim.hexapod.shared_cost_and_constraints`); returns the outputs and
-    each run's seconds. Compilation happens inside the first run (the group's compile time is
-    reported as 0: it is in that run's time)."""
-    outs, seconds = [], []
-    for s in specs:
-        case_args = hexapod_model(s.geometry, s.case, **s.model_dict()).case_args
-        evaluate = shared_cost_and_constraints(model, s.k1, s.k2, case_args, objectives=objectives)
-        t0 = time.perf_counter()
-        outs.append(run(evaluate, jax.random.PRNGKey(int(s.seed))))
-        seconds.append(time.perf_counter() - t0)
-    return outs, seconds
-
-
-def _host_loop_ga(specs: Sequence[RunSpec], model: HexapodModel,
-                  settings: GASettings) -> tuple[dict, float, float]:
-    """A GA group as :func:`~diffcell.optim.ga.ga_host_loop` runs (:func:`_host_loop_runs`),
-    outputs stacked as :func:`_per_run` gives them."""
-    g = model.geometry
-    outs, seconds = _host_loop_runs(specs, model, lambda evaluate, key: _ga_fields(
-        ga_host_loop(evaluate, g.lower, g.upper, key, g.x0, settings)))
-    stacked = {k: np.stack([o[k] for o in outs]) for k in outs[0]}
-    stacked["run_seconds"] = np.asarray(seconds)
-    return stacked, 0.0, float(sum(seconds))
-
-
-def _host_loop_nsga2(specs: Sequence[RunSpec], model: HexapodModel,
-                     settings: NSGA2Settings) -> tuple[NSGA2Output, float, float]:
-    """An NSGA-II group as :func:`~diffcell.optim.nsga2.nsga2_host_loop` runs
-    (:func:`_host_loop_runs`), outputs stacked as :func:`batched_nsga2` gives them."""
-    g = model.geometry
-    outs, seconds = _host_loop_runs(specs, model, lambda evaluate, key: nsga2_host_loop(
-        evaluate, g.lower, g.upper, key, g.x0, settings), objectives=True)
-    return jax.tree_util.tree_map(lambda *a: np.stack(a), *outs), 0.0, float(sum(seconds))
 
 
 def run_one(spec: RunSpec, execution: SweepExecution | None = None) -> dict:
@@ -753,13 +775,12 @@ def _lane(group: Sequence[RunSpec]):
 
 
 def default_workers() -> int:
-    """Concurrent groups of :func:`run_sweep` by default: the host's cores, at most 4 on a CPU
-    and 8 next to an accelerator (compilation is one thread per program; on the 2-core CPU two
-    lanes keep both cores busy; with 8, the thesis sweep's eight lanes all compile at once: on
-    one H100 its first pass took 85.7 s instead of 100.6 s with 4, BENCHMARKS.md)."""
+    """Concurrent lanes of :func:`run_sweep` by default: the host's cores, at most 4
+    (compilation is one thread per program; the thesis sweep has four lanes: the engine's
+    GA and NSGA-II runs, the SciPy baselines, the two-stage GA, and re-evaluation)."""
     import os
 
-    return max(1, min(4 if jax.default_backend() == "cpu" else 8, os.cpu_count() or 1))
+    return max(1, min(4, os.cpu_count() or 1))
 
 
 def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_other: bool = False,
@@ -825,12 +846,18 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
     # runs the same program shapes as an uninterrupted one, so its numbers are the same.
     full = {tuple(sorted(s.id for s in g)): len(g) for g in batch_groups(specs)}
     size = {i: n for ids, n in full.items() for i in ids}
-    groups = batch_groups([s for s in specs if s.id not in done])
+    todo_specs = [s for s in specs if s.id not in done]
+    engine_specs = [s for s in todo_specs if _in_engine(s, execution)]
+    groups = batch_groups([s for s in todo_specs if not _in_engine(s, execution)])
     # The models (and their case arrays) are built here once, before any thread asks for them:
     # cached objects are then shared, so are the programs keyed on them.
-    for g in groups:
-        for s in g:
-            hexapod_model("gd26" if s.method == "two_stage_ga" else s.geometry, s.case, **s.model_dict())
+    for s in todo_specs:
+        hexapod_model("gd26" if s.method == "two_stage_ga" else s.geometry, s.case, **s.model_dict())
+    # Jobs: generators of (group, raws), one lane each or shared (_lane); the engine's runs
+    # are one job, yielding each run as it finishes.
+    jobs = [(("engine",), lambda: _engine_runs(engine_specs, execution))] if engine_specs else []
+    jobs += [(_lane(g), functools.partial(_group_job, g, n_dev, size[g[0].id], execution)) for g in groups]
+    n_items = len(engine_specs) + len(groups)
 
     def finish(group, raws):
         X = np.stack([np.asarray(r["x"], float) for r in raws])
@@ -846,9 +873,9 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
             deferred.extend(out)
         return out
 
-    wait_warm = (_warm_other_evaluator([s for g in groups for s in g], execution) if defer and groups
+    wait_warm = (_warm_other_evaluator(todo_specs, execution) if defer and todo_specs
                  else (lambda: None))
-    _warm_baseline_batches([s for g in groups for s in g], execution)
+    _warm_baseline_batches(todo_specs, execution)
 
     def complete():
         wait_warm()
@@ -859,13 +886,14 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
                 yield from future.result()
 
     n_workers = default_workers() if execution.workers is None else int(execution.workers)
-    if n_workers == 1 or len(groups) <= 1:
+    if n_workers == 1 or len(jobs) <= 1:
         try:
-            for group in groups:
-                for s, rec in finish(group, _optimise_group(group, n_dev, size[group[0].id], execution)):
-                    finished += 1
-                    yield s, rec
-                    report("runs", finished, total)
+            for _, job in jobs:
+                for group, raws in job():
+                    for s, rec in finish(group, raws):
+                        finished += 1
+                        yield s, rec
+                        report("runs", finished, total)
             yield from complete()
         finally:
             if early is not None:
@@ -873,12 +901,16 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
         return
 
     lanes: dict[Any, list] = {}
+    cost: dict[Any, float] = {}
+    for lane, job in jobs:
+        lanes.setdefault(lane, []).append(job)
     for g in groups:
-        lanes.setdefault(_lane(g), []).append(g)
+        cost[_lane(g)] = cost.get(_lane(g), 0) + _COST.get(g[0].method, 1)
+    cost[("engine",)] = len(engine_specs)
     # Longest lanes first, so that the short GA groups fill the gaps at the end.
     todo: queue.Queue = queue.Queue()
-    for lane in sorted(lanes.values(), key=lambda lane: -sum(_COST.get(g[0].method, 1) for g in lane)):
-        todo.put(lane)
+    for lane in sorted(lanes, key=lambda lane: -cost.get(lane, 1)):
+        todo.put(lanes[lane])
     results: queue.Queue = queue.Queue()
     stop = threading.Event()
 
@@ -888,13 +920,16 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
                 lane = todo.get_nowait()
             except queue.Empty:
                 return
-            for group in lane:
+            for job in lane:
                 if stop.is_set():
                     return
                 try:
-                    results.put((group, _optimise_group(group, n_dev, size[group[0].id], execution), None))
+                    for group, raws in job():
+                        results.put((group, raws, None))
+                        if stop.is_set():
+                            return
                 except BaseException as exc:  # re-raised in the caller's thread
-                    results.put((group, None, exc))
+                    results.put((None, None, exc))
                     return
 
     # Daemon threads: an interrupted sweep exits without waiting for the groups in flight
@@ -902,7 +937,7 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
     for i in range(min(n_workers, len(lanes))):
         threading.Thread(target=worker, name=f"sweep-lane-{i}", daemon=True).start()
     try:
-        for _ in range(len(groups)):
+        for _ in range(n_items):
             group, raws, exc = results.get()
             if exc is not None:
                 raise exc
@@ -915,6 +950,12 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
         stop.set()
         if early is not None:
             early.shutdown(wait=False, cancel_futures=True)
+
+
+def _group_job(group: Sequence[RunSpec], n_dev: int, batch: int,
+               execution: SweepExecution) -> Iterator[tuple[Sequence[RunSpec], list[dict]]]:
+    """A batch group as a job of :func:`run_sweep`: its one ``(group, raws)``."""
+    yield group, _optimise_group(group, n_dev, batch, execution)
 
 
 # Rough relative cost of a group by method (CPU, thesis sweep), to start the longest lanes first.

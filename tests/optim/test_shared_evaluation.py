@@ -5,7 +5,6 @@ evaluation (the evaluator traced into the caller's program) and against ``ga_run
 
 import dataclasses
 import functools
-import threading
 
 import jax
 import jax.numpy as jnp
@@ -106,36 +105,38 @@ def test_ga_host_loop_is_ga_run_with_the_evaluation_on_the_host():
     assert {s[0] for s in calls} == {28}  # 30 - ceil(0.05 * 30) children a call
 
 
-def test_host_loop_ga_group_reports_its_optimum_and_runs_in_threads():
-    """The sweep's host_loop layout: the GA's best cost is the fused evaluation's at its
-    optimum, the record's re-evaluation gives it bit for bit, and lanes in threads (the
-    sweep's) give what one after another gives."""
-    spec = dict(geometry="sg4", case="II", k1=0.1, k2=100.0, method="ga",
-                options=sw.canonical({"population": 20, "generations": 4}),
-                model=sw.canonical(FAST))
-    specs = [sw.RunSpec(seed=s, **spec) for s in (3, 4, 5)]
+def test_engine_runs_together_equal_each_alone_and_the_fused_optimum():
+    """The sweep engine (layout ``engine``): GA runs of both cases and an NSGA-II run advanced
+    together give, each, what the run advanced alone gives, bit for bit (so a resumed sweep,
+    with fewer runs, matches); the GA's best cost is the fused evaluation's at its optimum, and
+    the record's re-evaluation through the shared program gives it bit for bit. Another block
+    size of the shared program moves the numbers by round-off only."""
+    ga = dict(k1=0.1, k2=100.0, method="ga", options=sw.canonical({"population": 20, "generations": 4}),
+              model=sw.canonical(FAST))
+    specs = [sw.RunSpec(geometry="sg4", case=c, seed=s, **ga) for c, s in (("II", 3), ("I", 4), ("II", 5))]
+    specs.append(sw.RunSpec(geometry="sg4", case="I", k1=0.1, k2=100.0, method="nsga2", seed=1,
+                            options=sw.canonical({"population": 12, "generations": 3}),
+                            model=sw.canonical(FAST)))
+    execution = sw.SweepExecution()
+    together = {group[0].id: raws[0] for group, raws in sw._engine_runs(specs, execution)}
+    assert set(together) == {s.id for s in specs}
+    for spec in (specs[0], specs[3]):
+        (_, (alone,)), = list(sw._engine_runs([spec], execution))
+        np.testing.assert_array_equal(alone["x"], together[spec.id]["x"])
+        assert alone["evaluations"] == together[spec.id]["evaluations"]
+        assert alone["extra"]["layout"] == "engine"
+    np.testing.assert_array_equal(together[specs[3].id]["extra"]["pareto_x"],
+                                  alone["extra"]["pareto_x"])
+    raw = together[specs[0].id]
     model = hx.hexapod_model("sg4", "II", **FAST)  # the first test's
-    settings = sw._ga_settings(specs[0], 4)
-    out, _, _ = sw._host_loop_ga(specs[:1], model, settings)
-    x = out["x"][0]
-    # the fused program of the first test (its 23 rows: this design and copies of it)
+    x = raw["x"]
     fused = float(_fused_program(model)(jnp.asarray(np.repeat(x[None], 23, 0)), 0.1, 100.0)["F"][0])
-    np.testing.assert_allclose(out["f"][0], fused, rtol=1e-12)
+    np.testing.assert_allclose(raw["optimizer_f"], fused, rtol=1e-12)
     rec = hx.reevaluate("sg4", x[None], "II", 0.1, 100.0, evaluation="shared", **FAST)
-    assert rec["F"][0] == out["f"][0]
-    results = {}
-
-    def lane(spec):
-        results[spec.seed] = sw._host_loop_ga([spec], model, settings)[0]["x"][0]
-
-    threads = [threading.Thread(target=lane, args=(s,)) for s in specs]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(timeout=300)
-    assert not any(t.is_alive() for t in threads)
-    np.testing.assert_array_equal(results[3], x)
-    np.testing.assert_array_equal(sw._host_loop_ga(specs[1:2], model, settings)[0]["x"][0], results[4])
+    assert rec["F"][0] == raw["optimizer_f"]
+    assert raw["evaluations"] == int(raw["history"]["evaluations"][-1])
+    (_, (other_raw,)), = list(sw._engine_runs(specs[:1], sw.SweepExecution(evaluation_rows=7)))
+    np.testing.assert_allclose(other_raw["optimizer_f"], raw["optimizer_f"], rtol=1e-9)
 
 
 def test_evaluation_and_ga_layout_choices_and_errors():
@@ -143,9 +144,7 @@ def test_evaluation_and_ga_layout_choices_and_errors():
     assert hx.evaluation_layout("shared") == "shared"
     on_cpu = jax.default_backend() == "cpu"
     assert hx.evaluation_layout() == ("shared" if on_cpu else "fused")
-    assert sw.ga_layout() == ("host_loop" if on_cpu else "per_run")
-    assert sw.ga_layout("auto", n_devices=2) == "batched"
-    assert sw.ga_layout(evaluation="fused") == "per_run"
+    assert sw.ga_layout() == "engine" and sw.ga_layout("batched") == "batched"
     with pytest.raises(ValueError, match="evaluation layout must be one of auto, fused, shared"):
         hx.evaluation_layout("both")
     # the problem carries the host evaluation only where its builder asks for the shared one

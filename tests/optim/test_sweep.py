@@ -112,11 +112,8 @@ def test_per_run_layout_equals_the_batched_program(nsga2_batch):
     np.testing.assert_allclose(b.population, a.population, rtol=1e-12)
     np.testing.assert_allclose(b.objectives, a.objectives, rtol=1e-12)
 
-    assert ga_layout("batched") == "batched"
-    # a CPU: the GA driven from the host around the shared evaluation (test_shared_evaluation.py)
-    assert ga_layout() == "host_loop" and ga_layout(n_devices=4) == "batched"
-    assert ga_layout(evaluation="fused") == "per_run"
-    with pytest.raises(ValueError, match="GA layout must be one of auto, batched, per_run"):
+    assert ga_layout("batched") == "batched" and ga_layout() == "engine"
+    with pytest.raises(ValueError, match="GA layout must be one of engine, batched, per_run"):
         ga_layout("vmap")
     with pytest.raises(ValueError, match="GA layout must be one of"):
         SweepExecution(ga_layout="vmap")
@@ -273,12 +270,13 @@ def test_deferred_other_evaluator_completes_records_and_resumes(monkeypatch):
     calls.clear()
     hosted = list(sweep.run_sweep(specs, reevaluate_other=True,
                                   execution=SweepExecution(workers=2, reevaluate_layout="host")))
-    assert sorted(calls) == [1, 2]  # one call per group: SG4's two runs, MSP6's one
+    assert sorted(calls) == [1, 1, 1]  # one call per run as the engine finishes it
     assert all("other_evaluator" not in r for _, r in hosted[:3])
     for s, r in hosted[3:]:
         same_as_per_group(r, s)
 
     monkeypatch.setattr(sweep, "_optimise_group", lambda *a: pytest.fail("a stored run ran again"))
+    monkeypatch.setattr(sweep, "_engine_runs", lambda *a: pytest.fail("a stored run ran again"))
     resumed = list(sweep.run_sweep(specs, done=first, reevaluate_other=True, execution=chunked))
     assert [s.id for s, _ in resumed] == [s.id for s in specs]
     assert all(r["other_evaluator"] == last[s.id]["other_evaluator"] for s, r in resumed)
