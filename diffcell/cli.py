@@ -600,8 +600,13 @@ def sweep(
             text.append(_tables(run, "gd_comparison", job.gd_comparison_rows(by_study["gd_comparison"]),
                                 "GD2+6: two-stage GA (gd26) vs single-stage GA (gd26u)"))
         stages("tables", 2, 4)
-        cross = job.cross_case_rows(grid, model) if cfg.off_task else []
-        robust = job.robustness_rows(grid, model) if cfg.off_task else []
+        # the off-task evaluations through the sweep's evaluation layout (on a CPU the
+        # program the optimisers shared, compiled already)
+        import jax
+
+        off_task = dict(model, evaluation=cfg.execution.sweep_execution(jax.default_backend()).evaluation_layout)
+        cross = job.cross_case_rows(grid, off_task) if cfg.off_task else []
+        robust = job.robustness_rows(grid, off_task) if cfg.off_task else []
         if cross:
             text.append(_tables(run, "case_I_on_II", cross, "Designs optimised for case I, evaluated on case II"))
         if robust:

@@ -560,7 +560,8 @@ def _check_method_options(options: dict[str, dict]) -> None:
 
 class ExecutionSection(StrictModel):
     """How a sweep or optimisation is executed (:class:`diffcell.optim.sweep.SweepExecution`):
-    choices of speed, not of results. ``auto`` picks by the backend (docs/optim.md)."""
+    choices of speed, not of results. A null picks the platform's choice
+    (:meth:`~diffcell.optim.sweep.SweepExecution.recommended`, docs/optim.md)."""
 
     workers: PositiveInt | None = Field(
         None, description="lanes optimised concurrently (null: the host's cores, at most 4; "
@@ -571,20 +572,22 @@ class ExecutionSection(StrictModel):
     evaluation_rows: PositiveInt | None = Field(
         None, description="rows per call of the engine's shared evaluation (null: 19 on a CPU, "
         "whose calls go to a thread per core, 1024 on an accelerator: one call a step)")
-    evaluation_layout: Literal["auto", "fused", "shared"] = "auto"
-    reevaluate_layout: Literal["auto", "per_design", "chunked", "host"] = "auto"
+    evaluation_layout: Literal["fused", "shared"] | None = Field(
+        None, description="the two-stage GA's, SciPy baselines' and analytic re-evaluation's "
+        "evaluation (null: shared on a CPU, fused elsewhere)")
+    reevaluate_layout: Literal["per_design", "chunked", "host"] | None = Field(
+        None, description="the MJX re-evaluation (null: per_design on a CPU, host elsewhere)")
+    local_solves: Literal["sequential", "lockstep"] | None = Field(
+        None, description="the SciPy baselines' evaluations where options.<method> does not set "
+        "them (null: sequential on a CPU, lockstep elsewhere)")
 
     def sweep_execution(self, platform: str = "cpu"):
         """The :class:`~diffcell.optim.sweep.SweepExecution` of this section; ``platform``
         (the device kind the run uses, ``"cpu"``, ``"gpu"``, ...) fills the choices left
-        null. The one place where an execution choice follows the platform."""
+        null (:meth:`~diffcell.optim.sweep.SweepExecution.recommended`)."""
         from diffcell.optim.sweep import SweepExecution
 
-        rows = self.evaluation_rows or (19 if platform == "cpu" else 1024)
-        return SweepExecution(workers=self.workers, ga_layout=self.ga_layout,
-                              evaluation_rows=rows,
-                              evaluation_layout=self.evaluation_layout,
-                              reevaluate_layout=self.reevaluate_layout)
+        return SweepExecution.recommended(platform, **self.model_dump())
 
 
 class _OptimizerSections(StrictModel):

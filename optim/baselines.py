@@ -3,8 +3,8 @@
 MATLAB's ``fmincon`` (SQP), ``MultiStart`` and ``GlobalSearch`` are re-done with SciPy's SLSQP
 as the local solver and JAX for values and exact gradients (one jitted value-and-gradient of a
 single design; constraint Jacobians by forward mode). SLSQP runs on the host; the evaluations go
-one design per call on a CPU, and off it (``local_solves="lockstep"``, :func:`local_solves_mode`)
-through one 32-row program that answers up to 32 concurrent local solves per call: MultiStart's
+one design per call (``local_solves="sequential"``, the default, what a CPU wants) or
+(``"lockstep"``, :func:`local_solves_mode`, what a GPU wants) through one 32-row program that answers up to 32 concurrent local solves per call: MultiStart's
 solves side by side, GlobalSearch's speculatively (see :func:`global_search`). They are the
 reference, not the fast path.
 
@@ -36,7 +36,7 @@ import numpy as np
 from scipy.optimize import Bounds, minimize as scipy_minimize
 
 from .ga import as_key
-from .problem import Problem, host_evaluation, sanitize_cost, total_violation
+from .problem import Problem, checked_choice, host_evaluation, sanitize_cost, total_violation
 from .result import Result
 
 __all__ = ["sqp", "multistart_sqp", "global_search", "LocalFunctions", "local_functions",
@@ -153,23 +153,22 @@ def _local_functions(problem: Problem, host: Callable | None) -> LocalFunctions:
 
 
 LOCKSTEP_ROWS = 32  # rows of the lockstep program: MultiStart's 30 solves side by side (source)
-LOCAL_SOLVES = ("auto", "sequential", "lockstep")
+LOCAL_SOLVES = ("sequential", "lockstep")
 
 
-def local_solves_mode(mode: str = "auto") -> str:
-    """How the SciPy baselines evaluate their local solves: ``"sequential"`` (the jitted
-    single-design value-and-gradient, constraints and constraint-Jacobian programs, one call
-    each) or ``"lockstep"`` (:class:`_Lockstep`: every function of a design in ONE call of a
-    :data:`LOCKSTEP_ROWS`-row program, and MultiStart's solves side by side in threads whose
-    requests are evaluated together). ``"auto"``: sequential on a CPU, which is compute-bound
-    at one design (the solves are then bit-for-bit those of the sequential code), lockstep
-    elsewhere, where one call of a single design is latency-bound (one launch instead of three
-    per evaluation, one instead of 30 per MultiStart round)."""
-    if mode not in LOCAL_SOLVES:
-        raise ValueError(f"local_solves must be one of {', '.join(LOCAL_SOLVES)}, got {mode!r}")
-    if mode == "auto":
-        return "sequential" if jax.default_backend() == "cpu" else "lockstep"
-    return mode
+def local_solves_mode(mode: str = "sequential") -> str:
+    """How the SciPy baselines evaluate their local solves, checked: ``"sequential"`` (the
+    default: the jitted single-design value-and-gradient, constraints and constraint-Jacobian
+    programs, one call each) or ``"lockstep"`` (:class:`_Lockstep`: every function of a design
+    in ONE call of a :data:`LOCKSTEP_ROWS`-row program, and MultiStart's solves side by side in
+    threads whose requests are evaluated together).
+
+    Why both: a CPU is compute-bound at one design, so the sequential programs cost least there
+    (and their solves are bit for bit those of one solve alone); on a GPU one call of a single
+    design is latency-bound, and lockstep makes one launch instead of three per evaluation and
+    one instead of 30 per MultiStart round. A sweep's choice is
+    :attr:`diffcell.optim.sweep.SweepExecution.local_solves`."""
+    return checked_choice(mode, LOCAL_SOLVES, "local_solves")
 
 
 @functools.lru_cache(maxsize=32)
@@ -411,7 +410,7 @@ def sqp(
     tolerance: float = 1e-6,
     max_iterations: int = 1000,
     constraint_tolerance: float = 1e-6,
-    local_solves: str = "auto",
+    local_solves: str = "sequential",
 ) -> Result:
     """Local SQP (SciPy SLSQP) from ``x0`` (default ``problem.x0``, else the box centre).
     ``local_solves``: :func:`local_solves_mode`.
@@ -468,7 +467,7 @@ def multistart_sqp(
     tolerance: float = 1e-6,
     max_iterations: int = 1000,
     constraint_tolerance: float = 1e-6,
-    local_solves: str = "auto",
+    local_solves: str = "sequential",
 ) -> Result:
     """MATLAB ``MultiStart``: ``n_points`` SLSQP solves, from ``x0`` (if any) and uniform points.
 
@@ -609,7 +608,7 @@ def global_search(
     x_tolerance: float = 1e-6,
     max_iterations: int = 1000,
     constraint_tolerance: float = 1e-6,
-    local_solves: str = "auto",
+    local_solves: str = "sequential",
     speculative_solves: int | None = None,
 ) -> Result:
     """A simplified MATLAB ``GlobalSearch`` with SLSQP as the local solver.

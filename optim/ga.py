@@ -679,14 +679,13 @@ class _NoAux:
 
 
 def host_loop_jit(fn: Callable) -> Callable:
-    """``jax.jit`` for the host loops' small logic programs (selection, ranking, history; not
-    the evaluation): on a CPU compiled at XLA's backend optimisation level 1 instead of the
-    default 2. Why: these programs run once a generation, a few milliseconds in all, but
-    took 3-5 CPU-seconds to compile per family; level 1 compiles them in ~40 % less (a GA's
-    init, propose and absorb: 2.8 instead of 4.6 CPU-s), with the same numbers bit for bit in
-    the thesis sweep's 26 runs (docs/optim.md). Level 0 halves it but rounds differently."""
-    options = {"xla_backend_optimization_level": 1} if jax.default_backend() == "cpu" else None
-    return jax.jit(fn, compiler_options=options)
+    """``jax.jit`` for the host loops' and strategies' small logic programs (selection,
+    ranking, history; not the evaluation), compiled at XLA's backend optimisation level 1
+    instead of the default 2. Why: these programs run once a generation, milliseconds in all,
+    but their compilation is most of a new problem's start on a CPU; level 1 compiles them in
+    ~40 % less with the same numbers bit for bit in the thesis sweep (docs/optim.md). Level 0
+    halves it but rounds differently."""
+    return jax.jit(fn, compiler_options={"xla_backend_optimization_level": 1})
 
 
 def _absorb_host_costs(steps: _GASteps, s, kids, f, g):
@@ -902,7 +901,7 @@ def two_stage_ga_run(
         P_inner)`` designs per inner generation, and the inner loops advance together (a
         finished inner GA idles, masked, until the slowest one ends); ``"map"`` one after
         another (``lax.map``), each to its own stop -- fewer evaluations computed and a
-        smaller program, what a compute-bound CPU wants (:func:`inner_map_for_backend`). The
+        smaller program, what a compute-bound CPU wants. The
         results are the same.
 
     Returns:
@@ -1106,19 +1105,6 @@ def two_stage_ga_host_loop(cost_and_constraints: Callable, outer_lower, outer_up
     return core.out, core.best_aux["inner_x"], core.best_aux["inner_evaluations"]
 
 
-def inner_map_for_backend(inner_map: str = "auto") -> str:
-    """``"map"`` on a CPU, ``"vmap"`` otherwise, for ``inner_map="auto"``; else ``inner_map``.
-
-    Why: on a CPU one inner GA's population already keeps the cores busy, so running the
-    inner GAs one after another (each to its own stop) computes fewer generations and
-    compiles a smaller program; on a GPU one inner population leaves the device idle."""
-    if inner_map == "auto":
-        return "map" if jax.default_backend() == "cpu" else "vmap"
-    if inner_map not in ("vmap", "map"):
-        raise ValueError(f"inner_map must be 'auto', 'vmap' or 'map', got {inner_map!r}")
-    return inner_map
-
-
 def two_stage_ga(
     outer_lower,
     outer_upper,
@@ -1131,7 +1117,7 @@ def two_stage_ga(
     outer_x0=None,
     constraints: Callable | None = None,
     cost_and_constraints: Callable | None = None,
-    inner_map: str = "auto",
+    inner_map: str | None = None,
     host_cost_and_constraints: Callable | None = None,
 ) -> Result:
     """Two-stage GA (the source's GD2+6 scheme): outer GA over the outer variables, an inner GA
@@ -1143,8 +1129,10 @@ def two_stage_ga(
     its generation limit. ``inner_map``: ``"vmap"``, ``"map"`` (see :func:`two_stage_ga_run`),
     ``"host_loop"`` (:func:`two_stage_ga_host_loop` with ``host_cost_and_constraints``, a host
     function ``(outer (N, ko) NumPy, inner (N, ki)) -> (f (N,), g (N, m))`` giving the
-    numbers of ``cost_and_constraints``) or ``"auto"``: ``"host_loop"`` when
-    ``host_cost_and_constraints`` is given, else :func:`inner_map_for_backend`.
+    numbers of ``cost_and_constraints``) or ``None`` (the default): ``"host_loop"`` when
+    ``host_cost_and_constraints`` is given, else ``"vmap"``. ``"map"`` computes fewer
+    generations and compiles a smaller program, what a compute-bound CPU wants; ``"vmap"``
+    keeps a GPU busy.
 
     Returns:
       :class:`Result` with ``x = concat(outer, inner)`` (ko + ki,), ``evaluations`` = all inner
@@ -1158,13 +1146,11 @@ def two_stage_ga(
     outer = _settings_from(outer_settings).resolve(ko)
     inner = (default_inner_settings(ki) if inner_settings is None
              else _settings_from(inner_settings).resolve(ki))
-    if inner_map not in ("auto", "vmap", "map", "host_loop"):
-        raise ValueError(f"inner_map must be 'auto', 'vmap', 'map' or 'host_loop', got {inner_map!r}")
-    if inner_map == "auto" and host_cost_and_constraints is not None:
-        inner_map = "host_loop"
-    elif inner_map != "host_loop":
-        inner_map = inner_map_for_backend(inner_map)
-    elif host_cost_and_constraints is None:
+    if inner_map is None:
+        inner_map = "vmap" if host_cost_and_constraints is None else "host_loop"
+    if inner_map not in ("vmap", "map", "host_loop"):
+        raise ValueError(f"inner_map must be None, 'vmap', 'map' or 'host_loop', got {inner_map!r}")
+    if inner_map == "host_loop" and host_cost_and_constraints is None:
         raise ValueError("two_stage_ga: inner_map='host_loop' needs host_cost_and_constraints")
     t0 = time.perf_counter()
     x0 = None if outer_x0 is None else jnp.asarray(outer_x0)

@@ -44,7 +44,7 @@ from diffcell.hexapod.geometry import LEG_LENGTH_RANGE, Geometry, geometry
 from diffcell.hexapod.kinematics import inverse_condition_number, leg_lengths
 from diffcell.hexapod.workspace import workspace_volume
 
-from .problem import EVALUATION_LAYOUTS, Problem, by_backend, evaluation_layout
+from .problem import EVALUATION_LAYOUTS, Problem, checked_choice, evaluation_layout
 
 __all__ = [
     "CONSTRAINT_NAMES",
@@ -563,7 +563,7 @@ def _cached_problem(geometry_name: str, case: str, k1: float, k2: float, shared:
 
 
 def hexapod_problem(geometry_name: str, case: str = "I", k1: float = 0.1, k2: float = 100.0,
-                    evaluation: str = "auto", **model_options) -> Problem:
+                    evaluation: str = "fused", **model_options) -> Problem:
     """The design problem of SPEC §2.2 for one family, case and weighting.
 
     ``model_options`` go to :func:`hexapod_model` (evaluator, dt, n_slices, ...). The problem's
@@ -642,23 +642,20 @@ def _row_program(evaluate_case: Callable, batched: bool = True):
     return jax.jit(jax.vmap(row) if batched else row)
 
 
-REEVALUATE_LAYOUTS = ("auto", "per_design", "chunked", "host")
+REEVALUATE_LAYOUTS = ("per_design", "chunked", "host")
 
 
-def reevaluate_layout(layout: str = "auto") -> str:
-    """How :func:`reevaluate_joints` evaluates designs: ``"per_design"`` (one compiled
-    single-design program, called per design), ``"chunked"`` (:data:`REEVALUATE_CHUNK` designs
-    per call on the default device) or ``"host"`` (the single-design program on the host's CPU
-    device, the designs spread over a thread per core). ``"auto"``: ``per_design`` on a CPU,
-    ``host`` elsewhere. Why per design on a
-    CPU: the batched program buys nothing there and costs twice the compile time and the
-    padded rows (the MJX evaluator: 16 instead of 32 CPU-seconds to compile, 0.6 s per design
-    instead of 2.2 s per 4-row call). Why the host's cores next to a GPU: the MJX evaluator's
-    8 000 sequential 1 ms steps are latency-bound there (one call ~8 s whatever its rows),
-    and on one H100's 16-core host the thesis sweep after compilation took 15.9 s with
-    ``host`` and 8 lanes against 20.3 s with ``chunked`` and 4 (BENCHMARKS.md)."""
-    return by_backend(layout, REEVALUATE_LAYOUTS, "re-evaluation layout", on_cpu="per_design",
-                      elsewhere="host")
+def reevaluate_layout(layout: str = "per_design") -> str:
+    """How :func:`reevaluate_joints` evaluates designs, checked: ``"per_design"`` (the
+    default: one compiled single-design program, called per design), ``"chunked"``
+    (:data:`REEVALUATE_CHUNK` designs per call on the default device) or ``"host"`` (the
+    single-design program on the host's CPU device, the designs spread over a thread per core).
+
+    Why per design on a CPU: a batched program buys nothing there and costs twice the compile
+    time and the padded rows. Why the host's cores next to a GPU: the MJX evaluator's
+    thousands of sequential 1 ms steps are latency-bound on the device, whatever a call's rows
+    (docs/optim.md, "Execution choices")."""
+    return checked_choice(layout, REEVALUATE_LAYOUTS, "re-evaluation layout")
 
 
 def _on_host_threads(program: Callable, calls: Sequence[tuple]) -> list:
@@ -709,8 +706,9 @@ def reevaluate(geometry_name: str, X, case, k1, k2, **model_options) -> dict:
     re-evaluates a family's optima of every case and weighting in one call), and a design's
     numbers do not depend on how many others, or which, are evaluated with it (XLA may
     vectorise a batch of one differently, at the last-bit level). ``feasible`` also requires
-    the family's own bounds. On a CPU each design is its own call of a single-design program
-    (:func:`reevaluate_layout`), which keeps that property.
+    the family's own bounds. With the ``per_design`` layout (the default,
+    :func:`reevaluate_layout`) each design is its own call of a single-design program, which
+    keeps that property.
     """
     X = np.atleast_2d(np.asarray(X, float))
     J, in_bounds = joints_of(geometry_name, X)
@@ -728,14 +726,15 @@ def joints_of(geometry_name: str, X) -> tuple[np.ndarray, np.ndarray]:
 
 
 def reevaluate_joints(J, in_bounds, case, k1, k2, chunk: int | None = None,
-                      layout: str = "auto", evaluation: str = "auto", **model_options) -> dict:
+                      layout: str = "per_design", evaluation: str = "fused",
+                      **model_options) -> dict:
     """:func:`reevaluate` of designs of ANY families given as joints ``J`` (N, 36) (see
     :func:`joints_of`) with their own bounds tests ``in_bounds`` (N,): one program and, with
-    ``chunk`` rows per call (default :data:`REEVALUATE_CHUNK`; ignored on a CPU, which
-    evaluates each design alone), few calls -- a sweep on a GPU re-evaluates all its optima with
+    ``chunk`` rows per call (default :data:`REEVALUATE_CHUNK`; used by the ``"chunked"``
+    layout only), few calls -- a sweep on a GPU re-evaluates all its optima with
     the MJX evaluator in one call of 32 rows (``optim.sweep.run_sweep``). ``layout``:
     :func:`reevaluate_layout`. With the analytic evaluator and ``evaluation``
-    (:func:`evaluation_layout`) ``"shared"`` (a CPU's default) the designs go through the
+    (:func:`evaluation_layout`) ``"shared"`` the designs go through the
     shared program instead, a call per case: a GA that ran through the same program then
     gets the same numbers bit for bit."""
     J = np.atleast_2d(np.asarray(J, float))

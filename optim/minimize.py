@@ -73,8 +73,8 @@ def _two_stage(problem: Problem, key, n_outer: int | None = None,
     bounds, joint_cost, joint_cons, joint_both = _two_stage_functions(problem, inner_bounds_fn,
                                                                       n_outer)
     host = host_evaluation(problem)
-    if host is not None and options.get("inner_map", "auto") in ("auto", "host_loop"):
-        # on a CPU the problem's host evaluation (the hexapod program every family shares)
+    if host is not None and options.get("inner_map") in (None, "host_loop"):
+        # the problem's host evaluation (the hexapod program every family shares)
         options["host_cost_and_constraints"] = lambda xo, xi: host(np.concatenate([xo, xi], axis=-1))
     x0 = options.pop("outer_x0", None)
     if x0 is None and problem.x0 is not None:

@@ -31,14 +31,13 @@ from __future__ import annotations
 import dataclasses
 import functools
 import inspect
-import time
 from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .ga import _draws, _run_program, as_key, host_loop_jit
+from .ga import _draws, as_key, host_loop_jit
 from .problem import Problem, sanitize_cost, total_violation
 from .result import Result
 

@@ -23,9 +23,9 @@ Conventions shared by every optimiser:
   ``host_cost_and_constraints``: ``x (N, k) NumPy -> (f (N,), g (N, m))`` NumPy, computed
   outside the optimiser's program (the hexapod problem: one compiled program that every family
   shares). Host-driven optimisers use it when the problem has one (:func:`host_evaluation`);
-  the hexapod problems carry one where :func:`evaluation_layout` is ``"shared"`` -- a CPU by
-  default, where compiling the model into each optimiser's program costs more than the host
-  round trips.
+  the hexapod problems carry one where :func:`evaluation_layout` is ``"shared"`` (where
+  compiling the model into each optimiser's program costs more than the host round trips:
+  a CPU).
 """
 
 from __future__ import annotations
@@ -39,37 +39,33 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["Problem", "total_violation", "sanitize_cost", "as_box", "EVALUATION_LAYOUTS",
-           "evaluation_layout", "host_evaluation"]
+           "evaluation_layout", "host_evaluation", "checked_choice"]
 
-EVALUATION_LAYOUTS = ("auto", "fused", "shared")
+EVALUATION_LAYOUTS = ("fused", "shared")
 
 
-def by_backend(choice: str, choices: tuple, what: str, on_cpu: str, elsewhere: str) -> str:
-    """``choice`` checked against ``choices``; ``"auto"`` is ``on_cpu`` on a CPU backend and
-    ``elsewhere`` otherwise."""
+def checked_choice(choice: str, choices: tuple, what: str) -> str:
+    """``choice`` if it is one of ``choices``, else a ``ValueError`` naming ``what``."""
     if choice not in choices:
         raise ValueError(f"{what} must be one of {', '.join(choices)}, got {choice!r}")
-    if choice == "auto":
-        return on_cpu if jax.default_backend() == "cpu" else elsewhere
     return choice
 
 
-def evaluation_layout(layout: str = "auto") -> str:
-    """Where host-driven code (a sweep's GA and NSGA-II, the two-stage GA and the SciPy
-    baselines, :func:`~diffcell.optim.hexapod.reevaluate`) gets a model's evaluation:
-    ``"fused"`` (traced into the caller's own program, one per problem and shape) or
-    ``"shared"`` (a host function outside it: :attr:`Problem.host_cost_and_constraints`; for
-    the hexapod problems ONE compiled program of the ``joints`` pseudo-family for every
-    family, :func:`~diffcell.optim.hexapod.shared_joints_runner`). ``"auto"``: ``shared`` on a
-    CPU, ``fused`` elsewhere.
+def evaluation_layout(layout: str = "fused") -> str:
+    """Where host-driven code (the two-stage GA and the SciPy baselines,
+    :func:`~diffcell.optim.hexapod.reevaluate`) gets a model's evaluation, checked:
+    ``"fused"`` (the default: traced into the caller's own program, one per problem and
+    shape) or ``"shared"`` (a host function outside it: :attr:`Problem.host_cost_and_constraints`;
+    for the hexapod problems ONE compiled program of the ``joints`` pseudo-family for every
+    family, :func:`~diffcell.optim.hexapod.shared_joints_runner`).
 
-    Why shared on a CPU: compiling the hexapod evaluation (~10 CPU-seconds) is most of a
-    program's compile time there (a family's GA: 15-19 CPU-seconds with it, ~3 without), and
-    the thesis sweep compiled it into a program per family and optimiser; a cold sweep spent
-    ~40 % of its CPU-seconds compiling. On a GPU the whole GA stays one program (host round
-    trips per generation would leave the device idle)."""
-    return by_backend(layout, EVALUATION_LAYOUTS, "evaluation layout", on_cpu="shared",
-                      elsewhere="fused")
+    Why ``shared`` exists: compiling the hexapod evaluation (~10 CPU-seconds) is most of a
+    program's compile time on a CPU (a family's GA: 15-19 CPU-seconds with it, ~3 without), so
+    a sweep that compiles it into a program per family and optimiser spends most of a cold
+    run compiling. ``fused`` keeps a whole optimisation one device program, with no host round
+    trip per generation (what a GPU wants). A sweep's choice is
+    :attr:`diffcell.optim.sweep.SweepExecution.evaluation_layout`."""
+    return checked_choice(layout, EVALUATION_LAYOUTS, "evaluation layout")
 
 
 def host_evaluation(problem: "Problem") -> Callable | None:

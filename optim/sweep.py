@@ -228,32 +228,41 @@ def ga_layout(layout: str = "engine") -> str:
 
 @dataclasses.dataclass(frozen=True)
 class SweepExecution:
-    """Every execution choice of :func:`run_sweep`, in one place (none changes a result's
-    meaning; the GA layouts give the same optima, to round-off where the evaluation program
-    differs). ``"auto"`` picks by the backend, as each function named below says.
+    """Every execution choice of :func:`run_sweep`, in one place: choices of speed, not of a
+    result's meaning (the layouts give the same optima, to round-off where their programs
+    differ; docs/optim.md lists the records that move). Nothing here is read from the
+    environment or follows the backend by itself: the defaults suit a CPU, and
+    :meth:`recommended` gives each platform's choices (what ``diffcell sweep`` uses).
 
     Attributes:
-      workers: batch groups optimised concurrently, in threads (``None``:
-        :func:`default_workers`; 1: one after another in the caller's thread).
+      workers: lanes optimised concurrently, in threads (``None``: :func:`default_workers`;
+        1: one after another in the caller's thread).
       ga_layout: GA and NSGA-II runs, :func:`ga_layout` (default ``"engine"``).
       evaluation_rows: rows of one call of the shared evaluation program in the ``"engine"``
-        layout (:class:`~diffcell.hexapod.problem.SharedDesignEvaluation`; 19 suits a CPU,
-        ~1024 a GPU).
-      evaluation_layout: the analytic evaluation of host-driven code,
-        :func:`~diffcell.optim.hexapod.evaluation_layout`.
+        layout (:class:`~diffcell.hexapod.problem.SharedDesignEvaluation`): a CPU wants
+        :data:`~diffcell.optim.hexapod.SHARED_ROWS` (its blocks go to a thread per core), a
+        GPU one call a step.
+      evaluation_layout: the analytic evaluation of the two-stage GA, the SciPy baselines and
+        the analytic re-evaluation, :func:`~diffcell.optim.hexapod.evaluation_layout`
+        (``"shared"``: the one program every family shares, driven from the host).
       reevaluate_layout: the re-evaluation of optima, :func:`~diffcell.optim.hexapod.
         reevaluate_layout`.
+      local_solves: the SciPy baselines' evaluations, :func:`~diffcell.optim.baselines.
+        local_solves_mode`, where a run's options do not set ``local_solves``.
       n_devices: local devices to shard batched GA runs over (``None``: all).
     """
 
     workers: int | None = None
     ga_layout: str = "engine"
     evaluation_rows: int = SHARED_ROWS
-    evaluation_layout: str = "auto"
-    reevaluate_layout: str = "auto"
+    evaluation_layout: str = "shared"
+    reevaluate_layout: str = "per_design"
+    local_solves: str = "sequential"
     n_devices: int | None = None
 
     def __post_init__(self):
+        from .baselines import local_solves_mode
+
         if self.workers is not None and int(self.workers) < 1:
             raise ValueError(f"workers must be a positive integer or None, got {self.workers!r}")
         if self.n_devices is not None and int(self.n_devices) < 1:
@@ -263,6 +272,26 @@ class SweepExecution:
             raise ValueError(f"evaluation_rows must be a positive integer, got {self.evaluation_rows!r}")
         evaluation_layout(self.evaluation_layout)
         reevaluate_layout(self.reevaluate_layout)
+        local_solves_mode(self.local_solves)
+
+    @classmethod
+    def recommended(cls, platform: str, **choices) -> "SweepExecution":
+        """The choices for devices of ``platform`` (``"cpu"``, ``"gpu"``, ``"tpu"``: e.g.
+        ``jax.default_backend()``, passed by the caller), with ``choices`` (any attribute;
+        ``None`` values are left to the platform) on top.
+
+        On a CPU the defaults above: compilation dominates a cold sweep there, so the hexapod
+        evaluation is compiled once (``shared``) and driven from the host in
+        :data:`~diffcell.optim.hexapod.SHARED_ROWS`-row blocks, and single designs are
+        evaluated one per call. Elsewhere one call a generation (1024 rows: the thesis sweep's
+        GA runs ask ~1 100 designs a step over two cases), the evaluation fused into each
+        optimiser's program, the SciPy baselines in lockstep and the MJX re-evaluation on the
+        host's cores (``host``): single designs are latency-bound on a GPU."""
+        base = {} if platform == "cpu" else dict(
+            evaluation_rows=1024, evaluation_layout="fused", reevaluate_layout="host",
+            local_solves="lockstep")
+        base.update({k: v for k, v in choices.items() if v is not None})
+        return cls(**base)
 
 
 def _program_key(tag, evaluate, no_case: bool, lower, data_shapes, *layout) -> tuple:
@@ -564,6 +593,8 @@ def run_one(spec: RunSpec, execution: SweepExecution | None = None) -> dict:
         if spec.method == "ga":
             res = minimize(problem, "ga", key=spec.seed, settings=GASettings(**opts))
         else:
+            if spec.method in BASELINES:
+                opts.setdefault("local_solves", (execution or SweepExecution()).local_solves)
             res = minimize(problem, spec.method, key=spec.seed, **opts)
     return _raw_from_result(spec, res)
 
@@ -722,7 +753,7 @@ BASELINES = ("sqp", "multistart", "global_search")
 
 
 def _warm_baseline_batches(specs: Sequence[RunSpec], execution: SweepExecution) -> Callable[[], None]:
-    """In lockstep mode (off the CPU) compile the SciPy baselines' batched evaluation
+    """In lockstep mode (a GPU's choice) compile the SciPy baselines' batched evaluation
     (``baselines.local_functions(problem).batch``) in a daemon thread while their lane
     compiles the lockstep program: the baselines' lane (:func:`_lane`) would otherwise compile
     the two one after the other on the sweep's longest path. Returns a function that waits
@@ -731,7 +762,8 @@ def _warm_baseline_batches(specs: Sequence[RunSpec], execution: SweepExecution) 
 
     problems = {}
     for s in specs:
-        if s.method in BASELINES and local_solves_mode(s.options_dict().get("local_solves", "auto")) == "lockstep":
+        if s.method in BASELINES and local_solves_mode(
+                s.options_dict().get("local_solves", execution.local_solves)) == "lockstep":
             key = (s.geometry, s.case, s.k1, s.k2, s.model)
             if key not in problems:  # built here, before the lanes: they share the cached one
                 problems[key] = hexapod_problem(s.geometry, s.case, s.k1, s.k2,

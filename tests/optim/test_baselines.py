@@ -85,7 +85,9 @@ def test_lockstep_local_solves_equal_the_sequential_ones(camel, g06):
 
     from diffcell.optim.baselines import local_solves_mode
 
-    assert local_solves_mode() == "sequential"  # the CPU's default
+    assert local_solves_mode() == "sequential"  # the default, whatever the backend
+    with pytest.raises(ValueError, match="local_solves must be one of sequential, lockstep"):
+        local_solves_mode("auto")  # no backend-dependent choice
     seq = multistart_sqp(camel, 0, n_points=12, local_solves="sequential")
     lock = multistart_sqp(camel, 0, n_points=12, local_solves="lockstep")
     assert lock.extra["local_solves"] == "lockstep"
@@ -103,7 +105,7 @@ def test_lockstep_local_solves_equal_the_sequential_ones(camel, g06):
     assert capped.evaluations == 5 and capped.termination == "max_evaluations"
     res = global_search(g06, 0, trial_points=500, stage_one_points=20, local_solves="lockstep")
     assert res.feasible and abs(res.f - G06_F) < 1e-2
-    with pytest.raises(ValueError, match="local_solves must be one of auto, sequential, lockstep"):
+    with pytest.raises(ValueError, match="local_solves must be one of sequential, lockstep"):
         sqp(g06, local_solves="threads")
 
 

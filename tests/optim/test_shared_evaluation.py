@@ -142,10 +142,9 @@ def test_engine_runs_together_equal_each_alone_and_the_fused_optimum():
 def test_evaluation_and_ga_layout_choices_and_errors():
     assert hx.evaluation_layout("fused") == "fused"
     assert hx.evaluation_layout("shared") == "shared"
-    on_cpu = jax.default_backend() == "cpu"
-    assert hx.evaluation_layout() == ("shared" if on_cpu else "fused")
+    assert hx.evaluation_layout() == "fused"  # whatever the backend: the sweep chooses
     assert sw.ga_layout() == "engine" and sw.ga_layout("batched") == "batched"
-    with pytest.raises(ValueError, match="evaluation layout must be one of auto, fused, shared"):
+    with pytest.raises(ValueError, match="evaluation layout must be one of fused, shared"):
         hx.evaluation_layout("both")
     # the problem carries the host evaluation only where its builder asks for the shared one
     assert hx.hexapod_problem("sg4", "I", evaluation="shared", **FAST).host_cost_and_constraints
@@ -249,26 +248,25 @@ def test_gd26_two_stage_and_single_stage_ga_are_both_feasible():
     from diffcell.optim import minimize
     from diffcell.optim.hexapod import gd26_inner_bounds, hexapod_problem, reevaluate
 
-    two = minimize(hexapod_problem("gd26", "I", **FAST), "two_stage_ga", key=0, n_outer=2,
+    two = minimize(hexapod_problem("gd26", "I", evaluation="shared", **FAST), "two_stage_ga", key=0, n_outer=2,
                    inner_bounds_fn=gd26_inner_bounds,
                    outer_settings=dict(population=6, generations=2),
                    inner_settings=dict(population=8, generations=2))
-    one = minimize(hexapod_problem("gd26u", "I", **FAST), "ga", key=0, population=12,
+    one = minimize(hexapod_problem("gd26u", "I", evaluation="shared", **FAST), "ga", key=0, population=12,
                    generations=3)
     assert two.feasible and one.feasible
     geometry("gd26").check(two.x)  # inside the side-dependent bounds
     # both are GD2+6 designs: the single-stage optimum maps back into gd26 and both
     # re-evaluate feasible (legs in range, away from singularity) with their costs
-    r_two = reevaluate("gd26", two.x[None], "I", 0.1, 100.0, **FAST)
-    r_one = reevaluate("gd26u", one.x[None], "I", 0.1, 100.0, **FAST)
+    r_two = reevaluate("gd26", two.x[None], "I", 0.1, 100.0, evaluation="shared", **FAST)
+    r_one = reevaluate("gd26u", one.x[None], "I", 0.1, 100.0, evaluation="shared", **FAST)
     assert r_two["feasible"][0] and r_one["feasible"][0]
     np.testing.assert_allclose([r_two["F"][0], r_one["F"][0]], [two.f, one.f], rtol=1e-9)
-    if jax.default_backend() == "cpu":
-        # on a CPU the two-stage GA goes through the shared program, as the re-evaluation
-        # does: its optimum's F is the re-evaluation's bit for bit (the shared F against the
-        # fused one for a GD2+6 design: the next test, gd26u)
-        assert two.extra["inner_map"] == "host_loop"
-        assert r_two["F"][0] == two.f
+    # the two-stage GA goes through the shared program, as the re-evaluation does: its
+    # optimum's F is the re-evaluation's bit for bit (the shared F against the fused one for
+    # a GD2+6 design: the next test, gd26u)
+    assert two.extra["inner_map"] == "host_loop"
+    assert r_two["F"][0] == two.f
     np.testing.assert_allclose(gd26_to_unit(jnp.asarray(two.x))[:2], two.x[:2])
     assert two.evaluations > two.extra["outer_evaluations"]
 
@@ -283,13 +281,10 @@ def test_ga_strategy_on_the_design_problem_is_the_host_driven_ga():
     from diffcell.optim import GA, run
     from diffcell.optim.hexapod import hexapod_problem
 
-    problem = hexapod_problem("gd26u", "I", **FAST)
+    problem = hexapod_problem("gd26u", "I", evaluation="shared", **FAST)
     settings = GASettings(population=12, generations=3)
     res = run(GA(settings), problem, 0)
-    host = problem.host_cost_and_constraints  # a CPU's default; elsewhere a jitted fused call
-    if host is None:
-        both = jax.jit(problem.evaluator("cost", "constraints"))
-        host = lambda X: tuple(np.asarray(a) for a in both(X))  # noqa: E731
+    host = problem.host_cost_and_constraints
     ref = ga_host_loop(host, problem.lower, problem.upper, jax.random.PRNGKey(0), problem.x0,
                        settings)
     np.testing.assert_allclose(res.x, ref.best_x, rtol=1e-12)

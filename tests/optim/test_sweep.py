@@ -9,7 +9,6 @@ import sys
 import textwrap
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
 
@@ -119,6 +118,26 @@ def test_per_run_layout_equals_the_batched_program(nsga2_batch):
         SweepExecution(ga_layout="vmap")
     with pytest.raises(ValueError, match="workers must be a positive integer"):
         SweepExecution(workers=0)
+
+
+def test_execution_choices_follow_the_platform_only_where_asked():
+    """The choices are explicit: the defaults are a CPU's, ``recommended(platform)`` gives
+    another platform's, and a config's nulls are the platform's while its values win."""
+    from diffcell.config import ExecutionSection
+
+    assert SweepExecution.recommended("cpu") == SweepExecution()
+    gpu = SweepExecution.recommended("gpu")
+    assert (gpu.evaluation_rows, gpu.evaluation_layout, gpu.reevaluate_layout, gpu.local_solves) == (
+        1024, "fused", "host", "lockstep")
+    assert gpu.ga_layout == "engine" and gpu.workers is None
+    section = ExecutionSection(local_solves="sequential", evaluation_rows=64)
+    mixed = section.sweep_execution("gpu")
+    assert (mixed.local_solves, mixed.evaluation_rows, mixed.evaluation_layout) == ("sequential", 64, "fused")
+    assert ExecutionSection().sweep_execution("cpu") == SweepExecution()
+    with pytest.raises(ValueError, match="local_solves must be one of sequential, lockstep"):
+        SweepExecution(local_solves="auto")
+    with pytest.raises(ValueError, match="evaluation layout must be one of fused, shared"):
+        SweepExecution.recommended("gpu", evaluation_layout="auto")
 
 
 def test_markdown_table_cells():
@@ -299,7 +318,7 @@ def test_mjx_evaluator_agrees_with_the_analytic_models():
     # two regular designs (the box centre, th_b = th, is architecturally singular: the analytic
     # forces are clipped there, the simulation's are not)
     X = np.stack([g.x0, g.lower + 0.3 * (g.upper - g.lower)])
-    ana = reevaluate("sg4", X, ["I", "II"], 0.1, [100.0, 10.0], **FAST)
+    ana = reevaluate("sg4", X, ["I", "II"], 0.1, [100.0, 10.0], evaluation="shared", **FAST)
     assert ana["feasible"].all()
     X3 = np.concatenate([X, g.lower + 0.6 * (g.upper - g.lower)[None]])
     sim = reevaluate("sg4", X3, ["I", "II", "I"], 0.1, [100.0, 10.0, 10.0], evaluator="mjx",
@@ -342,7 +361,7 @@ def test_warm_baseline_batch_compiles_the_program_the_baseline_then_uses(monkeyp
 
 
 def test_baselines_batch_of_the_shared_evaluation_is_the_fused_batch():
-    """On a CPU the SciPy baselines' batched calls of a hexapod problem go through the shared
+    """With the shared evaluation the SciPy baselines' batched calls of a hexapod problem go through the shared
     program (a host evaluation, any number of rows): the fused batch's numbers, cost,
     violation and largest constraint. (Here for the fused batch that the test above compiled
     and the shared program of the sweep tests.)"""
@@ -350,11 +369,10 @@ def test_baselines_batch_of_the_shared_evaluation_is_the_fused_batch():
     from diffcell.optim import baselines
     from diffcell.optim.hexapod import hexapod_problem
 
-    if jax.default_backend() != "cpu":
-        pytest.skip("the shared evaluation is the CPU's default")
     g = geometry("sg4")
     X = g.lower + (g.upper - g.lower) * np.random.default_rng(5).random((23, g.dim))
-    host = baselines.local_functions(hexapod_problem("sg4", "I", 0.1, 100.0, dt=0.1, n_slices=16))
+    host = baselines.local_functions(hexapod_problem("sg4", "I", 0.1, 100.0, evaluation="shared",
+                                                     dt=0.1, n_slices=16))
     assert host.batch_rows is None
     program = baselines.local_functions(hexapod_problem("sg4", "I", 0.1, 100.0, evaluation="fused",
                                                         dt=0.1, n_slices=16))

@@ -22,8 +22,8 @@ def cost(outer, inner):
     return jnp.where(outside, -1e6, (a - 2.0) ** 2 + (b - 2.5) ** 2)
 
 
-# The settings of the runs below: one compiled program per inner_map (``"map"``, the CPU's
-# choice for ``"auto"``, is shared by the first and the last test).
+# The settings of the runs below: one compiled program per inner_map (``"vmap"``, the
+# default, is shared by the first and the last test).
 SETTINGS = dict(outer_settings=dict(generations=40, stall_generations=8),
                 inner_settings=dict(population=12, generations=25, stall_generations=4))
 
@@ -75,7 +75,7 @@ def test_two_stage_is_one_program():
 
 
 def test_inner_gas_one_after_another_equal_side_by_side():
-    """``inner_map="map"`` (the CPU's choice: each inner GA to its own stop) against ``"vmap"``
+    """``inner_map="map"`` (a CPU's choice: each inner GA to its own stop) against ``"vmap"``
     (side by side, finished ones masked): the same inner GAs, so the same run."""
     kw = SETTINGS
     a = two_stage_ga(np.array([1.0]), np.array([3.0]), inner_bounds, cost, 3, inner_map="map", **kw)
@@ -84,5 +84,5 @@ def test_inner_gas_one_after_another_equal_side_by_side():
     np.testing.assert_array_equal(a.x, b.x)
     assert a.f == b.f and a.evaluations == b.evaluations
     np.testing.assert_array_equal(a.history["best"], b.history["best"])
-    with pytest.raises(ValueError, match="inner_map must be 'auto', 'vmap', 'map' or 'host_loop'"):
+    with pytest.raises(ValueError, match="inner_map must be None, 'vmap', 'map' or 'host_loop'"):
         two_stage_ga(np.array([1.0]), np.array([3.0]), inner_bounds, cost, 3, inner_map="pmap", **kw)
