@@ -37,7 +37,7 @@ def main(argv=None) -> None:
 
     jax.config.update("jax_enable_x64", False)  # float32, as the sweep on a GPU
     from diffcell.optim import baselines as B
-    from diffcell.optim.hexapod import hexapod_problem
+    from diffcell.hexapod.problem import hexapod_problem
 
     problem = hexapod_problem("sg4", "I", 0.1, 100.0, dt=0.02, n_slices=48)
     rounds: list[list[int]] = []

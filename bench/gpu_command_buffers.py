@@ -33,7 +33,7 @@ sys.path.insert(0, sys.argv[1])
 from bench._checkout import map_root_packages
 map_root_packages()
 import jax, jax.numpy as jnp, numpy as np
-from diffcell.optim.hexapod import hexapod_model, hexapod_problem, joints_of, _row_program
+from diffcell.hexapod.problem import hexapod_model, hexapod_problem, joints_of, _row_program
 from diffcell.optim.baselines import lockstep_program, LOCKSTEP_ROWS
 
 def timed(fn, *args, repeats=3):

@@ -83,7 +83,7 @@ def main(argv=None):
     map_root_packages()  # a source checkout on PYTHONPATH, not installed: diffcell.optim from optim/
     from diffcell.optim import GASettings, ga_run
     from diffcell.optim.ga import TERMINATION_CODES
-    from diffcell.optim.hexapod import hexapod_model
+    from diffcell.hexapod.problem import hexapod_model
 
     dev = jax.devices()[0]
     log(f"device {dev.device_kind} ({dev.platform}), jax {jax.__version__}")
@@ -275,7 +275,7 @@ def population_rows(args, res, save, left, compile_ga, summary, key, generations
 
 def sweep_row(args, res, save, left, dt, n_slices, generations):
     """The sweep row: per family, the grid's 4 GA runs (cases I, II x k2 100, 10) as ONE program
-    (:func:`diffcell.optim.sweep.batched_ga`, the sweep's own path) timed after compilation, and
+    (:func:`diffcell.jobs.sweep_runs.batched_ga`, the sweep's own path) timed after compilation, and
     the SAME GA (``ga_run``, the same settings) of one of those runs (case I, k2 = 100) whose
     generations evaluate each design by a jitted single-design call in a Python loop, timed over
     ``--loop-generations`` generations (stall test off). Speed-up per evaluation: the loop's
@@ -287,8 +287,8 @@ def sweep_row(args, res, save, left, dt, n_slices, generations):
     import numpy as np
 
     from diffcell.optim import GASettings, ga_run
-    from diffcell.optim.hexapod import hexapod_model
-    from diffcell.optim.sweep import _cost_and_constraints_case, batched_ga
+    from diffcell.hexapod.problem import hexapod_model
+    from diffcell.jobs.sweep_runs import _cost_and_constraints_case, batched_ga
 
     dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
     # the thesis sweep's sampling (configs/sweeps/thesis.yaml: dt 0.02 s) unless --dt or --quick

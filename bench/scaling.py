@@ -4,7 +4,7 @@ devices of one host, each against one device measured in the same run.
 Rows, for each device count n (powers of two up to the local device count, or ``--devices``):
 
 * ``sweep``: the whole sweep (default ``configs/sweeps/thesis.yaml``, figures off) with its
-  batched GA runs sharded over n devices (``optim.sweep.run_sweep(n_devices=n)``); the first
+  batched GA runs sharded over n devices (``diffcell.jobs.sweep_runs.run_sweep(n_devices=n)``); the first
   pass at each n compiles, a second pass in a fresh run directory is timed (compile excluded).
 * ``drilling_env``: full ``DrillingForce-v0`` env steps per second (classical controller in the
   loop) with the env batch sharded over n devices (``diffcell.parallel.shard_batch``): strong
@@ -42,7 +42,7 @@ def _write(res, out):
 def _sweep_rows(config: Path, counts, overrides):
     from diffcell.config import SweepConfig, load_config
     from diffcell.jobs.sweep import sweep_specs
-    from diffcell.optim.sweep import SweepExecution, run_sweep
+    from diffcell.jobs.sweep_runs import SweepExecution, run_sweep
 
     cfg = load_config(config, SweepConfig, list(overrides))
     specs = sweep_specs(cfg)

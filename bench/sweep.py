@@ -9,9 +9,9 @@ persistent compilation cache (JAX's, which the CLI turns on by default):
 Reported per run: the process wall time, the time spent in the sweep's runs (manifest
 ``runs_time_s``: optimisers, re-evaluations), the compiled programs' own run time summed over
 the runs (``batch_wall_time_s`` of each batch, i.e. the time after compilation), and the compile
-time the GA batches reported (on a CPU the GA and NSGA-II groups run as host loops,
-``optim.sweep.ga_layout`` ``"host_loop"``: their compilation is inside their first run's time and
-their reported compile time is 0). ``cold - warm`` wall time estimates the compilation the cache
+time the GA batches reported (in the ``"engine"`` layout, the default, the GA and NSGA-II runs
+advance together and their compilation is inside the engine's time: their reported compile time
+is 0). ``cold - warm`` wall time estimates the compilation the cache
 saves. Figures are off by default (matplotlib on the host is not what is measured; ``--figures``
 turns them on).
 
@@ -197,7 +197,7 @@ def _profile_child(out_path: str, cli_args: list[str]) -> None:
 
     def install_phases():
         import diffcell.jobs.sweep as job
-        import diffcell.optim.sweep as osw
+        import diffcell.jobs.sweep_runs as osw
 
         osw._optimise_group = phase_of(lambda g, *a: f"optimise {g[0].method} {g[0].geometry}"
                                        + (f" x{len(g)}" if len(g) > 1 else ""), osw._optimise_group)
@@ -208,7 +208,7 @@ def _profile_child(out_path: str, cli_args: list[str]) -> None:
         job.robustness_rows = phase_of(lambda *a: "off-task tables", job.robustness_rows)
 
     # The phase wrappers go on only once the CLI has set up JAX (float64, cache): importing
-    # diffcell.optim.sweep / diffcell.jobs.sweep earlier would build their module-level arrays
+    # diffcell.jobs.sweep_runs / diffcell.jobs.sweep earlier would build their module-level arrays
     # before x64 is on, and the profiled sweep would then differ from ``diffcell sweep``'s (the
     # previous session's profiling pitfall, docs/optim.md). diffcell.cli itself is imported
     # here exactly as the ``diffcell`` entry point imports it.

@@ -6,7 +6,7 @@ after compilation" names: the sweep's work (optimisers, re-evaluations with both
 off-task tables; figures and file writes aside) run a second time in the same process, where
 every program is compiled and traced already.
 
-1. ``first``: :func:`diffcell.optim.sweep.run_sweep` over every spec of the config, lanes on
+1. ``first``: :func:`diffcell.jobs.sweep_runs.run_sweep` over every spec of the config, lanes on
    (the CLI's default), then the off-task tables: everything is traced and compiled.
 2. ``serial``: the same again with one lane, each group's optimisation and re-evaluation timed
    (``parts``): where the time after compilation goes.
@@ -107,7 +107,7 @@ def main(argv=None) -> None:
     _setup_jax(cfg.float64, gpu_autotune=False)  # as `diffcell sweep`: before anything builds arrays
     import jax
 
-    import diffcell.optim.sweep as sweep
+    import diffcell.jobs.sweep_runs as sweep
     from diffcell.jobs import sweep as job
 
     specs = job.sweep_specs(cfg)

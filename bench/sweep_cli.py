@@ -68,10 +68,20 @@ def one_sweep(config: Path, code: str, extra_path: str, cache: Path, out: Path, 
     manifest = {}
     if (out / "manifest.json").exists():
         manifest = json.loads((out / "manifest.json").read_text())
+    times = []
+    for p in out.glob("runs/*/result.json"):
+        r = json.loads(p.read_text())
+        times.append((r.get("wall_time_s") or 0.0, r.get("method"), r.get("geometry"), r.get("case")))
+    by_method: dict = {}
+    for t, method, *_ in times:
+        by_method[method] = round(by_method.get(method, 0.0) + t, 2)
     return {"wall_s": round(wall, 2), "cpu_s": round((cpu1.ru_utime - cpu0.ru_utime)
                                                      + (cpu1.ru_stime - cpu0.ru_stime), 1),
             "returncode": proc.returncode, "runs_time_s": manifest.get("runs_time_s"),
             "runs_stored": len(list(out.glob("runs/*/result.json"))),
+            # each record's own wall_time_s (runs overlap in lanes: not additive to wall_s)
+            "record_seconds_by_method": by_method,
+            "slowest_records": [list(t) for t in sorted(times, key=lambda t: -t[0])[:6]],
             "stdout_tail": proc.stdout[-400:], "stderr_tail": proc.stderr[-1500:] if proc.returncode else "",
             "warp_notice_lines": sum("Failed to import" in line
                                      for line in (proc.stdout + proc.stderr).splitlines())}

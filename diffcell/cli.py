@@ -491,7 +491,7 @@ def _execute(cfg, specs, run: RunDir, folder: str, stages, on_record=None) -> di
     ``on_record(spec, record)``)."""
     import jax
 
-    from diffcell.optim.sweep import run_sweep
+    from diffcell.jobs.sweep_runs import run_sweep
 
     records = _stored_records(run, specs, folder)
     try:
@@ -507,7 +507,7 @@ def _execute(cfg, specs, run: RunDir, folder: str, stages, on_record=None) -> di
 
 
 def _tables(run: RunDir, name: str, rows, title: str) -> str:
-    from diffcell.optim.sweep import markdown_table
+    from diffcell.jobs.sweep_runs import markdown_table
 
     run.write_csv(f"{name}.csv", rows)
     text = f"## {title}\n\n" + markdown_table(rows)
@@ -570,7 +570,7 @@ def sweep(
     _setup_jax(cfg.float64, gpu_autotune=False)
     run.write_text("config.yaml", dump_config(cfg))
     from diffcell.jobs import sweep as job
-    from diffcell.optim.sweep import comparison_rows, summary_rows
+    from diffcell.jobs.sweep_runs import comparison_rows, summary_rows
 
     t0 = time.perf_counter()
     specs = job.sweep_specs(cfg)

@@ -515,7 +515,7 @@ class ModelSection(StrictModel):
         return _check_range(v, "leg length")
 
     def options(self, evaluator: str | None = None) -> dict:
-        """Keyword arguments of :func:`diffcell.optim.hexapod.hexapod_model`."""
+        """Keyword arguments of :func:`diffcell.hexapod.problem.hexapod_model`."""
         return {"evaluator": evaluator or self.evaluator, "dt": self.dt, "n_slices": self.n_slices,
                 "leg_range": tuple(self.leg_length_range),
                 "min_inverse_condition": self.min_inverse_condition}
@@ -559,9 +559,9 @@ def _check_method_options(options: dict[str, dict]) -> None:
 
 
 class ExecutionSection(StrictModel):
-    """How a sweep or optimisation is executed (:class:`diffcell.optim.sweep.SweepExecution`):
+    """How a sweep or optimisation is executed (:class:`diffcell.jobs.sweep_runs.SweepExecution`):
     choices of speed, not of results. A null picks the platform's choice
-    (:meth:`~diffcell.optim.sweep.SweepExecution.recommended`, docs/optim.md)."""
+    (:meth:`~diffcell.jobs.sweep_runs.SweepExecution.recommended`, docs/optim.md)."""
 
     workers: PositiveInt | None = Field(
         None, description="lanes optimised concurrently (null: the host's cores, at most 4; "
@@ -582,10 +582,10 @@ class ExecutionSection(StrictModel):
         "them (null: sequential on a CPU, lockstep elsewhere)")
 
     def sweep_execution(self, platform: str = "cpu"):
-        """The :class:`~diffcell.optim.sweep.SweepExecution` of this section; ``platform``
+        """The :class:`~diffcell.jobs.sweep_runs.SweepExecution` of this section; ``platform``
         (the device kind the run uses, ``"cpu"``, ``"gpu"``, ...) fills the choices left
-        null (:meth:`~diffcell.optim.sweep.SweepExecution.recommended`)."""
-        from diffcell.optim.sweep import SweepExecution
+        null (:meth:`~diffcell.jobs.sweep_runs.SweepExecution.recommended`)."""
+        from diffcell.jobs.sweep_runs import SweepExecution
 
         return SweepExecution.recommended(platform, **self.model_dump())
 

@@ -5,7 +5,7 @@ The models and environments are pure functions batched by ``jax.vmap``; spreadin
 several GPUs needs no change to them. Put the batched state on a one-axis device mesh with
 :func:`shard_batch`, and ``jax.jit`` partitions the vmapped program along that axis (GSPMD):
 each device steps its slice of the envs, and nothing crosses devices unless the program reduces
-over the batch. The optimiser sweeps use :func:`jax.shard_map` instead (``optim/sweep.py``),
+over the batch. The optimiser sweeps use :func:`jax.shard_map` instead (``diffcell/jobs/sweep_runs.py``),
 because each GA run there is an independent ``while_loop`` whose trip count differs per run.
 
 Example (four CPU "devices" stand in for GPUs)::

@@ -9,7 +9,10 @@ a batched cost and its bounds; they never import environments or training code.
 
 from .baselines import global_search, multistart_sqp, sqp
 from .evosax_strategies import evosax_minimize
-from .ga import GAOutput, GASettings, ga, ga_run, two_stage_ga, two_stage_ga_run
+from .ga import (AdaptFeasibleMutation, BlendCrossover, GAOutput, GASettings, GaussianMutation,
+                 HeuristicCrossover, IntermediateCrossover, ScatteredCrossover,
+                 StochasticUniformSelection, TournamentSelection, ga, ga_run, two_stage_ga,
+                 two_stage_ga_run)
 from .gradient import GradientSettings, multistart
 from .minimize import METHODS, minimize
 from .nsga2 import NSGA2Settings, nsga2, nsga2_run
@@ -33,6 +36,14 @@ __all__ = [
     "ga_run",
     "GASettings",
     "GAOutput",
+    "StochasticUniformSelection",
+    "TournamentSelection",
+    "IntermediateCrossover",
+    "ScatteredCrossover",
+    "HeuristicCrossover",
+    "BlendCrossover",
+    "AdaptFeasibleMutation",
+    "GaussianMutation",
     "two_stage_ga",
     "two_stage_ga_run",
     "nsga2",

@@ -167,7 +167,7 @@ def local_solves_mode(mode: str = "sequential") -> str:
     (and their solves are bit for bit those of one solve alone); on a GPU one call of a single
     design is latency-bound, and lockstep makes one launch instead of three per evaluation and
     one instead of 30 per MultiStart round. A sweep's choice is
-    :attr:`diffcell.optim.sweep.SweepExecution.local_solves`."""
+    :attr:`diffcell.jobs.sweep_runs.SweepExecution.local_solves`."""
     return checked_choice(mode, LOCAL_SOLVES, "local_solves")
 
 

@@ -83,6 +83,14 @@ __all__ = [
     "rank_order",
     "default_inner_settings",
     "as_key",
+    "StochasticUniformSelection",
+    "TournamentSelection",
+    "IntermediateCrossover",
+    "ScatteredCrossover",
+    "HeuristicCrossover",
+    "BlendCrossover",
+    "AdaptFeasibleMutation",
+    "GaussianMutation",
 ]
 
 # Termination codes of the compiled loop (0 = still running).
@@ -107,17 +115,23 @@ class GASettings:
       stall_generations: stall window in generations (source: 2); ``None`` switches the stall
         test (early stopping) off: the run goes on to ``generations`` or the budget.
       max_evaluations: evaluation budget (``None``: unlimited); never exceeded.
-      crossover: ``"intermediate"`` | ``"scattered"`` | ``"heuristic"`` | ``"blend"``.
+      crossover: ``"intermediate"`` | ``"scattered"`` | ``"heuristic"`` | ``"blend"``, or an
+        operator: a hashable callable ``(u, p1, p2, better_is_1, lower, upper) -> children``
+        (e.g. :class:`BlendCrossover` ``(alpha=0.3)``; see :meth:`operators`).
       crossover_ratio: ``None`` -> 1.0 for intermediate, 1.2 for heuristic (MATLAB defaults),
         alpha = 0.5 for blend (BLX-alpha).
-      mutation: ``"adaptfeasible"`` | ``"gaussian"``.
+      mutation: ``"adaptfeasible"`` | ``"gaussian"``, or an operator ``(u, parents, step, gen,
+        generations, lower, upper) -> mutants`` (:class:`AdaptFeasibleMutation`,
+        :class:`GaussianMutation`).
       mutation_scale: initial mutation step (adaptfeasible) or sigma (gaussian), as a fraction
         of each variable's range.
       mutation_shrink: gaussian only: sigma shrinks as ``1 - shrink * gen / generations``.
       adapt_expand, adapt_contract: adaptfeasible step multipliers after a generation that
         improved / did not improve the best.
       min_step: smallest adaptfeasible step (fraction of the range).
-      selection: ``"stochastic_uniform"`` (rank scaling, MATLAB default) | ``"tournament"``.
+      selection: ``"stochastic_uniform"`` (rank scaling, MATLAB default) | ``"tournament"``, or
+        an operator with ``draws(n_parents) -> int`` and ``(u, p, n_parents) -> indices``
+        (:class:`StochasticUniformSelection`, :class:`TournamentSelection`).
       tournament_size: tournament size when ``selection="tournament"``.
       constraint_tolerance: a design is feasible when its total violation is at most this.
       keep_population: also record every generation's population in the history
@@ -131,15 +145,15 @@ class GASettings:
     tolerance: float = 1e-6
     stall_generations: int | None = 2
     max_evaluations: int | None = None
-    crossover: str = "intermediate"
+    crossover: str | Callable = "intermediate"
     crossover_ratio: float | None = None
-    mutation: str = "adaptfeasible"
+    mutation: str | Callable = "adaptfeasible"
     mutation_scale: float = 0.25
     mutation_shrink: float = 1.0
     adapt_expand: float = 1.5
     adapt_contract: float = 0.8
     min_step: float = 1e-9
-    selection: str = "stochastic_uniform"
+    selection: str | Any = "stochastic_uniform"
     tournament_size: int = 2
     constraint_tolerance: float = 1e-6
     keep_population: bool = False
@@ -162,18 +176,47 @@ class GASettings:
              f"{self.stall_generations}")
         need(self.max_evaluations is None or int(self.max_evaluations) >= 1,
              f"max_evaluations must be a positive int or None, got {self.max_evaluations}")
-        need(self.crossover in _CROSSOVERS,
-             f"crossover must be one of {_CROSSOVERS}, got {self.crossover!r}")
-        need(self.mutation in _MUTATIONS,
-             f"mutation must be one of {_MUTATIONS}, got {self.mutation!r}")
-        need(self.selection in _SELECTIONS,
-             f"selection must be one of {_SELECTIONS}, got {self.selection!r}")
+        def named_or(value, names, what, ok):
+            if isinstance(value, str):
+                need(value in names, f"{what} must be one of {names} or an operator, got {value!r}")
+            else:
+                need(ok(value), f"{what} must be one of {names} or an operator (see "
+                     f"diffcell.optim.ga), got {value!r}")
+                try:
+                    hash(value)
+                except TypeError:
+                    need(False, f"{what} operator must be hashable (a frozen dataclass or a "
+                         f"function), got {value!r}")
+
+        named_or(self.crossover, _CROSSOVERS, "crossover", callable)
+        named_or(self.mutation, _MUTATIONS, "mutation", callable)
+        named_or(self.selection, _SELECTIONS, "selection",
+                 lambda v: callable(v) and callable(getattr(v, "draws", None)))
         need(self.mutation_scale > 0.0, f"mutation_scale must be > 0, got {self.mutation_scale}")
         need(self.adapt_expand >= 1.0 and 0.0 < self.adapt_contract <= 1.0,
              "need adapt_expand >= 1 and 0 < adapt_contract <= 1")
         need(int(self.tournament_size) >= 1,
              f"tournament_size must be >= 1, got {self.tournament_size}")
         need(self.constraint_tolerance >= 0.0, "constraint_tolerance must be >= 0")
+
+    def operators(self) -> tuple:
+        """``(selection, crossover, mutation)``: the operators these settings name (with their
+        parameters: ``crossover_ratio``, ``mutation_scale``, ``mutation_shrink``,
+        ``tournament_size``), or the ones given."""
+        sel, cx, mut = self.selection, self.crossover, self.mutation
+        if isinstance(sel, str):
+            sel = (TournamentSelection(int(self.tournament_size)) if sel == "tournament"
+                   else StochasticUniformSelection())
+        if isinstance(cx, str):
+            r = self.crossover_ratio
+            cx = {"intermediate": lambda: IntermediateCrossover(1.0 if r is None else r),
+                  "scattered": ScatteredCrossover,
+                  "heuristic": lambda: HeuristicCrossover(1.2 if r is None else r),
+                  "blend": lambda: BlendCrossover(0.5 if r is None else r)}[cx]()
+        if isinstance(mut, str):
+            mut = (GaussianMutation(self.mutation_scale, self.mutation_shrink) if mut == "gaussian"
+                   else AdaptFeasibleMutation())
+        return sel, cx, mut
 
     def resolve(self, k: int) -> "GASettings":
         """Fill the population default (15 k) for ``k`` variables."""
@@ -307,71 +350,142 @@ def _normal_from_uniform(u):
                                                                     1.0 - eps))
 
 
+# ---------------------------------------------------------------------------------------------
+# Operators: small frozen callables (hashable: part of a compiled program's key), chosen by
+# name in GASettings or passed in. Each gets its uniforms from the GA (one draw per generation,
+# so a run's numbers depend on its key alone) and returns designs inside the box.
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class StochasticUniformSelection:
+    """MATLAB's default: rank fitness scaling (``fitscalingrank``, expectation ``~ 1/sqrt(rank)``)
+    and stochastic-uniform sampling (``selectionstochunif``: one uniform offset, equally spaced
+    pointers along the roulette)."""
+
+    def draws(self, n_parents: int) -> int:
+        """Uniforms one selection takes."""
+        return 1
+
+    def __call__(self, u, p: int, n_parents: int):
+        """Parent indices (n_parents,) int32 into a population of ``p`` ranked best first, from
+        ``u`` (:meth:`draws`,) uniforms in [0, 1)."""
+        expectation = 1.0 / jnp.sqrt(jnp.arange(1, p + 1, dtype=u.dtype))
+        expectation = expectation * (n_parents / jnp.sum(expectation))
+        wheel = jnp.cumsum(expectation)
+        pointers = u[0] + jnp.arange(n_parents, dtype=u.dtype)
+        parents = jnp.sum(wheel[None, :] <= pointers[:, None], axis=1)
+        return jnp.clip(parents, 0, p - 1).astype(jnp.int32)
+
+
+@dataclasses.dataclass(frozen=True)
+class TournamentSelection:
+    """Tournaments of ``size`` uniformly drawn designs; the best ranked wins."""
+
+    size: int = 2
+
+    def __post_init__(self):
+        if int(self.size) < 1:
+            raise ValueError(f"TournamentSelection: size must be >= 1, got {self.size}")
+
+    def draws(self, n_parents: int) -> int:
+        return n_parents * int(self.size)
+
+    def __call__(self, u, p: int, n_parents: int):
+        cand = jnp.minimum((u * p).astype(jnp.int32), p - 1)
+        # ranked population: the smallest index is the best candidate
+        return jnp.min(cand.reshape(n_parents, int(self.size)), axis=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class IntermediateCrossover:
+    """``child = p1 + u * ratio * (p2 - p1)``, u ~ U(0, 1) per gene (MATLAB's
+    ``crossoverintermediate``): with ``ratio <= 1`` the child lies in the parents' box."""
+
+    ratio: float = 1.0
+
+    def __call__(self, u, p1, p2, better_is_1, lower, upper):
+        """Children (n, k) of parent pairs ``p1``, ``p2`` (n, k); ``u`` (n, k) uniforms;
+        ``better_is_1`` (n,) bool: ``p1`` ranks above ``p2``; the box ``lower``, ``upper``."""
+        return reflect_into_box(p1 + u * self.ratio * (p2 - p1), lower, upper)
+
+
+@dataclasses.dataclass(frozen=True)
+class ScatteredCrossover:
+    """Each gene from either parent with probability 1/2 (``crossoverscattered``)."""
+
+    def __call__(self, u, p1, p2, better_is_1, lower, upper):
+        return jnp.where(u < 0.5, p1, p2)
+
+
+@dataclasses.dataclass(frozen=True)
+class HeuristicCrossover:
+    """``child = worse + ratio (better - worse)``: beyond the better parent, away from the worse
+    one (``crossoverheuristic``, ratio 1.2), reflected into the box."""
+
+    ratio: float = 1.2
+
+    def __call__(self, u, p1, p2, better_is_1, lower, upper):
+        better = jnp.where(better_is_1[:, None], p1, p2)
+        worse = jnp.where(better_is_1[:, None], p2, p1)
+        return reflect_into_box(worse + self.ratio * (better - worse), lower, upper)
+
+
+@dataclasses.dataclass(frozen=True)
+class BlendCrossover:
+    """BLX-alpha: uniform in the parents' box widened by ``alpha`` on each side, reflected."""
+
+    alpha: float = 0.5
+
+    def __call__(self, u, p1, p2, better_is_1, lower, upper):
+        child = p1 + (u * (1.0 + 2.0 * self.alpha) - self.alpha) * (p2 - p1)
+        return reflect_into_box(child, lower, upper)
+
+
+@dataclasses.dataclass(frozen=True)
+class AdaptFeasibleMutation:
+    """MATLAB's ``mutationadaptfeasible``: a Gaussian direction whose components pointing out of
+    the box are flipped, shortened so that the mutant lands inside; its length is the GA's
+    adaptive ``step`` (a fraction of the box width, :attr:`GASettings.mutation_scale` at first,
+    times ``adapt_expand`` / ``adapt_contract`` after each generation)."""
+
+    def __call__(self, u, parents, step, gen, generations: int, lower, upper):
+        """Mutants (n, k) of ``parents`` (n, k) from uniforms ``u`` (n, k); ``step`` () the
+        adaptive step, ``gen`` () the generation, ``generations`` the run's limit."""
+        width = upper - lower
+        delta = step * width * _normal_from_uniform(u)
+        trial = parents + delta
+        delta = jnp.where((trial > upper) | (trial < lower), -delta, delta)
+        room = jnp.where(delta > 0, upper - parents, lower - parents)
+        safe = jnp.where(delta != 0, delta, 1.0)
+        t = jnp.where(delta != 0, room / safe, jnp.inf)
+        t = jnp.clip(jnp.min(t, axis=-1, keepdims=True), 0.0, 1.0)
+        return jnp.clip(parents + t * delta, lower, upper)
+
+
+@dataclasses.dataclass(frozen=True)
+class GaussianMutation:
+    """MATLAB's ``mutationgaussian``: ``sigma = scale (1 - shrink gen / generations)`` of the box
+    width, the mutant reflected into the box."""
+
+    scale: float = 0.25
+    shrink: float = 1.0
+
+    def __call__(self, u, parents, step, gen, generations: int, lower, upper):
+        frac = 1.0 - self.shrink * gen / max(int(generations), 1)
+        sigma = self.scale * jnp.maximum(frac, 0.0) * (upper - lower)
+        return reflect_into_box(parents + sigma * _normal_from_uniform(u), lower, upper)
+
+
 def _selection_sizes(n_parents: int, settings: GASettings) -> dict:
-    n_sel = n_parents * settings.tournament_size if settings.selection == "tournament" else 1
-    return {"select": (n_sel,), "shuffle": (n_parents,)}
+    return {"select": (settings.operators()[0].draws(n_parents),), "shuffle": (n_parents,)}
 
 
 def _select_parents(u_select, u_shuffle, p: int, n_parents: int, settings: GASettings):
-    """Parent indices (n_parents,) into a population of ``p`` ranked best first.
-
-    ``u_select``: (1,) for stochastic uniform, (n_parents * tournament_size,) for tournaments;
-    ``u_shuffle``: (n_parents,) uniforms for the shuffle.
-    """
-    if settings.selection == "tournament":
-        cand = jnp.minimum((u_select * p).astype(jnp.int32), p - 1)
-        # ranked population: the smallest index is the best candidate
-        parents = jnp.min(cand.reshape(n_parents, settings.tournament_size), axis=1)
-    else:
-        # fitscalingrank: expectation ~ 1/sqrt(rank), scaled to sum to the number of parents;
-        # selectionstochunif: one uniform offset, equally spaced pointers along the roulette.
-        expectation = 1.0 / jnp.sqrt(jnp.arange(1, p + 1, dtype=u_select.dtype))
-        expectation = expectation * (n_parents / jnp.sum(expectation))
-        wheel = jnp.cumsum(expectation)
-        pointers = u_select[0] + jnp.arange(n_parents, dtype=u_select.dtype)
-        parents = jnp.sum(wheel[None, :] <= pointers[:, None], axis=1)
-        parents = jnp.clip(parents, 0, p - 1).astype(jnp.int32)
-    # MATLAB shuffles the parents so that pairing is not correlated with rank.
+    """Parent indices (n_parents,) into a population of ``p`` ranked best first, shuffled by
+    ``u_shuffle`` (n_parents,) so that pairing is not correlated with rank (as MATLAB does)."""
+    parents = settings.operators()[0](u_select, p, n_parents)
     return parents[jnp.argsort(u_shuffle)]
-
-
-def _crossover(u, p1, p2, better_is_1, lower, upper, settings: GASettings):
-    """Children (n, k) from parent pairs (n, k); ``u`` (n, k) uniforms; ``better_is_1`` (n,)
-    for heuristic."""
-    if settings.crossover == "scattered":
-        return jnp.where(u < 0.5, p1, p2)
-    if settings.crossover == "intermediate":
-        ratio = 1.0 if settings.crossover_ratio is None else settings.crossover_ratio
-        child = p1 + u * ratio * (p2 - p1)
-    elif settings.crossover == "blend":  # BLX-alpha: the parents' box widened by alpha
-        alpha = 0.5 if settings.crossover_ratio is None else settings.crossover_ratio
-        child = p1 + (u * (1.0 + 2.0 * alpha) - alpha) * (p2 - p1)
-    else:  # heuristic: beyond the better parent, away from the worse one
-        ratio = 1.2 if settings.crossover_ratio is None else settings.crossover_ratio
-        better = jnp.where(better_is_1[:, None], p1, p2)
-        worse = jnp.where(better_is_1[:, None], p2, p1)
-        child = worse + ratio * (better - worse)
-    return reflect_into_box(child, lower, upper)
-
-
-def _mutate(u, parents, step, gen, lower, upper, settings: GASettings):
-    """Mutants (n, k) of ``parents`` (n, k) from uniforms ``u`` (n, k), always in the box."""
-    width = upper - lower
-    z = _normal_from_uniform(u)
-    if settings.mutation == "gaussian":
-        frac = 1.0 - settings.mutation_shrink * gen / max(int(settings.generations), 1)
-        sigma = settings.mutation_scale * jnp.maximum(frac, 0.0) * width
-        return reflect_into_box(parents + sigma * z, lower, upper)
-    # adaptfeasible: flip the components leaving the box, then shorten the whole step so that
-    # the mutant lands inside (the direction is kept, as in a feasible-direction search).
-    delta = step * width * z
-    trial = parents + delta
-    delta = jnp.where((trial > upper) | (trial < lower), -delta, delta)
-    room = jnp.where(delta > 0, upper - parents, lower - parents)
-    safe = jnp.where(delta != 0, delta, 1.0)
-    t = jnp.where(delta != 0, room / safe, jnp.inf)
-    t = jnp.clip(jnp.min(t, axis=-1, keepdims=True), 0.0, 1.0)
-    return jnp.clip(parents + t * delta, lower, upper)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -557,6 +671,8 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
         stop=settings.stopping(dtype) if stopping is None else stopping,
     )
 
+    _, crossover, mutation = settings.operators()
+
     def make_children(s, u):
         pop = s["pop"]  # ranked best first
         n_parents = 2 * n_xover + n_mut
@@ -564,11 +680,10 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
         p1, p2 = parents[:n_xover], parents[n_xover:2 * n_xover]
         children = []
         if n_xover > 0:
-            children.append(_crossover(u["cross"], pop[p1], pop[p2], p1 < p2, lower, upper,
-                                       settings))
+            children.append(crossover(u["cross"], pop[p1], pop[p2], p1 < p2, lower, upper))
         if n_mut > 0:
-            children.append(_mutate(u["mutate"], pop[parents[2 * n_xover:]], s["step"],
-                                    s["gen"], lower, upper, settings))
+            children.append(mutation(u["mutate"], pop[parents[2 * n_xover:]], s["step"],
+                                     s["gen"], int(settings.generations), lower, upper))
         return jnp.clip(jnp.concatenate(children, axis=0), lower, upper)
 
     def absorb_initial(s, fk, vk, auxk, n_evals):
@@ -724,7 +839,7 @@ def ga_host_loop(cost_and_constraints: Callable, lower, upper, key, x0=None,
 
     Why: :func:`ga_run` compiles the cost into the GA's program; a sweep of several families
     on a CPU, where compiling the hexapod cost is most of each program's compile time, runs
-    them all through one compiled evaluation this way (``optim.sweep.ga_layout``
+    them all through one compiled evaluation this way (``diffcell.jobs.sweep_runs.ga_layout``
     ``"host_loop"``). (A ``jax.pure_callback`` inside :func:`ga_run` would keep one program,
     but a compiled program called from a callback waits for a thread of XLA's CPU pool that
     the calling programs hold: it deadlocked with two GAs on two cores, and with one on one.)

@@ -53,18 +53,18 @@ def checked_choice(choice: str, choices: tuple, what: str) -> str:
 
 def evaluation_layout(layout: str = "fused") -> str:
     """Where host-driven code (the two-stage GA and the SciPy baselines,
-    :func:`~diffcell.optim.hexapod.reevaluate`) gets a model's evaluation, checked:
+    :func:`~diffcell.hexapod.problem.reevaluate`) gets a model's evaluation, checked:
     ``"fused"`` (the default: traced into the caller's own program, one per problem and
     shape) or ``"shared"`` (a host function outside it: :attr:`Problem.host_cost_and_constraints`;
     for the hexapod problems ONE compiled program of the ``joints`` pseudo-family for every
-    family, :func:`~diffcell.optim.hexapod.shared_joints_runner`).
+    family, :func:`~diffcell.hexapod.problem.shared_joints_runner`).
 
     Why ``shared`` exists: compiling the hexapod evaluation (~10 CPU-seconds) is most of a
     program's compile time on a CPU (a family's GA: 15-19 CPU-seconds with it, ~3 without), so
     a sweep that compiles it into a program per family and optimiser spends most of a cold
     run compiling. ``fused`` keeps a whole optimisation one device program, with no host round
     trip per generation (what a GPU wants). A sweep's choice is
-    :attr:`diffcell.optim.sweep.SweepExecution.evaluation_layout`."""
+    :attr:`diffcell.jobs.sweep_runs.SweepExecution.evaluation_layout`."""
     return checked_choice(layout, EVALUATION_LAYOUTS, "evaluation layout")
 
 
@@ -72,7 +72,7 @@ def host_evaluation(problem: "Problem") -> Callable | None:
     """The problem's :attr:`~Problem.host_cost_and_constraints`, which host-driven optimisers
     (the two-stage GA's host loop, the SciPy baselines' batched calls) use when the problem
     has one; ``None`` otherwise. Whether a problem carries one is its builder's choice
-    (:func:`~diffcell.optim.hexapod.hexapod_problem`'s ``evaluation``)."""
+    (:func:`~diffcell.hexapod.problem.hexapod_problem`'s ``evaluation``)."""
     return problem.host_cost_and_constraints
 
 

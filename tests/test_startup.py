@@ -16,7 +16,7 @@ def test_help_and_a_sweeps_start_import_no_simulator_plotting_or_learning_librar
             "from typer.testing import CliRunner\n"
             "from diffcell.cli import app\n"
             "assert CliRunner().invoke(app, ['--help']).exit_code == 0\n"
-            "import diffcell.jobs.sweep, diffcell.optim.sweep, diffcell.optim\n"
+            "import diffcell.jobs.sweep, diffcell.jobs.sweep_runs, diffcell.optim\n"
             f"print(sorted(m for m in {HEAVY!r} if m in sys.modules))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]

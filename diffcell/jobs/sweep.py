@@ -1,7 +1,7 @@
 """The jobs behind ``diffcell optimize`` and ``diffcell sweep`` (SPEC §2.2-2.3).
 
 Pure compute and report assembly; the CLI writes what these return. A validated config becomes
-a list of :class:`diffcell.optim.sweep.RunSpec`; :func:`diffcell.optim.sweep.run_sweep` runs them;
+a list of :class:`diffcell.jobs.sweep_runs.RunSpec`; :func:`diffcell.jobs.sweep_runs.run_sweep` runs them;
 the functions here turn finished records into the sweep's tables and the data of its figures.
 """
 
@@ -20,8 +20,8 @@ from diffcell.hexapod.bodies import WORKOBJECT, hexapod_bodies
 from diffcell.hexapod.cases import case_study
 from diffcell.hexapod.dynamics import inverse_dynamics
 from diffcell.hexapod.geometry import geometry
-from diffcell.optim.hexapod import REEVALUATE_CHUNK, host_build, reevaluate
-from diffcell.optim.sweep import RunSpec, canonical
+from diffcell.hexapod.problem import REEVALUATE_CHUNK, host_build, reevaluate
+from diffcell.jobs.sweep_runs import RunSpec, canonical
 
 __all__ = ["sweep_specs", "optimize_specs", "figure_data", "cross_case_rows", "robustness_rows",
            "pareto_sets", "FIGURE_CASES", "gd_comparison_rows"]

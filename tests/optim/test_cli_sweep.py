@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from diffcell.optim.sweep import RESULT_FIELDS
+from diffcell.jobs.sweep_runs import RESULT_FIELDS
 
 REPO = Path(__file__).resolve().parents[2]
 SMOKE = REPO / "configs" / "sweeps" / "smoke.yaml"

@@ -83,6 +83,45 @@ def test_bounds_never_violated(crossover, mutation, selection):
     assert res.f < 0.05  # the optimum sits on the upper bound, reachable
 
 
+def _midpoint(u, p1, p2, better_is_1, lower, upper):
+    """A user's crossover: the parents' midpoint (in the box whenever the parents are)."""
+    return 0.5 * (p1 + p2)
+
+
+class _Unhashable:
+    """An operator a compiled program cannot be keyed on."""
+
+    __hash__ = None
+
+    def __call__(self, u, p1, p2, better_is_1, lower, upper):
+        return p1
+
+
+def test_operators_passed_in_are_the_named_ones_and_custom_ones_plug_in():
+    """Operators are small callables: the named settings resolve to them (the same run bit for
+    bit as passing the objects), and a function of the documented signature plugs in."""
+    from diffcell.optim.ga import (BlendCrossover, StochasticUniformSelection,
+                                   AdaptFeasibleMutation)
+
+    lo, hi = np.array([-1.0, 0.0, 2.0]), np.array([1.0, 0.5, 10.0])
+    problem = Problem(_honeypot(lo, hi), lo, hi)
+    run = dict(population=30, generations=40, stall_generations=40, keep_population=True)
+    named = ga(problem, 1, crossover="blend", **run)  # the program of the test above
+    passed = ga(problem, 1, crossover=BlendCrossover(0.5), mutation=AdaptFeasibleMutation(),
+                selection=StochasticUniformSelection(), **run)
+    np.testing.assert_array_equal(passed.x, named.x)
+    np.testing.assert_array_equal(passed.history["best"], named.history["best"])
+    assert GASettings(crossover="blend", crossover_ratio=0.3).operators()[1] == BlendCrossover(0.3)
+    custom = ga(problem, 1, crossover=_midpoint, **run)
+    pops = custom.history["population"]
+    assert np.all(pops >= lo) and np.all(pops <= hi) and custom.f >= 0.0
+    assert not np.array_equal(custom.history["best"], named.history["best"])
+    with pytest.raises(ValueError, match="selection must be one of .* or an operator"):
+        GASettings(selection=_midpoint)  # a selection needs draws(n_parents)
+    with pytest.raises(ValueError, match="must be hashable"):
+        GASettings(crossover=_Unhashable())
+
+
 def test_deterministic_for_a_key(rosenbrock2):
     a = ga(rosenbrock2, 7, **ROSENBROCK_RUN)
     b = ga(rosenbrock2, 7, **ROSENBROCK_RUN)

@@ -10,7 +10,7 @@ from diffcell.hexapod.cases import case_study
 from diffcell.hexapod.design import evaluate
 from diffcell.hexapod.geometry import geometry
 from diffcell.hexapod.kinematics import leg_lengths
-from diffcell.optim.hexapod import hexapod_problem
+from diffcell.hexapod.problem import hexapod_problem
 
 FAST = dict(dt=0.1, n_slices=16)
 

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from diffcell.hexapod.geometry import geometry
-from diffcell.optim import hexapod as hx
-from diffcell.optim import sweep as sw
+from diffcell.hexapod import problem as hx
+from diffcell.jobs import sweep_runs as sw
 from diffcell.optim.ga import GASettings, ga_host_loop, ga_run
 
 FAST = dict(dt=0.1, n_slices=16)
@@ -246,7 +246,7 @@ def test_gd26_two_stage_and_single_stage_ga_are_both_feasible():
     program) and by a single-stage GA on gd26u (the evaluation traced into its program)."""
     from diffcell.hexapod.geometry import gd26_to_unit
     from diffcell.optim import minimize
-    from diffcell.optim.hexapod import gd26_inner_bounds, hexapod_problem, reevaluate
+    from diffcell.hexapod.problem import gd26_inner_bounds, hexapod_problem, reevaluate
 
     two = minimize(hexapod_problem("gd26", "I", evaluation="shared", **FAST), "two_stage_ga", key=0, n_outer=2,
                    inner_bounds_fn=gd26_inner_bounds,
@@ -279,7 +279,7 @@ def test_ga_strategy_on_the_design_problem_is_the_host_driven_ga():
     test_strategy.py, and on gd26u: the runner's program is the single-stage GA's of the test
     above, the shared evaluation the program of this module; neither is compiled again.)"""
     from diffcell.optim import GA, run
-    from diffcell.optim.hexapod import hexapod_problem
+    from diffcell.hexapod.problem import hexapod_problem
 
     problem = hexapod_problem("gd26u", "I", evaluation="shared", **FAST)
     settings = GASettings(population=12, generations=3)

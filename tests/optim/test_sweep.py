@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from diffcell.optim.sweep import RunSpec, SweepExecution, batch_groups, canonical, markdown_table, run_id
+from diffcell.jobs.sweep_runs import RunSpec, SweepExecution, batch_groups, canonical, markdown_table, run_id
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -58,7 +58,7 @@ _NSGA2_RUNS = ([1.0, 2.0], [0.1, 0.5], [0, 1])  # k1, k2, seeds
 def nsga2_batch():
     """Two NSGA-II runs as one batched program, compiled once for the two tests below."""
     from diffcell.optim.nsga2 import NSGA2Settings
-    from diffcell.optim.sweep import batched_nsga2
+    from diffcell.jobs.sweep_runs import batched_nsga2
 
     s = NSGA2Settings(population=12, generations=6)
     return s, batched_nsga2(_two_objectives, *_BOX, s, *_NSGA2_RUNS)[0]
@@ -90,7 +90,7 @@ def test_per_run_layout_equals_the_batched_program(nsga2_batch):
     import jax.numpy as jnp
 
     from diffcell.optim import GASettings
-    from diffcell.optim.sweep import batched_ga, batched_nsga2, ga_layout
+    from diffcell.jobs.sweep_runs import batched_ga, batched_nsga2, ga_layout
 
     def model(x, k1, k2):  # weighted cost with one constraint, x_0 <= 0.5
         f = k1 * jnp.sum((x - 1) ** 2, -1) + k2 * jnp.sum((x + 1) ** 2, -1)
@@ -150,7 +150,7 @@ _SHARDED = textwrap.dedent("""
     import json, jax, jax.numpy as jnp, numpy as np
     jax.config.update("jax_enable_x64", True)
     from diffcell.optim import GASettings
-    from diffcell.optim.sweep import batched_ga
+    from diffcell.jobs.sweep_runs import batched_ga
     assert len(jax.local_devices()) == 4
 
     def model(x, k1, k2):  # weighted cost with one constraint, x_0 <= 0.5
@@ -249,7 +249,7 @@ def test_deferred_other_evaluator_completes_records_and_resumes(monkeypatch):
     records come first without ``other_evaluator``, then again with it -- the same numbers as
     the per-group re-evaluation -- and a sweep stopped in between completes them on resume
     without optimising again."""
-    import diffcell.optim.sweep as sweep
+    import diffcell.jobs.sweep_runs as sweep
 
     model = canonical({"dt": 0.1, "n_slices": 16})
     specs = [_spec(k2=100.0, model=model, options=canonical({"generations": 2, "population": 12})),
@@ -311,7 +311,7 @@ def test_mjx_evaluator_agrees_with_the_analytic_models():
     same program on the host's CPU device, which the host layout compiles again; and the
     analytic shared program.)"""
     from diffcell.hexapod.geometry import geometry
-    from diffcell.optim.hexapod import reevaluate
+    from diffcell.hexapod.problem import reevaluate
 
     FAST = dict(dt=0.1, n_slices=16)  # the model of the sweep above
     g = geometry("sg4")
@@ -341,9 +341,9 @@ def test_warm_baseline_batch_compiles_the_program_the_baseline_then_uses(monkeyp
     """Off the CPU the sweep compiles the SciPy baselines' batched evaluation in a thread while
     their lane compiles the lockstep program: the warm-up must hit the very program (shape,
     dtype, cached problem) the baseline calls, or it is wasted work."""
-    import diffcell.optim.sweep as sweep
+    import diffcell.jobs.sweep_runs as sweep
     from diffcell.optim.baselines import local_functions
-    from diffcell.optim.hexapod import hexapod_problem
+    from diffcell.hexapod.problem import hexapod_problem
 
     fused = SweepExecution(evaluation_layout="fused")  # a batch program, as off the CPU
     model = canonical({"dt": 0.1, "n_slices": 16})
@@ -367,7 +367,7 @@ def test_baselines_batch_of_the_shared_evaluation_is_the_fused_batch():
     and the shared program of the sweep tests.)"""
     from diffcell.hexapod.geometry import geometry
     from diffcell.optim import baselines
-    from diffcell.optim.hexapod import hexapod_problem
+    from diffcell.hexapod.problem import hexapod_problem
 
     g = geometry("sg4")
     X = g.lower + (g.upper - g.lower) * np.random.default_rng(5).random((23, g.dim))

@@ -16,7 +16,7 @@ per sweep; each run's GA or NSGA-II logic is its strategy's own small programs
 (:class:`diffcell.optim.GA`, :class:`diffcell.optim.NSGA2`), compiled once per family. Runs with
 the MJX evaluator, and the other layouts, run per batch group: GA runs that differ only in
 ``case``, ``k1``, ``k2`` and ``seed`` have the same shapes (the case is a traced argument, every
-case padded to one length, :func:`~diffcell.optim.hexapod.case_arguments`) and share ONE
+case padded to one length, :func:`~diffcell.hexapod.problem.case_arguments`) and share ONE
 compiled ``while_loop`` program, called run after run (``"per_run"``) or vmapped over the runs
 and sharded over the devices with :func:`jax.shard_map` (``"batched"``; the batch is padded to a
 multiple of the device count with copies of its last run, whose results are dropped). Other
@@ -47,13 +47,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .ga import GASettings, TERMINATION_CODES, ga_run
-from .hexapod import (REPORT_FIELDS, SHARED_ROWS, HexapodModel, evaluation_layout, gd26_inner_bounds,
+from diffcell.optim.ga import GASettings, TERMINATION_CODES, ga_run
+from diffcell.hexapod.problem import (REPORT_FIELDS, SHARED_ROWS, HexapodModel, evaluation_layout, gd26_inner_bounds,
                       hexapod_model, hexapod_problem, host_build, joints_of, reevaluate,
                       reevaluate_joints, reevaluate_layout)
-from .minimize import minimize
-from .nsga2 import NSGA2Output, NSGA2Settings, nsga2_result, nsga2_run
-from .result import to_jsonable
+from diffcell.optim.minimize import minimize
+from diffcell.optim.nsga2 import NSGA2Output, NSGA2Settings, nsga2_result, nsga2_run
+from diffcell.optim.result import to_jsonable
 
 __all__ = ["RunSpec", "SweepExecution", "run_id", "batch_groups", "batched_ga", "ga_layout", "LAYOUTS", "run_sweep",
            "run_one", "record_fields", "RESULT_FIELDS", "default_workers", "summary_rows", "comparison_rows", "markdown_table"]
@@ -74,7 +74,7 @@ class RunSpec:
       seed: PRNG seed (the run's key is ``PRNGKey(seed)``).
       options: JSON text of the method's options (GASettings fields for ``ga``; ``outer`` /
         ``inner`` for ``two_stage_ga``; :func:`minimize` keywords otherwise).
-      model: JSON text of :func:`~diffcell.optim.hexapod.hexapod_model`'s keyword arguments.
+      model: JSON text of :func:`~diffcell.hexapod.problem.hexapod_model`'s keyword arguments.
       study: which part of the sweep asked for it (``"grid"``, ``"comparison"``, ...); several
         studies may share one run.
     """
@@ -156,7 +156,7 @@ def batched_ga(evaluate: Callable, lower, upper, x0, settings: GASettings, k1, k
       batch: rows of the program (default N); the runs are padded to ``batch`` rounded up to
         a multiple of ``n_devices`` with copies of the last run, whose results are dropped.
       case_args: optional pytree with leading axis N: each run's data passed to ``evaluate``
-        (the sweep passes each run's case, :func:`~diffcell.optim.hexapod.case_arguments`).
+        (the sweep passes each run's case, :func:`~diffcell.hexapod.problem.case_arguments`).
       layout: ``"batched"`` (the runs vmapped in one program, as above) or ``"per_run"`` (one
         compiled single-run program called once per run; see :func:`ga_layout`). ``batch``
         and ``n_devices`` apply to ``"batched"`` only.
@@ -240,12 +240,12 @@ class SweepExecution:
       ga_layout: GA and NSGA-II runs, :func:`ga_layout` (default ``"engine"``).
       evaluation_rows: rows of one call of the shared evaluation program in the ``"engine"``
         layout (:class:`~diffcell.hexapod.problem.SharedDesignEvaluation`): a CPU wants
-        :data:`~diffcell.optim.hexapod.SHARED_ROWS` (its blocks go to a thread per core), a
+        :data:`~diffcell.hexapod.problem.SHARED_ROWS` (its blocks go to a thread per core), a
         GPU one call a step.
       evaluation_layout: the analytic evaluation of the two-stage GA, the SciPy baselines and
-        the analytic re-evaluation, :func:`~diffcell.optim.hexapod.evaluation_layout`
+        the analytic re-evaluation, :func:`~diffcell.hexapod.problem.evaluation_layout`
         (``"shared"``: the one program every family shares, driven from the host).
-      reevaluate_layout: the re-evaluation of optima, :func:`~diffcell.optim.hexapod.
+      reevaluate_layout: the re-evaluation of optima, :func:`~diffcell.hexapod.problem.
         reevaluate_layout`.
       local_solves: the SciPy baselines' evaluations, :func:`~diffcell.optim.baselines.
         local_solves_mode`, where a run's options do not set ``local_solves``.
@@ -261,7 +261,7 @@ class SweepExecution:
     n_devices: int | None = None
 
     def __post_init__(self):
-        from .baselines import local_solves_mode
+        from diffcell.optim.baselines import local_solves_mode
 
         if self.workers is not None and int(self.workers) < 1:
             raise ValueError(f"workers must be a positive integer or None, got {self.workers!r}")
@@ -282,7 +282,7 @@ class SweepExecution:
 
         On a CPU the defaults above: compilation dominates a cold sweep there, so the hexapod
         evaluation is compiled once (``shared``) and driven from the host in
-        :data:`~diffcell.optim.hexapod.SHARED_ROWS`-row blocks, and single designs are
+        :data:`~diffcell.hexapod.problem.SHARED_ROWS`-row blocks, and single designs are
         evaluated one per call. Elsewhere one call a generation (1024 rows: the thesis sweep's
         GA runs ask ~1 100 designs a step over two cases), the evaluation fused into each
         optimiser's program, the SciPy baselines in lockstep and the MJX re-evaluation on the
@@ -465,7 +465,7 @@ def _engine_runs(specs: Sequence[RunSpec], execution: SweepExecution):
     from diffcell.hexapod.problem import DesignRequest, SharedDesignEvaluation
     from diffcell.jobs.engine import EngineRun, advance_together, warm_up
 
-    from .strategy import GA, NSGA2
+    from diffcell.optim.strategy import GA, NSGA2
 
     from concurrent.futures import ThreadPoolExecutor
 
@@ -654,8 +654,8 @@ def record_fields(spec: RunSpec, raw: dict, metrics: dict, other: dict | None) -
 def _metrics(group: Sequence[RunSpec], X, evaluator: str | None = None,
              execution: SweepExecution | None = None) -> list[dict]:
     """:data:`REPORT_FIELDS` of the group's optima ``X`` (N, k), every case and weighting in
-    one batched call (per :data:`~diffcell.optim.hexapod.REEVALUATE_CHUNK` designs; on a CPU
-    one design per call, :func:`~diffcell.optim.hexapod.reevaluate_layout`)."""
+    one batched call (per :data:`~diffcell.hexapod.problem.REEVALUATE_CHUNK` designs; on a CPU
+    one design per call, :func:`~diffcell.hexapod.problem.reevaluate_layout`)."""
     s0 = group[0]
     opts = s0.model_dict()
     if evaluator is not None:
@@ -758,7 +758,7 @@ def _warm_baseline_batches(specs: Sequence[RunSpec], execution: SweepExecution) 
     compiles the lockstep program: the baselines' lane (:func:`_lane`) would otherwise compile
     the two one after the other on the sweep's longest path. Returns a function that waits
     for the thread."""
-    from .baselines import BATCH_CHUNK, local_functions, local_solves_mode
+    from diffcell.optim.baselines import BATCH_CHUNK, local_functions, local_solves_mode
 
     problems = {}
     for s in specs:
@@ -798,18 +798,17 @@ def _optimise_group(group: Sequence[RunSpec], n_dev: int, batch: int,
 
 
 def _lane(group: Sequence[RunSpec]):
-    """Groups of one lane run one after another. Every GA, NSGA-II and two-stage group is its
-    own lane (own compiled program, nothing shared but read-only caches); every other method
-    (SciPy baselines, optax, evosax through :func:`minimize`) shares one lane: they reuse each
-    other's compiled programs (``baselines.local_functions`` of one problem), which a second
-    thread would compile again."""
-    return ("own", group[0].id) if group[0].method in BATCHED + ("two_stage_ga",) else ("minimize",)
+    """Every group is its own lane, the SciPy baselines too: JAX compiles a program that two
+    threads ask for at once only once (the other waits), so the baselines that share
+    ``baselines.local_functions`` of one problem lose nothing by running side by side."""
+    return ("own", group[0].id)
 
 
 def default_workers() -> int:
     """Concurrent lanes of :func:`run_sweep` by default: the host's cores, at most 4
-    (compilation is one thread per program; the thesis sweep has four lanes: the engine's
-    GA and NSGA-II runs, the SciPy baselines, the two-stage GA, and re-evaluation)."""
+    (compilation is one thread per program; the thesis sweep has five lanes: the engine's
+    GA and NSGA-II runs, SQP, MultiStart, GlobalSearch and the two-stage GA; the calling
+    thread re-evaluates)."""
     import os
 
     return max(1, min(4, os.cpu_count() or 1))
@@ -827,7 +826,7 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
         re-evaluation, below) get it, and are yielded again.
       reevaluate_other: also evaluate each optimum with the other evaluator (analytic <-> MJX);
         the record's ``other_evaluator`` holds its numbers. On a CPU each group's records
-        carry them when first yielded. Elsewhere (:func:`~diffcell.optim.hexapod.
+        carry them when first yielded. Elsewhere (:func:`~diffcell.hexapod.problem.
         reevaluate_layout` ``"chunked"`` or ``"host"``) the records are yielded first without
         them, and once every group has finished they are yielded a second time, complete
         (its program compiled meanwhile by :func:`_warm_other_evaluator`). With ``chunked``
@@ -938,7 +937,7 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
         lanes.setdefault(lane, []).append(job)
     for g in groups:
         cost[_lane(g)] = cost.get(_lane(g), 0) + _COST.get(g[0].method, 1)
-    cost[("engine",)] = len(engine_specs)
+    cost[("engine",)] = ENGINE_COST
     # Longest lanes first, so that the short GA groups fill the gaps at the end.
     todo: queue.Queue = queue.Queue()
     for lane in sorted(lanes, key=lambda lane: -cost.get(lane, 1)):
@@ -990,8 +989,10 @@ def _group_job(group: Sequence[RunSpec], n_dev: int, batch: int,
     yield group, _optimise_group(group, n_dev, batch, execution)
 
 
-# Rough relative cost of a group by method (CPU, thesis sweep), to start the longest lanes first.
-_COST = {"two_stage_ga": 4, "sqp": 3, "global_search": 3, "multistart": 1, "ga": 1, "nsga2": 2}
+# Rough cost of a group by method (seconds of the thesis sweep's runs on the 2-core CPU, warm
+# cache), to start the longest lanes first; the engine's lane counts ENGINE_COST.
+_COST = {"multistart": 34, "global_search": 16, "two_stage_ga": 10, "sqp": 7, "ga": 1, "nsga2": 2}
+ENGINE_COST = 30
 
 
 # --------------------------------------------------------------------------- tables
