@@ -14,6 +14,7 @@ Reported: each call's wall time, the XLA compilations it triggered and their sec
 25): the first GA on a new 10-variable problem compiles in <= 3 s on the 2-core CPU.
 
     python -u bench/ga_first_compile.py --out bench/results/ga_first_compile_cpu.json
+    PYTHONPATH=/tmp/base python -u bench/ga_first_compile.py   # a baseline build (its ga())
 """
 
 from __future__ import annotations
@@ -57,7 +58,18 @@ def main() -> None:
     logging.getLogger("jax").setLevel(logging.WARNING)
     import jax.numpy as jnp
 
-    from diffcell.optim import GA, GASettings, Problem, run
+    from diffcell.optim import GASettings, Problem
+
+    try:  # the strategy runner; a baseline build without it runs diffcell.optim.ga
+        from diffcell.optim import GA, run
+
+        def optimise(settings, p, key):
+            return run(GA(settings), p, key)
+    except ImportError:
+        from diffcell.optim import ga
+
+        def optimise(settings, p, key):
+            return ga(p, key, settings=settings)
 
     t_import = time.perf_counter() - t_process
     k = int(args.dim)
@@ -74,10 +86,15 @@ def main() -> None:
 
     rows = []
 
-    def timed(label, strategy, p, key):
+    def timed(label, settings, p, key):
         n0 = len(handler.events)
         t0 = time.perf_counter()
-        res = run(strategy, p, key)
+        try:
+            res = optimise(settings(), p, key)
+        except Exception as exc:  # noqa: BLE001  (a baseline without the feature)
+            rows.append({"call": label, "error": f"{type(exc).__name__}: {exc}"})
+            print(f"{label}: {type(exc).__name__}: {exc}", flush=True)
+            return
         wall = time.perf_counter() - t0
         new = handler.events[n0:]
         rows.append({"call": label, "wall_s": round(wall, 3), "compiles": len(new),
@@ -87,18 +104,18 @@ def main() -> None:
         print(f"{label}: {wall:.3f} s, {len(new)} compiles ({sum(s for _, s in new):.2f} s), "
               f"f = {float(res.f):.4g}, {int(res.evaluations)} evaluations", flush=True)
 
-    settings = GASettings(generations=50)
-    timed("first call", GA(settings), problem(), jax.random.PRNGKey(0))
-    timed("same call again", GA(settings), problem(), jax.random.PRNGKey(0))
-    timed("new Problem, budget 2000, stall 5", GA(GASettings(generations=50, max_evaluations=2000,
-                                                              stall_generations=5)),
+    timed("first call", lambda: GASettings(generations=50), problem(), jax.random.PRNGKey(0))
+    timed("same call again", lambda: GASettings(generations=50), problem(), jax.random.PRNGKey(0))
+    timed("new Problem, budget 2000, stall 5",
+          lambda: GASettings(generations=50, max_evaluations=2000, stall_generations=5),
           problem(), jax.random.PRNGKey(1))
-    timed("early stopping off", GA(GASettings(generations=50, stall_generations=None)), problem(),
-          jax.random.PRNGKey(2))
+    timed("early stopping off", lambda: GASettings(generations=50, stall_generations=None),
+          problem(), jax.random.PRNGKey(2))
     result = {"device": f"{jax.devices()[0].device_kind} ({jax.default_backend()})",
               "cpus": os.cpu_count(), "host": platform.node(), "jax": jax.__version__,
               "dim": k, "import_s": round(t_import, 2), "calls": rows,
-              "first_call_minus_run_s": round(rows[0]["wall_s"] - rows[1]["wall_s"], 3),
+              "first_call_minus_run_s": (round(rows[0]["wall_s"] - rows[1]["wall_s"], 3)
+                                         if "wall_s" in rows[0] and "wall_s" in rows[1] else None),
               "goal_s": 3.0, "process_s": round(time.perf_counter() - t_process, 2)}
     print(json.dumps({k: v for k, v in result.items() if k != "calls"}), flush=True)
     if args.out:

@@ -575,8 +575,9 @@ class ExecutionSection(StrictModel):
     evaluation_layout: Literal["fused", "shared"] | None = Field(
         None, description="the two-stage GA's, SciPy baselines' and analytic re-evaluation's "
         "evaluation (null: shared on a CPU, fused elsewhere)")
-    reevaluate_layout: Literal["per_design", "chunked", "host"] | None = Field(
-        None, description="the MJX re-evaluation (null: per_design on a CPU, host elsewhere)")
+    reevaluate_layout: Literal["per_design", "chunked", "host", "mujoco"] | None = Field(
+        None, description="the MJX re-evaluation (null: mujoco, its model stepped by MuJoCo's C "
+        "engine on the host's cores; per_design / chunked / host: the MJX program)")
     local_solves: Literal["sequential", "lockstep"] | None = Field(
         None, description="the SciPy baselines' evaluations where options.<method> does not set "
         "them (null: sequential on a CPU, lockstep elsewhere)")

@@ -651,14 +651,18 @@ def _row_program(evaluate_case: Callable, batched: bool = True):
     return jax.jit(jax.vmap(row) if batched else row)
 
 
-REEVALUATE_LAYOUTS = ("per_design", "chunked", "host")
+REEVALUATE_LAYOUTS = ("per_design", "chunked", "host", "mujoco")
 
 
 def reevaluate_layout(layout: str = "per_design") -> str:
     """How :func:`reevaluate_joints` evaluates designs, checked: ``"per_design"`` (the
     default: one compiled single-design program, called per design), ``"chunked"``
     (:data:`REEVALUATE_CHUNK` designs per call on the default device) or ``"host"`` (the
-    single-design program on the host's CPU device, the designs spread over a thread per core).
+    single-design program on the host's CPU device, the designs spread over a thread per core)
+    or, for the MJX evaluator, ``"mujoco"`` (the same model stepped by MuJoCo's C engine on the
+    host, :func:`diffcell.mjcf.hexapod.simulate_leg_forces_mujoco`, a thread per design; the
+    kinematic numbers from the analytic evaluation; nothing to compile; the leg forces agree
+    with MJX's to the constraint solver's tolerance).
 
     Why per design on a CPU: a batched program buys nothing there and costs twice the compile
     time and the padded rows. Why the host's cores next to a GPU: the MJX evaluator's
@@ -759,6 +763,8 @@ def reevaluate_joints(J, in_bounds, case, k1, k2, chunk: int | None = None,
     models = {c: hexapod_model("joints", c, **model_options) for c in dict.fromkeys(cases)}
     out = {f: np.zeros(n, bool if f == "feasible" else float) for f in REPORT_FIELDS}
     layout = reevaluate_layout(layout)
+    if layout == "mujoco" and model_options.get("evaluator", "analytic") == "mjx":
+        return _reevaluate_mujoco(J, in_bounds, cases, k1, k2, models, evaluation, model_options)
     if (model_options.get("evaluator", "analytic") == "analytic"
             and evaluation_layout(evaluation) == "shared"):
         m0 = next(iter(models.values()))
@@ -812,6 +818,48 @@ def reevaluate_joints(J, in_bounds, case, k1, k2, chunk: int | None = None,
                     for f in REPORT_FIELDS:
                         out[f][idx] = np.asarray(res[f])[:idx.size]
     out["feasible"] = out["feasible"] & in_bounds
+    return out
+
+
+def _reevaluate_mujoco(J, in_bounds, cases, k1, k2, models, evaluation, model_options) -> dict:
+    """:func:`reevaluate_joints` of the MJX evaluator with its simulation stepped by MuJoCo's C
+    engine (layout ``"mujoco"``): the leg-force numbers (W1, maxima) from
+    :func:`~diffcell.mjcf.hexapod.simulate_leg_forces_mujoco` of each design along its case
+    (a thread per design: ``mj_step`` releases the GIL), the workspace, leg margins and
+    conditioning from the analytic evaluation (the MJX evaluator computes the same formulas)."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    from diffcell.mjcf.hexapod import simulate_leg_forces_mujoco
+
+    n = J.shape[0]
+    analytic = reevaluate_joints(J, in_bounds, cases, k1, k2, evaluation=evaluation,
+                                 **dict(model_options, evaluator="analytic"))
+    dt = float(model_options.get("dt", 0.01))
+    payload = model_options.get("payload", WORKOBJECT)
+    mjcf = dict(model_options.get("mjx_options", ()))
+
+    def legs(i):
+        c = models[cases[i]].case
+        A, B = J[i, :18].reshape(6, 3), J[i, 18:].reshape(6, 3)
+        sim = simulate_leg_forces_mujoco(A, B, np.asarray(c.pose), dt, np.asarray(c.force),
+                                         np.asarray(c.force_point),
+                                         trajectory_rates=np.asarray(c.velocity),
+                                         payload=payload, **mjcf)
+        tau = np.nan_to_num(sim.leg_force, nan=1e6, posinf=1e6, neginf=-1e6)
+        w = np.ones(tau.shape[0]) if c.weight is None else np.asarray(c.weight, float)
+        absmax = np.abs(tau).max(-1)
+        return (float((w * np.linalg.norm(tau, axis=-1)).sum() / w.sum()),
+                float(np.where(np.asarray(c.positioning), absmax, 0.0).max()),
+                float(np.where(np.asarray(c.manufacturing), absmax, 0.0).max()))
+
+    with ThreadPoolExecutor(max_workers=max(1, min(n, os.cpu_count() or 1))) as pool:
+        numbers = list(pool.map(legs, range(n)))
+    out = {f: np.array(analytic[f], copy=True) for f in REPORT_FIELDS}
+    out["W1"] = np.asarray([v[0] for v in numbers])
+    out["max_force_positioning"] = np.asarray([v[1] for v in numbers])
+    out["max_force_manufacturing"] = np.asarray([v[2] for v in numbers])
+    out["F"] = k1 * out["W1"] - k2 * out["V_W"]
     return out
 
 

@@ -245,8 +245,9 @@ class SweepExecution:
       evaluation_layout: the analytic evaluation of the two-stage GA, the SciPy baselines and
         the analytic re-evaluation, :func:`~diffcell.hexapod.problem.evaluation_layout`
         (``"shared"``: the one program every family shares, driven from the host).
-      reevaluate_layout: the re-evaluation of optima, :func:`~diffcell.hexapod.problem.
-        reevaluate_layout`.
+      reevaluate_layout: the re-evaluation of optima with the MJX evaluator,
+        :func:`~diffcell.hexapod.problem.reevaluate_layout` (default ``"mujoco"``: its model
+        stepped by MuJoCo's C engine on the host's cores, every platform).
       local_solves: the SciPy baselines' evaluations, :func:`~diffcell.optim.baselines.
         local_solves_mode`, where a run's options do not set ``local_solves``.
       n_devices: local devices to shard batched GA runs over (``None``: all).
@@ -256,7 +257,7 @@ class SweepExecution:
     ga_layout: str = "engine"
     evaluation_rows: int = SHARED_ROWS
     evaluation_layout: str = "shared"
-    reevaluate_layout: str = "per_design"
+    reevaluate_layout: str = "mujoco"
     local_solves: str = "sequential"
     n_devices: int | None = None
 
@@ -285,10 +286,12 @@ class SweepExecution:
         :data:`~diffcell.hexapod.problem.SHARED_ROWS`-row blocks, and single designs are
         evaluated one per call. Elsewhere one call a generation (1024 rows: the thesis sweep's
         GA runs ask ~1 100 designs a step over two cases), the evaluation fused into each
-        optimiser's program, the SciPy baselines in lockstep and the MJX re-evaluation on the
-        host's cores (``host``): single designs are latency-bound on a GPU."""
+        optimiser's program and the SciPy baselines in lockstep: single designs are
+        latency-bound on a GPU. Everywhere the MJX re-evaluation steps MuJoCo's C engine on
+        the host (``mujoco``): thousands of sequential 1 ms steps are latency-bound on a GPU
+        and slow to compile for XLA's CPU backend."""
         base = {} if platform == "cpu" else dict(
-            evaluation_rows=1024, evaluation_layout="fused", reevaluate_layout="host",
+            evaluation_rows=1024, evaluation_layout="fused",
             local_solves="lockstep")
         base.update({k: v for k, v in choices.items() if v is not None})
         return cls(**base)
@@ -857,7 +860,7 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
     stored = dict(done) if isinstance(done, Mapping) else {}
     done = set(done)
     layout = reevaluate_layout(execution.reevaluate_layout) if reevaluate_other else None
-    defer = reevaluate_other and layout != "per_design"
+    defer = reevaluate_other and layout not in ("per_design", "mujoco")
     # On the host's cores (layout "host") a group's re-evaluation does not wait for the GPU's
     # other work: it starts in the background as the group finishes, so that only the last
     # group's is left when the optimisers are done (the records are still yielded twice).

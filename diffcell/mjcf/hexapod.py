@@ -629,18 +629,14 @@ def _drive_gains(model):
     return b, k * dmin
 
 
-def _simulate_one(model, A, B, home, poses, rates, forces, force_point, prescribed, substeps, n_settle,
-                  n_samples=None):
-    """One design: (leg forces (T, 6), closure (T,), pos (T, 3), quat (T, 4), length error);
-    with ``n_samples`` (traced int) only the first ``n_samples`` samples are simulated, the
-    rest are zeros."""
-    h = model.opt.timestep
-    dt = substeps * h
-    kp = model.actuator_gainprm[:, 0]
-    kv = -model.actuator_biasprm[:, 2]
-    armature = model.dof_armature[SLIDE_DOFS]
+def _slide_references(A, B, home, poses, rates, forces, n_settle: int, dt):
+    """The settle hold and the slides' reference samples, shared by the MJX and the MuJoCo
+    simulations: ``(poses, forces)`` with the first sample held for ``n_settle`` intervals
+    before them (the drives take up the weights), the slide references ``s_ref`` (n_settle + T,
+    6) m, their slopes ``s_rate`` (exact ``l' = (dl/dx) x'`` from ``rates``, else central
+    differences) and both shifted by one sample (the Hermite segments' ends)."""
     l_home = leg_lengths(A, B, home)
-    # Hold the first sample for n_settle intervals (the drives take up the weights), then follow.
+
     def hold(x, scale):  # prefix n_settle copies of scale * x[0]
         return jnp.concatenate([jnp.broadcast_to(x[:1], (n_settle,) + x.shape[1:]) * scale, x])
 
@@ -654,6 +650,21 @@ def _simulate_one(model, A, B, home, poses, rates, forces, force_point, prescrib
         s_rate = jax.vmap(lambda x, xd: jax.jvp(lambda y: leg_lengths(A, B, y), (x,), (xd,))[1])(poses, rates)
     s_next = jnp.concatenate([s_ref[1:], s_ref[-1:]])
     r_next = jnp.concatenate([s_rate[1:], s_rate[-1:]])
+    return poses, forces, s_ref, s_rate, s_next, r_next
+
+
+def _simulate_one(model, A, B, home, poses, rates, forces, force_point, prescribed, substeps, n_settle,
+                  n_samples=None):
+    """One design: (leg forces (T, 6), closure (T,), pos (T, 3), quat (T, 4), length error);
+    with ``n_samples`` (traced int) only the first ``n_samples`` samples are simulated, the
+    rest are zeros."""
+    h = model.opt.timestep
+    dt = substeps * h
+    kp = model.actuator_gainprm[:, 0]
+    kv = -model.actuator_biasprm[:, 2]
+    armature = model.dof_armature[SLIDE_DOFS]
+    poses, forces, s_ref, s_rate, s_next, r_next = _slide_references(A, B, home, poses, rates, forces,
+                                                                     n_settle, dt)
     b_drive, k_drive = _drive_gains(model)
     drive_rows = 3 * NLEG + np.arange(NLEG)  # efc rows: 18 connect rows, then the 6 drives
 
@@ -797,6 +808,116 @@ def simulate_leg_forces(
                           substeps=substeps, n_settle=int(round(settle_time / dt)),
                           n_samples=None if n_samples is None else jnp.asarray(n_samples, jnp.int32))
     return SimulationResult(*out)
+
+
+_references_program = jax.jit(_slide_references, static_argnames=("n_settle",))
+
+
+def simulate_leg_forces_mujoco(
+    A,
+    B,
+    trajectory_poses,
+    dt: float = 0.01,
+    forces=None,
+    force_point=None,
+    *,
+    trajectory_rates=None,
+    settle_time: float = 0.3,
+    actuation: str = "prescribed",
+    n_samples: int | None = None,
+    payload: Payload = WORKOBJECT,
+    home_pose=INITIAL_POSE,
+    **mjcf_options,
+) -> SimulationResult:
+    """:func:`simulate_leg_forces` of ONE design with MuJoCo's C engine (``mujoco.mj_step``) on
+    the host: the same MJCF model (:func:`hexapod_mjcf` of ``A``, ``B``, ``payload``, with the
+    options of :func:`model_template`), the same references, drives, applied forces and
+    read-outs, step for step; the numbers agree with MJX's to the constraint solver's tolerance.
+
+    Why: MJX's thousands of sequential steps are latency-bound on a GPU and slow to compile
+    (tens of CPU-seconds); MuJoCo's C step takes microseconds and compiles nothing, so a sweep's
+    re-evaluation of a few dozen optima takes seconds on the host's cores
+    (:func:`diffcell.hexapod.problem.reevaluate_layout` ``"mujoco"``). Not differentiable, not
+    batched: one design per call (threads may run calls side by side).
+
+    Args: as :func:`simulate_leg_forces` for one design: ``A``, ``B`` (6, 3) m; poses (T, 6),
+      forces (T, 3) N, force point (3,) m, rates (T, 6); ``actuation`` one name; ``n_samples``
+      a Python int (the samples after it are zeros).
+    Returns:
+      :class:`SimulationResult` of one design (no leading N axis), NumPy float64.
+    """
+    if actuation not in ACTUATIONS:
+        raise ValueError(f"actuation must be one of {ACTUATIONS}, got {actuation!r}")
+    if not jax.config.jax_enable_x64:  # the MJX model's constraint softness in float32
+        mjcf_options.setdefault("solimp", DEFAULT_SOLIMP_F32)
+    A, B = np.asarray(A, float), np.asarray(B, float)
+    home = np.asarray(home_pose, float)
+    m = hexapod_model(A, B, hexapod_bodies(jnp.asarray(A), jnp.asarray(B), payload), home,
+                      **mjcf_options)
+    m.opt.jacobian = mujoco.mjtJacobian.mjJAC_DENSE  # efc_J as (nefc, nv), as MJX keeps it
+    h = float(m.opt.timestep)
+    substeps = int(round(dt / h))
+    if substeps < 1 or abs(substeps * h - dt) > 1e-5 * dt:
+        raise ValueError(f"dt={dt} s must be a multiple of the model timestep {h} s")
+    n_settle = int(round(settle_time / dt))
+    poses = np.asarray(trajectory_poses, float)
+    T = poses.shape[0]
+    forces = np.zeros((T, 3)) if forces is None else np.asarray(forces, float)
+    point = np.zeros(3) if force_point is None else np.asarray(force_point, float)
+    rates = None if trajectory_rates is None else jnp.asarray(trajectory_rates)
+    refs = _references_program(jnp.asarray(A), jnp.asarray(B), jnp.asarray(home), jnp.asarray(poses),
+                               rates, jnp.asarray(forces), n_settle=n_settle, dt=substeps * h)
+    _, held_forces, s_ref, s_rate, s_next, r_next = (np.asarray(a, float) for a in refs)
+    b_drive, k_drive = (np.asarray(a, float) for a in _drive_gains(m))
+    kp, kv = m.actuator_gainprm[:, 0].copy(), -m.actuator_biasprm[:, 2].copy()
+    armature = m.dof_armature[SLIDE_DOFS].copy()
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(initial_qpos(A, B, poses[0], home))
+    d.eq_active[_DRIVE_EQS] = actuation == "prescribed"
+    n_run = n_settle + (T if n_samples is None else min(int(n_samples), T))
+    out = {"leg": np.zeros((n_settle + T, NLEG)), "err": np.zeros(n_settle + T),
+           "pos": np.zeros((n_settle + T, 3)), "quat": np.zeros((n_settle + T, 4)),
+           "len": np.zeros((n_settle + T, NLEG))}
+    # every substep's drive targets and servo controls at once (the MJX loop's per-step
+    # formulas, vectorised: the Python loop below only feeds MuJoCo)
+    tau = (np.arange(substeps) / substeps)[None, :, None]
+    sl = slice(0, n_run)
+    s, sd, sdd = _hermite(s_ref[sl, None], s_rate[sl, None], s_next[sl, None], r_next[sl, None],
+                          tau, substeps * h)
+    targets = s + (b_drive * sd + sdd) / k_drive
+    controls = s + (kv / kp) * sd
+    drive_eq = set(int(e) for e in _DRIVE_EQS)
+    ball, top = slice(int(_BALL_SITES[0]), int(_BALL_SITES[-1]) + 1), slice(int(_TOP_SITES[0]), int(_TOP_SITES[-1]) + 1)
+    eq_data, ctrl, xfrc = m.eq_data, d.ctrl, d.xfrc_applied[PLATFORM_BODY]
+    xpos, xmat, xipos = d.xpos[PLATFORM_BODY], d.xmat[PLATFORM_BODY].reshape(3, 3), d.xipos[PLATFORM_BODY]
+    for k in range(n_run):
+        out["pos"][k] = d.qpos[PLATFORM_QPOS:PLATFORM_QPOS + 3]
+        out["quat"][k] = d.qpos[PLATFORM_QPOS + 3:]
+        out["len"][k] = d.qpos[SLIDE_DOFS] - s_ref[k]
+        f = held_forces[k]
+        err2 = 0.0
+        for j in range(substeps):
+            eq_data[_DRIVE_EQS, 0] = targets[k, j]
+            ctrl[:] = controls[k, j]
+            # the applied wrench from the previous step's kinematics, as the MJX step has it
+            r = xpos + xmat @ point - xipos
+            xfrc[:3] = f
+            xfrc[3:] = (r[1] * f[2] - r[2] * f[1], r[2] * f[0] - r[0] * f[2], r[0] * f[1] - r[1] * f[0])
+            mujoco.mj_step(m, d)
+            if j == 0:
+                rows = [i for i in range(d.nefc) if d.efc_type[i] == mujoco.mjtConstraint.mjCNSTR_EQUALITY
+                        and int(d.efc_id[i]) in drive_eq]
+                drive = np.zeros(NLEG)
+                if rows:
+                    J = d.efc_J.reshape(d.nefc, m.nv)[rows][:, SLIDE_DOFS]
+                    drive[np.asarray(d.efc_id[rows]) - _DRIVE_EQS[0]] = d.efc_force[rows] * J.sum(-1)
+                out["leg"][k] = d.actuator_force + drive - armature * d.qacc[SLIDE_DOFS]
+            gap = d.site_xpos[ball] - d.site_xpos[top]
+            err2 = max(err2, float((gap * gap).sum(-1).max()))
+        out["err"][k] = np.sqrt(err2)
+    cut = slice(n_settle, None)
+    return SimulationResult(out["leg"][cut], out["err"][cut], out["pos"][cut], out["quat"][cut],
+                            out["len"][cut])
 
 
 def simulate_case(models: HexapodModels, case, *, settle_time: float = 0.3,

@@ -128,7 +128,7 @@ def test_execution_choices_follow_the_platform_only_where_asked():
     assert SweepExecution.recommended("cpu") == SweepExecution()
     gpu = SweepExecution.recommended("gpu")
     assert (gpu.evaluation_rows, gpu.evaluation_layout, gpu.reevaluate_layout, gpu.local_solves) == (
-        1024, "fused", "host", "lockstep")
+        1024, "fused", "mujoco", "lockstep")
     assert gpu.ga_layout == "engine" and gpu.workers is None
     section = ExecutionSection(local_solves="sequential", evaluation_rows=64)
     mixed = section.sweep_execution("gpu")
@@ -258,9 +258,21 @@ def test_deferred_other_evaluator_completes_records_and_resumes(monkeypatch):
     # The deferred call's rows: 3 instead of 32 (no call here has more designs; each padded
     # MJX row costs ~1 CPU-second).
     monkeypatch.setattr(sweep, "OTHER_EVALUATOR_CHUNK", 3)
-    one = SweepExecution(workers=1)
+    one = SweepExecution(workers=1, reevaluate_layout="per_design")  # the MJX program
     now = {s.id: r for s, r in sweep.run_sweep(specs, reevaluate_other=True, execution=one)}
     assert all(r["other_evaluator"]["evaluator"] == "mjx" for r in now.values())
+    # the default: the same model stepped by MuJoCo's C engine, per run as it finishes (not
+    # deferred), the numbers to the constraint solver's tolerance
+    c_engine = {s.id: r for s, r in sweep.run_sweep(specs, reevaluate_other=True,
+                                                    execution=SweepExecution(workers=1))}
+    assert len(c_engine) == 3
+    for i, r in c_engine.items():
+        a, b = r["other_evaluator"], now[i]["other_evaluator"]
+        assert a["evaluator"] == "mjx" and a["feasible"] == b["feasible"]
+        np.testing.assert_allclose([a[f] for f in ("F", "W1", "max_force_positioning", "V_W")],
+                                   [b[f] for f in ("F", "W1", "max_force_positioning", "V_W")],
+                                   rtol=1e-5)
+        assert r["variables"] == now[i]["variables"]
 
     calls = []
     complete = sweep._complete_other_evaluator
@@ -333,6 +345,15 @@ def test_mjx_evaluator_agrees_with_the_analytic_models():
                       layout="host", **FAST)
     for f in sim:
         np.testing.assert_array_equal(host[f], sim[f])
+    # MuJoCo's C engine on the same model, step for step (layout "mujoco"): the MJX numbers to
+    # the constraint solver's tolerance, the kinematic ones from the analytic evaluation
+    c_engine = reevaluate("sg4", X3, ["I", "II", "I"], 0.1, [100.0, 10.0, 10.0], evaluator="mjx",
+                          layout="mujoco", evaluation="shared", **FAST)
+    for f in ("F", "W1", "max_force_positioning", "max_force_manufacturing"):
+        np.testing.assert_allclose(c_engine[f], sim[f], rtol=1e-5, atol=1e-6)
+    for f in ("V_W", "min_leg_margin", "min_inverse_condition"):
+        np.testing.assert_allclose(c_engine[f], sim[f], rtol=1e-10)
+    np.testing.assert_array_equal(c_engine["feasible"], sim["feasible"])
     with pytest.raises(ValueError, match="re-evaluation layout must be one of"):
         reevaluate("sg4", X, "I", 0.1, 100.0, layout="gpu", **FAST)
 
