@@ -153,7 +153,8 @@ def _local_functions(problem: Problem, host: Callable | None) -> LocalFunctions:
 
 
 LOCKSTEP_ROWS = 32  # rows of the lockstep program: MultiStart's 30 solves side by side (source)
-LOCAL_SOLVES = ("sequential", "lockstep")
+LOCAL_SOLVES = ("sequential", "lockstep", "host_threads")
+_SIDE_BY_SIDE = ("lockstep", "host_threads")  # the modes that run solves side by side
 
 
 def local_solves_mode(mode: str = "sequential") -> str:
@@ -161,7 +162,10 @@ def local_solves_mode(mode: str = "sequential") -> str:
     default: the jitted single-design value-and-gradient, constraints and constraint-Jacobian
     programs, one call each) or ``"lockstep"`` (:class:`_Lockstep`: every function of a design
     in ONE call of a :data:`LOCKSTEP_ROWS`-row program, and MultiStart's solves side by side in
-    threads whose requests are evaluated together).
+    threads whose requests are evaluated together) or ``"host_threads"`` (the solves side by
+    side as in lockstep, each thread evaluating its own designs with the sequential programs
+    on the host's CPU device: next to a GPU, where one design is latency-bound on the device
+    and the host has cores to spare, a thread per solve on a core of its own).
 
     Why both: a CPU is compute-bound at one design, so the sequential programs cost least there
     (and their solves are bit for bit those of one solve alone); on a GPU one call of a single
@@ -265,22 +269,31 @@ class _Lockstep:
                                    constraints_jac=lambda x: at(x)[3])
 
 
-def _lockstep_solves(problem: Problem, starts, caps, solve_args: tuple) -> list[dict]:
-    """``_sqp_solve`` from every start (cap ``caps[i]``), side by side in threads through one
-    :class:`_Lockstep`; the outputs in the order of ``starts``."""
+def _side_by_side_solves(problem: Problem, starts, caps, solve_args: tuple,
+                         mode: str = "lockstep") -> list[dict]:
+    """``_sqp_solve`` from every start (cap ``caps[i]``), side by side in threads: through one
+    :class:`_Lockstep` (``mode="lockstep"``) or each with the sequential programs on the
+    host's CPU device (``"host_threads"``; XLA releases the GIL while a program runs, so the
+    solves use a core each); the outputs in the order of ``starts``."""
     import threading
 
     base = local_functions(problem)
-    step = _Lockstep(problem, len(starts))
+    step = _Lockstep(problem, len(starts)) if mode == "lockstep" else None
+    cpu = jax.local_devices(backend="cpu")[0]
     outs: list = [None] * len(starts)
 
     def work(i):
         try:
-            outs[i] = _sqp_solve(problem, step.functions(i, base), starts[i], caps[i], *solve_args)
+            if step is None:
+                with jax.default_device(cpu):
+                    outs[i] = _sqp_solve(problem, base, starts[i], caps[i], *solve_args)
+            else:
+                outs[i] = _sqp_solve(problem, step.functions(i, base), starts[i], caps[i], *solve_args)
         except BaseException as exc:  # re-raised below, in the caller's thread
             outs[i] = exc
         finally:
-            step.finish(i)
+            if step is not None:
+                step.finish(i)
 
     threads = [threading.Thread(target=work, args=(i,), daemon=True) for i in range(len(starts))]
     for t in threads:
@@ -291,7 +304,7 @@ def _lockstep_solves(problem: Problem, starts, caps, solve_args: tuple) -> list[
         if isinstance(o, BaseException):
             raise o
     for o in outs:
-        o["lockstep_calls"] = step.calls
+        o["lockstep_calls"] = 0 if step is None else step.calls
     return outs
 
 
@@ -427,8 +440,9 @@ def sqp(
     if x0 is None:
         x0 = problem.x0 if problem.x0 is not None else 0.5 * (problem.lower + problem.upper)
     args = (tolerance, max_iterations, constraint_tolerance)
-    if mode == "lockstep":
-        out = _lockstep_solves(problem, [np.asarray(x0, dtype=np.float64)], [int(max_evaluations)], args)[0]
+    if mode in _SIDE_BY_SIDE:
+        out = _side_by_side_solves(problem, [np.asarray(x0, dtype=np.float64)], [int(max_evaluations)],
+                                   args, mode)[0]
     else:
         out = _sqp_solve(problem, local_functions(problem), x0, int(max_evaluations), *args)
     tf = out["trace_f"]
@@ -499,10 +513,11 @@ def multistart_sqp(
         starts = np.concatenate([np.asarray(x0, dtype=np.float64)[None], starts], axis=0)
     locals_, used, termination = [], 0, None
     args = (tolerance, max_iterations, constraint_tolerance)
-    if mode == "lockstep" and max_evaluations is None:
+    if mode in _SIDE_BY_SIDE and max_evaluations is None:
         for r in range(0, len(starts), LOCKSTEP_ROWS):
             part = list(starts[r:r + LOCKSTEP_ROWS])
-            locals_ += _lockstep_solves(problem, part, [local_max_evaluations] * len(part), args)
+            locals_ += _side_by_side_solves(problem, part, [local_max_evaluations] * len(part),
+                                            args, mode)
         used = sum(o["evaluations"] for o in locals_)
         starts = starts[:0]
     fns = local_functions(problem) if mode == "sequential" else None
@@ -514,7 +529,7 @@ def multistart_sqp(
                 termination = "max_evaluations"
                 break
         if fns is None:
-            out = _lockstep_solves(problem, [start], [cap], args)[0]
+            out = _side_by_side_solves(problem, [start], [cap], args, mode)[0]
         else:
             out = _sqp_solve(problem, fns, start, cap, *args)
         used += out["evaluations"]
@@ -657,7 +672,7 @@ def global_search(
     stage_one_points = min(int(stage_one_points), int(trial_points))
     mode = local_solves_mode(local_solves)
     if speculative_solves is None:
-        speculative_solves = LOCKSTEP_ROWS if mode == "lockstep" else 1
+        speculative_solves = LOCKSTEP_ROWS if mode in _SIDE_BY_SIDE else 1
     speculative_solves = int(speculative_solves)
     if not 1 <= speculative_solves <= LOCKSTEP_ROWS or (mode == "sequential" and speculative_solves > 1):
         raise ValueError(f"global_search: speculative_solves must be 1..{LOCKSTEP_ROWS} in "
@@ -739,8 +754,9 @@ def global_search(
         nonlocal rounds
         rounds += 1
         starts = [start_of(k) for k in keys]
-        if mode == "lockstep":
-            outs = _lockstep_solves(problem, starts, [local_max_evaluations] * len(keys), args)
+        if mode in _SIDE_BY_SIDE:
+            outs = _side_by_side_solves(problem, starts, [local_max_evaluations] * len(keys), args,
+                                        mode)
         else:
             outs = [_sqp_solve(problem, fns, s, local_max_evaluations, *args) for s in starts]
         solved.update(zip(keys, outs))

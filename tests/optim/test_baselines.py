@@ -86,7 +86,7 @@ def test_lockstep_local_solves_equal_the_sequential_ones(camel, g06):
     from diffcell.optim.baselines import local_solves_mode
 
     assert local_solves_mode() == "sequential"  # the default, whatever the backend
-    with pytest.raises(ValueError, match="local_solves must be one of sequential, lockstep"):
+    with pytest.raises(ValueError, match="local_solves must be one of sequential, lockstep, host_threads"):
         local_solves_mode("auto")  # no backend-dependent choice
     seq = multistart_sqp(camel, 0, n_points=12, local_solves="sequential")
     lock = multistart_sqp(camel, 0, n_points=12, local_solves="lockstep")
@@ -96,6 +96,14 @@ def test_lockstep_local_solves_equal_the_sequential_ones(camel, g06):
         np.testing.assert_array_equal(b["start"], a["start"])
     assert abs(lock.f - CAMEL_MIN) < 1e-6
     assert abs(lock.evaluations - seq.evaluations) <= 2  # round-off may move a line search
+    # side by side with the sequential programs on the host's CPU device, a thread per solve:
+    # on a CPU the very programs of the sequential solves, so the same solves bit for bit
+    threads = multistart_sqp(camel, 0, n_points=12, local_solves="host_threads")
+    assert threads.extra["local_solves"] == "host_threads"
+    for a, b in zip(seq.extra["local_solutions"], threads.extra["local_solutions"]):
+        np.testing.assert_array_equal(b["x"], a["x"])
+        assert b["evaluations"] == a["evaluations"]
+    assert sqp(g06, local_solves="host_threads").f == sqp(g06, local_solves="sequential").f
     assert all(r["evaluations"] > 0 for r in lock.extra["local_solutions"])
     one = sqp(g06, local_solves="lockstep")
     ref = sqp(g06, local_solves="sequential")
@@ -105,7 +113,7 @@ def test_lockstep_local_solves_equal_the_sequential_ones(camel, g06):
     assert capped.evaluations == 5 and capped.termination == "max_evaluations"
     res = global_search(g06, 0, trial_points=500, stage_one_points=20, local_solves="lockstep")
     assert res.feasible and abs(res.f - G06_F) < 1e-2
-    with pytest.raises(ValueError, match="local_solves must be one of sequential, lockstep"):
+    with pytest.raises(ValueError, match="local_solves must be one of sequential, lockstep, host_threads"):
         sqp(g06, local_solves="threads")
 
 
@@ -133,6 +141,13 @@ def test_global_search_speculative_solves_are_the_one_at_a_time_solves(camel, g0
                 np.testing.assert_allclose(b["x"], a["x"], atol=1e-9)
         assert spec.evaluations == one.evaluations
         assert abs(spec.evaluations - seq.evaluations) <= 2 * spec.extra["n_local_solves"]
+        # speculation with a thread per solve on the host's cores: the sequential solves
+        threads = global_search(problem, 0, trial_points=n, stage_one_points=20,
+                                local_solves="host_threads")
+        assert threads.extra["speculative_solves"] == 32
+        assert [r["start"].tolist() for r in threads.extra["local_solutions"]] == [
+            r["start"].tolist() for r in seq.extra["local_solutions"]]
+        assert threads.f == seq.f and threads.evaluations == seq.evaluations
         np.testing.assert_array_equal(spec.x, one.x)
     capped = global_search(camel, 0, trial_points=3000, max_local_solves=3, local_solves="lockstep")
     assert capped.extra["n_local_solves"] == 3 and capped.termination == "max_iterations"
