@@ -74,7 +74,6 @@ __all__ = [
     "GAOutput",
     "TERMINATION_CODES",
     "ga_run",
-    "ga_host_loop",
     "ga",
     "two_stage_ga_run",
     "two_stage_ga_host_loop",
@@ -526,7 +525,7 @@ class _GASteps(NamedTuple):
     """One GA run cut at its evaluation (:func:`_ga_steps`): ``init`` the loop state,
     ``propose(s) -> (s, kids (B, k), key)`` the designs to evaluate next, ``absorb(s, kids, f,
     v, aux, counts) -> s`` their costs taken in (ranking, history, termination), ``finish(s)
-    -> _Core``. :func:`_ga_core` runs them in a ``lax.while_loop``; :func:`ga_host_loop`
+    -> _Core``. :func:`_ga_core` runs them in a ``lax.while_loop``; the strategy (:class:`diffcell.optim.GA`)
     calls them as compiled programs from the host, the evaluation between them."""
     init: dict
     propose: Callable
@@ -810,56 +809,6 @@ def _absorb_host_costs(steps: _GASteps, s, kids, f, g):
     f = sanitize_cost(f)
     v = total_violation(g).astype(f.dtype)
     return steps.absorb(s, kids, f, v, None, jnp.ones(kids.shape[:1], jnp.int32))
-
-
-@functools.lru_cache(maxsize=64)
-def _host_loop_programs(settings: GASettings):
-    """The compiled pieces of :func:`ga_host_loop` for ``settings`` (each jitted, so compiled
-    once per shapes): the loop state, the next designs, their costs taken in, the output."""
-    def steps(lower, upper, key, x0):
-        return _ga_steps(_NoAux, lower, upper, key, x0, settings)
-
-    def absorb(s, kids, f, g, lower, upper, key, x0):
-        return _absorb_host_costs(steps(lower, upper, key, x0), s, kids, f, g)
-
-    return (host_loop_jit(lambda *a: steps(*a).init),
-            host_loop_jit(lambda s, *a: steps(*a).propose(s)[:2]),
-            host_loop_jit(absorb),
-            host_loop_jit(lambda s, *a: steps(*a).finish(s).out))
-
-
-def ga_host_loop(cost_and_constraints: Callable, lower, upper, key, x0=None,
-                 settings: GASettings = GASettings()) -> GAOutput:
-    """:func:`ga_run` with the generations driven from the host: ``cost_and_constraints(x)``
-    is any host function, ``x (B, k) NumPy -> (f (B,), g (B, m))`` (e.g. a call of a compiled
-    program that several GAs share), called between compiled programs that hold the GA's
-    logic (the same :func:`_ga_steps` as :func:`ga_run`'s loop, so the same algorithm, draws
-    and counts; with the same costs, the same run). ``lower``, ``upper``, ``key``, ``x0`` and
-    ``settings`` as :func:`ga_run`'s. Returns a :class:`GAOutput` of NumPy arrays.
-
-    Why: :func:`ga_run` compiles the cost into the GA's program; a sweep of several families
-    on a CPU, where compiling the hexapod cost is most of each program's compile time, runs
-    them all through one compiled evaluation this way (``diffcell.jobs.sweep_runs.ga_layout``
-    ``"host_loop"``). (A ``jax.pure_callback`` inside :func:`ga_run` would keep one program,
-    but a compiled program called from a callback waits for a thread of XLA's CPU pool that
-    the calling programs hold: it deadlocked with two GAs on two cores, and with one on one.)
-    """
-    settings = settings.resolve(jnp.asarray(lower).shape[-1])
-    init, propose, absorb, finish = _host_loop_programs(settings)
-    dtype = jnp.result_type(jnp.asarray(lower).dtype, jnp.asarray(upper).dtype, float)
-    args = (jnp.asarray(lower, dtype), jnp.asarray(upper, dtype), as_key(key),
-            None if x0 is None else jnp.asarray(x0, dtype))
-    s = init(*args)
-    while int(s["term"]) == _RUNNING:
-        s, kids = propose(s, *args)
-        f, g = cost_and_constraints(np.asarray(kids))
-        f, g = np.asarray(f), np.asarray(g)
-        if f.shape != kids.shape[:1] or g.ndim != 2 or g.shape[0] != kids.shape[0]:
-            raise ValueError(f"ga_host_loop: cost_and_constraints of {kids.shape[0]} designs gave "
-                             f"costs {f.shape} and constraints {g.shape}; expected "
-                             f"({kids.shape[0]},) and ({kids.shape[0]}, m)")
-        s = absorb(s, kids, jnp.asarray(f, dtype), jnp.asarray(g, dtype), *args)
-    return jax.tree_util.tree_map(np.asarray, finish(s, *args))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .ga import _draws, as_key, host_loop_jit
+from .ga import _draws
 from .problem import Problem, sanitize_cost, total_violation
 from .result import Result
 
@@ -45,7 +45,6 @@ __all__ = [
     "NSGA2Settings",
     "NSGA2Output",
     "nsga2_run",
-    "nsga2_host_loop",
     "nsga2",
     "domination_matrix",
     "nondominated_rank",
@@ -420,50 +419,6 @@ def _nsga2_steps(lower, upper, key, x0, settings: NSGA2Settings, n_obj: int) -> 
                            cost=C if with_cost else None)
 
     return _NSGA2Steps(init=init, propose=propose, absorb=absorb, finish=finish)
-
-
-@functools.lru_cache(maxsize=32)
-def _host_loop_programs(settings: NSGA2Settings, n_obj: int):
-    """The compiled pieces of :func:`nsga2_host_loop` (jitted: compiled once per shapes)."""
-    def steps(lower, upper, key, x0):
-        return _nsga2_steps(lower, upper, key, x0, settings, n_obj)
-
-    def absorb(i, s, kids, F, g, c, lower, upper, key, x0):
-        # the operations of nsga2_run's evaluation on the host's (F, g, cost)
-        dtype = lower.dtype
-        F = jnp.where(jnp.isnan(F), jnp.inf, F).astype(dtype)
-        return steps(lower, upper, key, x0).absorb(i, s, kids, F, total_violation(g).astype(dtype),
-                                                   sanitize_cost(c).astype(dtype))
-
-    return (host_loop_jit(lambda *a: steps(*a).init),
-            host_loop_jit(lambda i, s, *a: steps(*a).propose(i, s)),
-            host_loop_jit(absorb),
-            host_loop_jit(lambda s, *a: steps(*a).finish(s, True)))
-
-
-def nsga2_host_loop(objectives_constraints_cost: Callable, lower, upper, key, x0=None,
-                    settings: NSGA2Settings = NSGA2Settings(), n_objectives: int = 2) -> NSGA2Output:
-    """:func:`nsga2_run` with the generations driven from the host, as
-    :func:`diffcell.optim.ga.ga_host_loop` for the GA: ``objectives_constraints_cost(x)`` is
-    any host function ``x (N, k) NumPy -> (F (N, n_objectives), g (N, m), cost (N,))``
-    between compiled programs that hold NSGA-II's logic (the same pieces as
-    :func:`nsga2_run`'s loop). Returns an :class:`NSGA2Output` of NumPy arrays."""
-    init, propose, absorb, finish = _host_loop_programs(settings, int(n_objectives))
-    dtype = jnp.result_type(jnp.asarray(lower).dtype, jnp.asarray(upper).dtype, float)
-    args = (jnp.asarray(lower, dtype), jnp.asarray(upper, dtype), as_key(key),
-            None if x0 is None else jnp.asarray(x0, dtype))
-    s = init(*args)
-    n = int(settings.population)
-    for i in range(int(settings.generations) + 1):
-        s, kids = propose(jnp.asarray(i, jnp.int32), s, *args)
-        F, g, c = (np.asarray(a) for a in objectives_constraints_cost(np.asarray(kids)))
-        if F.shape != (n, n_objectives) or g.ndim != 2 or g.shape[0] != n or c.shape != (n,):
-            raise ValueError(f"nsga2_host_loop: the host evaluation of {n} designs gave "
-                             f"objectives {F.shape}, constraints {g.shape} and costs {c.shape}; "
-                             f"expected ({n}, {n_objectives}), ({n}, m) and ({n},)")
-        s = absorb(jnp.asarray(i, jnp.int32), s, kids, jnp.asarray(F, dtype), jnp.asarray(g, dtype),
-                   jnp.asarray(c, dtype), *args)
-    return jax.tree_util.tree_map(np.asarray, finish(s, *args))
 
 
 @functools.lru_cache(maxsize=32)

@@ -77,6 +77,18 @@ def _evaluation_of(functions: tuple, x) -> Evaluation:
     return Evaluation(**values)
 
 
+def _check_rows(what: str, x, cost=None, constraints=None, objectives=None) -> None:
+    """A clear error when an evaluation does not fit the ``B`` designs it was asked for: costs
+    ``(B,)``, constraints ``(B, m)``, objectives ``(B, n_obj)``."""
+    n = x.shape[0]
+    for name, value, ndim in (("costs", cost, 1), ("constraints", constraints, 2),
+                              ("objectives", objectives, 2)):
+        if value is not None and (jnp.ndim(value) != ndim or jnp.shape(value)[0] != n):
+            want = f"({n},)" if ndim == 1 else f"({n}, m)"
+            raise ValueError(f"{what}: {name} of shape {tuple(jnp.shape(value))} for {n} designs; "
+                             f"expected {want}")
+
+
 def evaluate(problem: Problem, x, fields: tuple[str, ...] = ("cost", "constraints")) -> Evaluation:
     """The :class:`Evaluation` of designs ``x (B, k)``: the requested quantities of ``problem``
     from one call of its ``fused`` function when it gives them all. Quantities the problem
@@ -205,8 +217,10 @@ class GA:
         """``state`` with the evaluation of ``x`` (as ``ask`` gave it) taken in."""
         if evaluation.cost is None:
             raise ValueError("GA.tell needs Evaluation.cost")
-        return _ga_tell(self._structural(state.lower.shape[-1]), state, x,
-                        jnp.asarray(evaluation.cost), evaluation.constraints)
+        cost = jnp.asarray(evaluation.cost)
+        _check_rows("GA.tell", x, cost=cost, constraints=evaluation.constraints)
+        return _ga_tell(self._structural(state.lower.shape[-1]), state, x, cost,
+                        evaluation.constraints)
 
     def done(self, state: GAState):
         """() bool: the run has stopped (generations, stall or budget)."""
@@ -363,6 +377,8 @@ class NSGA2:
         """``state`` with the evaluation of ``x`` taken in (objectives required)."""
         if evaluation.objectives is None:
             raise ValueError("NSGA2.tell needs Evaluation.objectives")
+        _check_rows("NSGA2.tell", x, cost=evaluation.cost, constraints=evaluation.constraints,
+                    objectives=evaluation.objectives)
         return _nsga2_tell(self.settings, state, x, jnp.asarray(evaluation.objectives),
                            evaluation.constraints, evaluation.cost)
 

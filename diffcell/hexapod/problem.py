@@ -412,10 +412,10 @@ def shared_cost_and_constraints(model: HexapodModel, k1, k2, case_args,
                                 objectives: bool = False) -> Callable:
     """A host function ``X (N, k) NumPy -> (F (N,), constraints (N, 3))`` NumPy: the cost
     and constraints of :attr:`HexapodModel.evaluate_case` (analytic evaluator) through the
-    shared program (:func:`shared_joints_runner`), for one weighting and case -- what
-    :func:`~diffcell.optim.ga.ga_host_loop` calls each generation on a CPU. With
-    ``objectives=True``: ``X -> (objectives (N, 2) = (W1, -V_W), constraints, F)``, for
-    :func:`~diffcell.optim.nsga2.nsga2_host_loop`."""
+    shared program (:func:`shared_joints_runner`), for one weighting and case: the
+    problem's :attr:`~diffcell.optim.Problem.host_cost_and_constraints` with
+    ``evaluation="shared"``. With ``objectives=True``: ``X -> (objectives (N, 2) = (W1, -V_W),
+    constraints, F)``."""
     if model.joints_runner is None:
         raise ValueError(f"the shared evaluation needs the analytic evaluator, not {model.evaluator!r}")
     g = model.geometry

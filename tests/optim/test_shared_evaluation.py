@@ -1,7 +1,8 @@
-"""The shared analytic evaluation (a CPU's default for host-driven code): ONE compiled program
-of the joints pseudo-family for every family, called from the host; and the GA driven from the
-host around it (``ga_host_loop``, the sweep's ``host_loop`` layout). Checked against the fused
-evaluation (the evaluator traced into the caller's program) and against ``ga_run``."""
+"""The shared analytic evaluation (the sweep engine's, and a CPU's choice for host-driven code):
+ONE compiled program of the joints pseudo-family for every family, called from the host; and
+the strategies driven from the host around an evaluation of their own (what the engine does).
+Checked against the fused evaluation (the evaluator traced into the caller's program) and
+against ``ga_run`` / ``nsga2_run``."""
 
 import dataclasses
 import functools
@@ -14,7 +15,8 @@ import pytest
 from diffcell.hexapod.geometry import geometry
 from diffcell.hexapod import problem as hx
 from diffcell.jobs import sweep_runs as sw
-from diffcell.optim.ga import GASettings, ga_host_loop, ga_run
+from diffcell.optim import GA, NSGA2, Evaluation, Problem
+from diffcell.optim.ga import GASettings, ga_run
 
 FAST = dict(dt=0.1, n_slices=16)
 
@@ -73,12 +75,22 @@ def test_a_designs_numbers_do_not_depend_on_the_other_rows_of_its_block():
     assert mixed[0][3] == runner(J[3:4], 0.1, k2[3], case_args)[0][0]
 
 
+def _host_driven(strategy, problem, key, host):
+    """``strategy`` run to its end from the host, each ``ask``'s designs evaluated by the host
+    function ``host(x NumPy) -> Evaluation`` (the engine's loop for one run); the final state."""
+    state = strategy.init(key, problem)
+    while not bool(strategy.done(state)):
+        x, state = strategy.ask(state)
+        state = strategy.tell(state, x, host(np.asarray(x)))
+    return state
+
+
 def _constrained_rastrigin(x):
     f = jnp.sum(x**2 - 10 * jnp.cos(2 * jnp.pi * x), -1) + 10 * x.shape[-1]
     return f, jnp.stack([1.0 - x[:, 0] - x[:, 1]], -1)  # x0 + x1 >= 1
 
 
-def test_ga_host_loop_is_ga_run_with_the_evaluation_on_the_host():
+def test_ga_driven_from_the_host_is_ga_run_with_the_evaluation_on_the_host():
     lo, hi = -5.12 * np.ones(3), 5.12 * np.ones(3)
     settings = GASettings(population=30, generations=25, stall_generations=100)
     x0 = np.array([2.0, 2.0, 2.0])
@@ -88,21 +100,33 @@ def test_ga_host_loop_is_ga_run_with_the_evaluation_on_the_host():
 
     def on_host(X):
         calls.append(X.shape)
-        return tuple(np.asarray(v) for v in jax.jit(_constrained_rastrigin)(X))
+        f, g = (np.asarray(v) for v in jax.jit(_constrained_rastrigin)(X))
+        return Evaluation(cost=f, constraints=g)
 
-    out = ga_host_loop(on_host, lo, hi, jax.random.PRNGKey(1), x0, settings)
+    box = Problem(None, lo, hi, x0=x0, fused=lambda x: dict(zip(("cost", "constraints"),
+                                                                _constrained_rastrigin(x))))
+    strategy = GA(settings)
+    out = strategy.output(_host_driven(strategy, box, jax.random.PRNGKey(1), on_host))
     # the same run: the same draws, counts and designs (the costs of two programs may differ
     # in the last bit, the sums of the history's means too)
     for name in ref._fields:
         for a, b in zip(jax.tree_util.tree_leaves(getattr(ref, name)),
                         jax.tree_util.tree_leaves(getattr(out, name))):
             if np.issubdtype(np.asarray(a).dtype, np.integer):
-                np.testing.assert_array_equal(np.asarray(a), b, err_msg=name)
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
             else:
-                np.testing.assert_allclose(np.asarray(a), b, rtol=1e-12, atol=1e-12, err_msg=name)
+                np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12,
+                                           err_msg=name)
     assert int(out.generations) == 25 and out.best_violation <= 0
     assert len(calls) == int(out.generations) + 2  # the initial population in two chunks
     assert {s[0] for s in calls} == {28}  # 30 - ceil(0.05 * 30) children a call
+    # an evaluation that does not fit the designs asked for: a clear error, not a broadcast
+    state = strategy.init(jax.random.PRNGKey(1), box)
+    x, state = strategy.ask(state)
+    with pytest.raises(ValueError, match="GA.tell: costs of shape \\(29,\\) for 28 designs"):
+        strategy.tell(state, x, Evaluation(cost=np.zeros(29), constraints=np.zeros((28, 1))))
+    with pytest.raises(ValueError, match="constraints of shape \\(28,\\) for 28 designs"):
+        strategy.tell(state, x, Evaluation(cost=np.zeros(28), constraints=np.zeros(28)))
 
 
 def test_engine_runs_together_equal_each_alone_and_the_fused_optimum():
@@ -155,17 +179,8 @@ def test_evaluation_and_ga_layout_choices_and_errors():
         hx.shared_cost_and_constraints(mjx, 0.1, 100.0, mjx.case_args)
 
 
-def test_ga_host_loop_rejects_a_host_cost_of_the_wrong_shape():
-    # the settings and shapes of the test above: its compiled steps
-    lo, hi = -5.12 * np.ones(3), 5.12 * np.ones(3)
-    with pytest.raises(ValueError, match="expected \\(28,\\) and \\(28, m\\)"):
-        ga_host_loop(lambda X: (np.zeros(len(X) + 1), np.zeros((len(X), 1))), lo, hi, 0,
-                     np.array([2.0, 2.0, 2.0]),
-                     GASettings(population=30, generations=25, stall_generations=100))
-
-
-def test_nsga2_host_loop_is_nsga2_run_with_the_evaluation_on_the_host():
-    from diffcell.optim.nsga2 import NSGA2Settings, nsga2_host_loop, nsga2_run
+def test_nsga2_driven_from_the_host_is_nsga2_run_with_the_evaluation_on_the_host():
+    from diffcell.optim.nsga2 import NSGA2Settings, nsga2_run
 
     def two(x):
         F = jnp.stack([jnp.sum((x - 1) ** 2, -1), jnp.sum((x + 1) ** 2, -1)], -1)
@@ -174,15 +189,25 @@ def test_nsga2_host_loop_is_nsga2_run_with_the_evaluation_on_the_host():
     lo, hi = -2 * np.ones(3), 2 * np.ones(3)
     n = NSGA2Settings(population=12, generations=6)
     ref = jax.jit(lambda k: nsga2_run(None, lo, hi, k, np.zeros(3), n, None, two))(jax.random.PRNGKey(4))
-    out = nsga2_host_loop(lambda X: tuple(np.asarray(v) for v in jax.jit(two)(X)), lo, hi,
-                          jax.random.PRNGKey(4), np.zeros(3), n)
+
+    def on_host(X):
+        F, g, c = (np.asarray(v) for v in jax.jit(two)(X))
+        return Evaluation(cost=c, constraints=g, objectives=F)
+
+    box = Problem(None, lo, hi, x0=np.zeros(3),
+                  fused=lambda x: dict(zip(("objectives", "constraints", "cost"), two(x))))
+    strategy = NSGA2(n)
+    out = strategy.output(_host_driven(strategy, box, jax.random.PRNGKey(4), on_host))
     for name in ref._fields:
         for a, b in zip(jax.tree_util.tree_leaves(getattr(ref, name)),
                         jax.tree_util.tree_leaves(getattr(out, name))):
-            np.testing.assert_allclose(np.asarray(a), b, rtol=1e-12, atol=1e-12, err_msg=name)
-    with pytest.raises(ValueError, match="expected \\(12, 2\\)"):
-        nsga2_host_loop(lambda X: (np.zeros((len(X), 3)), np.zeros((len(X), 1)), np.zeros(len(X))),
-                        lo, hi, 0, None, n)
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12,
+                                       err_msg=name)
+    state = strategy.init(jax.random.PRNGKey(4), box)
+    x, state = strategy.ask(state)
+    with pytest.raises(ValueError, match="NSGA2.tell: objectives of shape \\(12,\\) for 12 designs"):
+        strategy.tell(state, x, Evaluation(cost=np.zeros(12), constraints=np.zeros((12, 1)),
+                                           objectives=np.zeros(12)))
 
 
 def _bounded_inner(outer):
@@ -274,8 +299,8 @@ def test_gd26_two_stage_and_single_stage_ga_are_both_feasible():
 def test_ga_strategy_on_the_design_problem_is_the_host_driven_ga():
     """The hexapod problem (fused cost and constraints) through the strategy runner (ONE
     compiled loop with the evaluation traced into it) against the GA driven from the host
-    around the shared evaluation (``ga_host_loop``: the same steps as ``ga_run``, checked
-    against it above; another program for the evaluation): the same run. (Here rather than in
+    around the shared evaluation (ask/tell, checked against ``ga_run`` above; another program
+    for the evaluation): the same run. (Here rather than in
     test_strategy.py, and on gd26u: the runner's program is the single-stage GA's of the test
     above, the shared evaluation the program of this module; neither is compiled again.)"""
     from diffcell.optim import GA, run
@@ -285,8 +310,8 @@ def test_ga_strategy_on_the_design_problem_is_the_host_driven_ga():
     settings = GASettings(population=12, generations=3)
     res = run(GA(settings), problem, 0)
     host = problem.host_cost_and_constraints
-    ref = ga_host_loop(host, problem.lower, problem.upper, jax.random.PRNGKey(0), problem.x0,
-                       settings)
+    ref = GA(settings).output(_host_driven(GA(settings), problem, jax.random.PRNGKey(0),
+                                           lambda X: Evaluation(*host(X))))
     np.testing.assert_allclose(res.x, ref.best_x, rtol=1e-12)
     np.testing.assert_allclose(res.f, float(ref.best_f), rtol=1e-12)
     assert res.evaluations == int(ref.evaluations)
