@@ -580,8 +580,8 @@ class ExecutionSection(StrictModel):
         "engine on the host's cores; per_design / chunked / host: the MJX program)")
     local_solves: Literal["sequential", "lockstep", "host_threads"] | None = Field(
         None, description="the SciPy baselines' evaluations where options.<method> does not set "
-        "them (null: sequential on a CPU, host_threads elsewhere: the solves side by side on "
-        "the host's cores)")
+        "them (null: sequential on a CPU, lockstep elsewhere; host_threads: the solves side by "
+        "side on the host's cores)")
 
     def sweep_execution(self, platform: str = "cpu"):
         """The :class:`~diffcell.jobs.sweep_runs.SweepExecution` of this section; ``platform``

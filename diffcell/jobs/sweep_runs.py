@@ -286,14 +286,15 @@ class SweepExecution:
         :data:`~diffcell.hexapod.problem.SHARED_ROWS`-row blocks, and single designs are
         evaluated one per call. Elsewhere one call a generation (1024 rows: the thesis sweep's
         GA runs ask ~1 100 designs a step over two cases), the evaluation fused into each
-        optimiser's program, and the SciPy baselines' local solves side by side, a thread
-        each, on the host's CPU cores (``host_threads``): single designs are latency-bound on a
-        GPU, and SLSQP asks for one design at a time. Everywhere the MJX re-evaluation steps MuJoCo's C engine on
+        optimiser's program, and the SciPy baselines' local solves side by side through one
+        32-row device program (``lockstep``): single designs are latency-bound on a GPU, and
+        SLSQP asks for one design at a time. (``host_threads``, the solves on the host's CPU
+        cores, was slower on one H200 with 16 cores: BENCHMARKS.md.) Everywhere the MJX re-evaluation steps MuJoCo's C engine on
         the host (``mujoco``): thousands of sequential 1 ms steps are latency-bound on a GPU
         and slow to compile for XLA's CPU backend."""
         base = {} if platform == "cpu" else dict(
             evaluation_rows=1024, evaluation_layout="fused",
-            local_solves="host_threads")
+            local_solves="lockstep")
         base.update({k: v for k, v in choices.items() if v is not None})
         return cls(**base)
 

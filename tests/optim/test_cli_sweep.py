@@ -15,7 +15,7 @@ from diffcell.jobs.sweep_runs import RESULT_FIELDS
 
 REPO = Path(__file__).resolve().parents[2]
 SMOKE = REPO / "configs" / "sweeps" / "smoke.yaml"
-# Two GA programs (two families), no extra studies: the kill lands between them.
+# Eight GA runs of two families (the engine's), no extra studies.
 TINY = ["--set", "comparison.enabled=false", "--set", "pareto.enabled=false",
         "--set", "figures=false", "--set", "off_task=false", "--set", "ga.generations=3",
         "--set", "k2=[100.0, 10.0]", "--set", "seeds=[0, 1]"]
@@ -48,32 +48,40 @@ def _strip(rec):
 
 @pytest.mark.slow
 def test_sweep_killed_midway_resumes_and_reproduces(tmp_path, cache_dir):
-    out, env = tmp_path / "sweep", _env(cache_dir)
-    # one group after another, so that the kill lands between the two families
-    proc = subprocess.Popen(_cmd("sweep", SMOKE, "--out", out, "--quiet", *TINY,
-                                 "--set", "execution.workers=1"), env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
-    deadline = time.time() + 600
-    try:
-        # SIGKILL (no clean-up possible) as soon as the first family's runs are stored
-        while time.time() < deadline and proc.poll() is None and len(_results(out)) < 4:
-            time.sleep(0.2)
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
+    env = _env(cache_dir)
+    # The engine stores its eight GA runs one after another, each followed by its MJX
+    # re-evaluation (MuJoCo's C engine, a fraction of a second): SIGKILL (no clean-up possible)
+    # as soon as the first is stored lands between two of them. A kill that came too late (a
+    # loaded machine: every run already stored) is tried again in a new directory.
+    for attempt in range(3):
+        out = tmp_path / f"sweep{attempt}"
+        proc = subprocess.Popen(_cmd("sweep", SMOKE, "--out", out, "--quiet", *TINY,
+                                     "--set", "reevaluate=true", "--set", "execution.workers=1"),
+                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                start_new_session=True)
+        deadline = time.time() + 600
+        try:
+            while time.time() < deadline and proc.poll() is None and not _results(out):
+                time.sleep(0.005)
+        finally:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        if 1 <= len(_results(out)) < 8:
+            break
     first = _results(out)
-    assert len(first) == 4 and all(r["geometry"] == "sg4" for r in first.values()), sorted(first)
+    assert 1 <= len(first) < 8, sorted(first)
     assert not (out / "summary.csv").exists()  # killed before the end
 
     # identical seeds give identical results: one stored run is lost as well, so that the
-    # resumed sweep has two groups, which it runs side by side in two threads (run_sweep's
-    # lanes); the lost run must come back as the killed sweep (one group after another) made it
-    victim = sorted(first)[1]
+    # resumed engine advances another set of runs (two lanes); the lost run must come back
+    # as the killed sweep made it
+    victim = sorted(first)[0]
     (out / "runs" / victim / "result.json").unlink()
-    r = subprocess.run(_cmd("sweep", SMOKE, "--out", out, *TINY, "--set", "execution.workers=2"),
+    r = subprocess.run(_cmd("sweep", SMOKE, "--out", out, *TINY, "--set", "reevaluate=true",
+                            "--set", "execution.workers=2"),
                        env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
-    assert "8 runs (3 already stored)" in r.stdout
+    assert f"8 runs ({len(first) - 1} already stored)" in r.stdout
     done = _results(out)
     assert len(done) == 8 and {r["geometry"] for r in done.values()} == {"sg4", "msp6"}
     for name, rec in first.items():  # completed runs are kept, byte for byte

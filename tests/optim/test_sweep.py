@@ -128,7 +128,7 @@ def test_execution_choices_follow_the_platform_only_where_asked():
     assert SweepExecution.recommended("cpu") == SweepExecution()
     gpu = SweepExecution.recommended("gpu")
     assert (gpu.evaluation_rows, gpu.evaluation_layout, gpu.reevaluate_layout, gpu.local_solves) == (
-        1024, "fused", "mujoco", "host_threads")
+        1024, "fused", "mujoco", "lockstep")
     assert gpu.ga_layout == "engine" and gpu.workers is None
     section = ExecutionSection(local_solves="sequential", evaluation_rows=64)
     mixed = section.sweep_execution("gpu")
