@@ -13,7 +13,7 @@ from .ga import (AdaptFeasibleMutation, BlendCrossover, GAOutput, GASettings, Ga
                  HeuristicCrossover, IntermediateCrossover, ScatteredCrossover,
                  StochasticUniformSelection, TournamentSelection, ga, ga_run, two_stage_ga,
                  two_stage_ga_run)
-from .gradient import GradientSettings, multistart
+from .gradient import GradientMultistart, GradientSettings, GradientState, multistart
 from .minimize import METHODS, minimize
 from .nsga2 import NSGA2Settings, nsga2, nsga2_run
 from .problem import Problem
@@ -51,6 +51,8 @@ __all__ = [
     "NSGA2Settings",
     "multistart",
     "GradientSettings",
+    "GradientMultistart",
+    "GradientState",
     "sqp",
     "multistart_sqp",
     "global_search",

@@ -34,8 +34,9 @@ evaluation.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
-from typing import Callable
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -46,7 +47,8 @@ from .ga import _run_program
 from .problem import Problem, sanitize_cost, total_violation
 from .result import Result
 
-__all__ = ["GradientSettings", "multistart", "multistart_run", "to_box", "from_box"]
+__all__ = ["GradientSettings", "GradientMultistart", "GradientState", "multistart",
+           "multistart_run", "to_box", "from_box"]
 
 _OPTIMIZERS = ("adam", "lbfgs")
 
@@ -279,8 +281,13 @@ def multistart(
 
     out, t_compile, t_run = _run_program("multistart", run, (cost, constraints, settings),
                                          problem.lower, problem.upper, key, x0)
-    out = {k: np.asarray(v) for k, v in out.items()}
+    return _multistart_result(out, settings, time.perf_counter() - t0, t_compile, t_run)
 
+
+def _multistart_result(out: dict, settings: GradientSettings, wall_time_s: float,
+                       compile_time_s: float, run_time_s: float) -> Result:
+    """The :class:`Result` of a multistart's outputs (:func:`multistart_run`'s dict)."""
+    out = {k: np.asarray(v) for k, v in out.items()}
     tf, tv, tn = out["trace_f"], out["trace_violation"], out["trace_evaluations"]
     finite = np.isfinite(tf)
     feas_f = np.where(finite & (tv <= settings.constraint_tolerance), tf, np.inf)
@@ -294,7 +301,7 @@ def multistart(
                "evaluations": np.cumsum(tn.sum(axis=0))[:n_iter]}
     return Result(
         x=out["best_x"], f=float(out["best_f"]), history=history,
-        evaluations=int(out["evaluations"].sum()), wall_time_s=time.perf_counter() - t0,
+        evaluations=int(out["evaluations"].sum()), wall_time_s=wall_time_s,
         termination="converged" if bool(out["converged"].all()) else "max_iterations",
         method=settings.optimizer,
         feasible=bool(out["best_violation"] <= settings.constraint_tolerance),
@@ -304,6 +311,215 @@ def multistart(
             "converged": out["converged"], "evaluations_per_start": out["evaluations"],
             "best_violation": float(out["best_violation"]),
             "settings": dataclasses.asdict(settings),
-            "compile_time_s": t_compile, "run_time_s": t_run,
+            "compile_time_s": compile_time_s, "run_time_s": run_time_s,
         },
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# The same multistart (Adam) as an ask/tell strategy
+# ---------------------------------------------------------------------------------------------
+
+
+@functools.partial(jax.tree_util.register_dataclass,
+                   data_fields=["z", "opt", "it", "done", "converged", "final", "best_x", "best_f",
+                                "best_v", "n", "trace", "starts", "lower", "upper"],
+                   meta_fields=[])
+@dataclasses.dataclass(frozen=True)
+class GradientState:
+    """State of a :class:`GradientMultistart` run (a pytree; S starts, k variables, T steps).
+
+    Attributes:
+      z: (S, k) unbounded variables (``x = to_box(z)``). opt: optax's state, one per start.
+      it: () steps taken. done, converged: (S,) per start. final: () the last designs (the
+        destinations of the last updates) have been evaluated: the run is over.
+      best_x, best_f, best_v, n: (S, k), (S,), (S,), (S,) each start's best design (Deb's
+        rules), its cost and violation, its evaluations. trace: per-step ``f``, ``v``, ``n``
+        (S, T). starts: (S, k) the start points. lower, upper: (k,) the box.
+    """
+
+    z: jax.Array
+    opt: Any
+    it: jax.Array
+    done: jax.Array
+    converged: jax.Array
+    final: jax.Array
+    best_x: jax.Array
+    best_f: jax.Array
+    best_v: jax.Array
+    n: jax.Array
+    trace: dict
+    starts: jax.Array
+    lower: jax.Array
+    upper: jax.Array
+
+
+def _better(f, v, best_f, best_v, tol_c):
+    """Deb's rules, element-wise: feasible beats infeasible, then the cost or the violation."""
+    return (((v <= tol_c) & ~(best_v <= tol_c))
+            | (((v <= tol_c) == (best_v <= tol_c)) & jnp.where(v <= tol_c, f < best_f, v < best_v)))
+
+
+@dataclasses.dataclass(frozen=True)
+class GradientMultistart:
+    """:func:`multistart` with Adam as an ask/tell strategy over explicit state: every step
+    asks for the S starts' current designs and is told their cost, constraints and
+    derivatives (:class:`~diffcell.optim.Evaluation` ``cost_gradient``,
+    ``constraints_jacobian``), then takes one optax Adam step of the penalised loss of
+    :func:`multistart_run` per active start (chain rule through :func:`to_box`); a last ask
+    evaluates the destinations of the last updates. :func:`~diffcell.optim.run` runs it as one
+    compiled loop. The numbers are :func:`multistart`'s to round-off without constraints; with
+    the penalty's stiff ramp (to ``penalty``, 1e6 by default) the round-off between the two
+    gradients' operation orders grows along some starts' paths, which then end elsewhere
+    (tested: most starts the same, both runs at the optimum).
+
+    L-BFGS is not offered here: its linesearch evaluates the loss inside each update, which a
+    step of ask and tell cannot hold (use :func:`multistart` with ``optimizer="lbfgs"``).
+
+    Attributes:
+      settings: :class:`GradientSettings` (``optimizer="adam"``).
+    """
+
+    settings: GradientSettings = GradientSettings()
+
+    def __post_init__(self):
+        if self.settings.optimizer != "adam":
+            raise ValueError("GradientMultistart runs Adam; for L-BFGS (a linesearch inside each "
+                             "update) use multistart(problem, optimizer='lbfgs')")
+
+    def needs(self, problem: Problem) -> tuple[str, ...]:
+        if problem.cost is None:
+            raise ValueError(f"GradientMultistart needs a scalar cost; problem {problem.name!r} "
+                             "has none")
+        if problem.constraints is None:
+            return ("cost", "cost_gradient")
+        return ("cost", "constraints", "cost_gradient", "constraints_jacobian")
+
+    def init(self, key, problem: Problem, x0=None) -> GradientState:
+        """The first state: S start points (``problem.x0`` or ``x0`` first, then uniform)."""
+        from .ga import as_key
+        from .strategy import _box
+
+        self.needs(problem)
+        lower, upper, x0s = _box(problem, x0)
+        return _gradient_init(self.settings, lower, upper, as_key(key),
+                              None if x0s is None else x0s[0])
+
+    def ask(self, state: GradientState):
+        """``(x (S, k), state)``: every start's current design."""
+        return to_box(state.z, state.lower, state.upper), state
+
+    def tell(self, state: GradientState, x, evaluation) -> GradientState:
+        """One Adam step per active start (or, once every start is done, the final designs'
+        evaluation taken in)."""
+        from .strategy import _check_rows
+
+        if evaluation.cost is None or evaluation.cost_gradient is None:
+            raise ValueError("GradientMultistart.tell needs Evaluation.cost and .cost_gradient")
+        _check_rows("GradientMultistart.tell", x, cost=evaluation.cost,
+                    constraints=evaluation.constraints)
+        return _gradient_tell(self.settings, state, evaluation.cost, evaluation.constraints,
+                              evaluation.cost_gradient, evaluation.constraints_jacobian)
+
+    def done(self, state: GradientState):
+        return state.final
+
+    def output(self, state: GradientState) -> dict:
+        """:func:`multistart_run`'s dict of the finished run."""
+        return _gradient_output(self.settings, state)
+
+    def result(self, state: GradientState, compile_time_s: float = 0.0,
+               run_time_s: float = 0.0, wall_time_s: float = 0.0) -> Result:
+        return _multistart_result(jax.device_get(self.output(state)), self.settings, wall_time_s,
+                                  compile_time_s, run_time_s)
+
+
+def _penalty_at(settings: GradientSettings, it, dtype):
+    mu_end = settings.penalty
+    mu_start = mu_end * 1e-6 if settings.penalty_start is None else settings.penalty_start
+    if mu_start <= 0 or mu_end <= 0:
+        return jnp.asarray(mu_end, dtype)
+    frac = jnp.minimum(it / max(int(settings.steps) - 1, 1), 1.0)
+    return jnp.asarray(mu_start, dtype) * (mu_end / mu_start) ** frac
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _gradient_init(settings: GradientSettings, lower, upper, key, x0):
+    S, T, k = int(settings.starts), int(settings.steps), lower.shape[-1]
+    dtype = lower.dtype
+    starts = lower + (upper - lower) * jax.random.uniform(key, (S, k), dtype=dtype)
+    if x0 is not None:
+        starts = starts.at[0].set(jnp.clip(jnp.asarray(x0, dtype).reshape(k), lower, upper))
+    z = from_box(starts, lower, upper, settings.margin)
+    nan = jnp.full((S, T), jnp.nan, dtype)
+    return GradientState(
+        z=z, opt=jax.vmap(_optimizer(settings).init)(z), it=jnp.asarray(0, jnp.int32),
+        done=jnp.zeros(S, bool), converged=jnp.zeros(S, bool), final=jnp.asarray(False),
+        best_x=to_box(z, lower, upper), best_f=jnp.full(S, jnp.inf, dtype),
+        best_v=jnp.full(S, jnp.inf, dtype), n=jnp.zeros(S, jnp.int32),
+        trace={"f": nan, "v": nan, "n": jnp.zeros((S, T), jnp.int32)},
+        starts=starts, lower=lower, upper=upper)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _gradient_tell(settings: GradientSettings, s: GradientState, cost, constraints, grad_f, jac_g):
+    dtype = s.lower.dtype
+    tol_c = settings.constraint_tolerance
+    T = int(settings.steps)
+    f = sanitize_cost(cost).astype(dtype)
+    x = to_box(s.z, s.lower, s.upper)
+    if constraints is None:
+        v = jnp.zeros_like(f)
+        grad_x = grad_f
+    else:
+        v = total_violation(constraints).astype(dtype)
+        mu = _penalty_at(settings, s.it, dtype)
+        excess = jnp.maximum(constraints, 0.0)
+        grad_x = grad_f + 2.0 * mu * jnp.einsum("sm,smk->sk", excess, jac_g)
+    sig = jax.nn.sigmoid(s.z)
+    grad = grad_x * (s.upper - s.lower) * sig * (1.0 - sig)  # d x / d z, element-wise
+
+    def step():
+        active = ~s.done
+        better = _better(f, v, s.best_f, s.best_v, tol_c) & active
+        updates, opt_new = jax.vmap(_optimizer(settings).update)(grad, s.opt, s.z)
+        z_new = optax.apply_updates(s.z, updates)
+        finite = jnp.all(jnp.isfinite(z_new), axis=-1)
+        z_new = jnp.where(finite[:, None], z_new, s.z)  # a non-finite step: stay put, stop
+        converged = jnp.max(jnp.abs(grad), axis=-1) <= settings.gtol
+        keep = lambda new, old: jnp.where(  # noqa: E731  (done starts are frozen)
+            active.reshape(active.shape + (1,) * (new.ndim - 1)), new, old)
+        it = s.it + 1
+        col = jnp.minimum(s.it, T - 1)
+        trace = {"f": s.trace["f"].at[:, col].set(jnp.where(active, f, s.trace["f"][:, col])),
+                 "v": s.trace["v"].at[:, col].set(jnp.where(active, v, s.trace["v"][:, col])),
+                 "n": s.trace["n"].at[:, col].set(jnp.where(active, 1, s.trace["n"][:, col]))}
+        done = s.done | (active & (converged | (it >= T) | ~finite))
+        return dataclasses.replace(
+            s, z=keep(z_new, s.z), opt=jax.tree_util.tree_map(keep, opt_new, s.opt), it=it,
+            done=done, converged=jnp.where(active, converged, s.converged),
+            best_x=jnp.where(better[:, None], x, s.best_x), best_f=jnp.where(better, f, s.best_f),
+            best_v=jnp.where(better, v, s.best_v), n=s.n + active.astype(jnp.int32), trace=trace)
+
+    def final():
+        # the destinations of the last updates, evaluated once every start is done
+        better = _better(f, v, s.best_f, s.best_v, tol_c)
+        return dataclasses.replace(
+            s, final=jnp.asarray(True), best_x=jnp.where(better[:, None], x, s.best_x),
+            best_f=jnp.where(better, f, s.best_f), best_v=jnp.where(better, v, s.best_v),
+            n=s.n + 1)
+
+    return jax.lax.cond(jnp.all(s.done), final, step)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _gradient_output(settings: GradientSettings, s: GradientState) -> dict:
+    tol_c = settings.constraint_tolerance
+    feas = s.best_v <= tol_c
+    order = jnp.lexsort((s.best_f, jnp.where(feas, 0.0, s.best_v)))
+    best = order[0]
+    return dict(x=s.best_x, f=s.best_f, violation=s.best_v,
+                iterations=jnp.sum(s.trace["n"] > 0, axis=-1).astype(jnp.int32), converged=s.converged,
+        evaluations=s.n, trace_f=s.trace["f"], trace_violation=s.trace["v"],
+        trace_evaluations=s.trace["n"], best_x=s.best_x[best], best_f=s.best_f[best],
+        best_violation=s.best_v[best], starts=s.starts)

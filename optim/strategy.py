@@ -32,7 +32,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import time
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -51,20 +51,50 @@ class Evaluation(NamedTuple):
       cost: (B,) costs to minimise (NaN counts as +inf).
       constraints: (B, m) constraint values, feasible where ``<= 0``.
       objectives: (B, n_obj) objectives of multi-objective strategies.
+      cost_gradient: (B, k) ``d cost / d x`` of gradient strategies (:class:`~diffcell.optim.
+        gradient.GradientMultistart`).
+      constraints_jacobian: (B, m, k) ``d constraints / d x``.
     """
 
     cost: Any = None
     constraints: Any = None
     objectives: Any = None
+    cost_gradient: Any = None
+    constraints_jacobian: Any = None
+
+
+@functools.lru_cache(maxsize=64)
+def _cost_gradient(cost: Callable) -> Callable:
+    """``x (B, k) -> d cost / d x (B, k)`` (reverse mode, per design), one per cost function."""
+    return jax.vmap(jax.grad(lambda x: cost(x[None])[0]))
+
+
+@functools.lru_cache(maxsize=64)
+def _constraints_jacobian(constraints: Callable) -> Callable:
+    """``x (B, k) -> d g / d x (B, m, k)`` (forward mode: few variables), one per function."""
+    return jax.vmap(jax.jacfwd(lambda x: constraints(x[None])[0]))
+
+
+_DERIVED = {"cost_gradient": ("cost", _cost_gradient),
+            "constraints_jacobian": ("constraints", _constraints_jacobian)}
+
+
+def _field_function(problem: Problem, field: str):
+    if field in _DERIVED:
+        base, derive = _DERIVED[field]
+        fn = getattr(problem, base)
+        return None if fn is None else derive(fn)
+    return getattr(problem, field)
 
 
 def _functions(problem: Problem, fields: tuple[str, ...]) -> tuple:
     """A hashable description of how ``problem`` gives ``fields``: its ``fused`` function when
-    that gives them all (one model call), else the separate functions. Two problems built from
-    the same functions get equal descriptions, hence the same compiled programs."""
+    that gives them all (one model call), else the separate functions (the derivatives by
+    JAX's autodiff of the problem's cost and constraints). Two problems built from the same
+    functions get equal descriptions, hence the same compiled programs."""
     if problem.fused is not None and set(fields) <= set(problem._fused_fields):
         return ("fused", problem.fused, fields)
-    return ("separate", tuple(getattr(problem, f) for f in fields), fields)
+    return ("separate", tuple(_field_function(problem, f) for f in fields), fields)
 
 
 def _evaluation_of(functions: tuple, x) -> Evaluation:
@@ -93,7 +123,7 @@ def evaluate(problem: Problem, x, fields: tuple[str, ...] = ("cost", "constraint
     """The :class:`Evaluation` of designs ``x (B, k)``: the requested quantities of ``problem``
     from one call of its ``fused`` function when it gives them all. Quantities the problem
     lacks are ``None``."""
-    fields = tuple(f for f in fields if getattr(problem, f) is not None)
+    fields = tuple(f for f in fields if _field_function(problem, f) is not None)
     return _evaluation_of(_functions(problem, fields), x)
 
 
