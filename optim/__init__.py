@@ -11,8 +11,8 @@ from .baselines import global_search, multistart_sqp, sqp
 from .evosax_strategies import evosax_minimize
 from .ga import (AdaptFeasibleMutation, BlendCrossover, GAOutput, GASettings, GaussianMutation,
                  HeuristicCrossover, IntermediateCrossover, ScatteredCrossover,
-                 StochasticUniformSelection, TournamentSelection, ga, ga_run, two_stage_ga,
-                 two_stage_ga_run)
+                 StochasticUniformSelection, TournamentSelection, TwoStageGA, TwoStageState, ga,
+                 ga_run, two_stage_ga, two_stage_ga_run)
 from .gradient import GradientMultistart, GradientSettings, GradientState, multistart
 from .minimize import METHODS, minimize
 from .nsga2 import NSGA2Settings, nsga2, nsga2_run
@@ -45,6 +45,8 @@ __all__ = [
     "AdaptFeasibleMutation",
     "GaussianMutation",
     "two_stage_ga",
+    "TwoStageGA",
+    "TwoStageState",
     "two_stage_ga_run",
     "nsga2",
     "nsga2_run",

@@ -77,6 +77,8 @@ __all__ = [
     "ga",
     "two_stage_ga_run",
     "two_stage_ga_host_loop",
+    "TwoStageGA",
+    "TwoStageState",
     "two_stage_ga",
     "reflect_into_box",
     "rank_order",
@@ -1088,38 +1090,184 @@ def _real_rows(it: int, p: int, n_children: int) -> np.ndarray:
     return np.arange(it * n_children, (it + 1) * n_children) < p
 
 
-def _host_inner_gas(progs: dict, cost_and_constraints: Callable, xo, k_eval, real: np.ndarray,
-                    p_i: int, nc_i: int, inner_dtype):
-    """The inner GAs of one outer batch ``xo`` (B, ko) of :func:`two_stage_ga_host_loop`, side
-    by side; rows where ``real`` is False (padding of the outer initial population) are not
-    run. Returns the outer GA's ``(f, v, aux, counts)`` for the batch."""
-    lo, hi, keys, S = progs["inner_start"](xo, k_eval)
-    xo_host = np.asarray(xo)
-    active = real.copy()
-    it = 0
-    while active.any():
+@dataclasses.dataclass(frozen=True)
+class TwoStageState:
+    """State of a :class:`TwoStageGA` run (host side: the device states of the two GAs and where
+    the run stands).
+
+    Attributes:
+      outer: the outer GA's loop state. args: its ``(lower, upper, key, x0)``.
+      outer_it: outer loop iterations done (the initial population's chunks, then generations).
+      xo: (B, ko) the outer designs whose inner GAs run now; k_eval: their key.
+      inner: ``(lo, hi, keys, S)``: those inner GAs' bounds (B, ki), keys and vmapped state.
+      active: (B,) NumPy, the inner GAs still running (padding rows of the outer initial
+        population never run). inner_it: their loop iterations done.
+      asked: ``(rows, cols, kids)`` of the last ask (which inner GAs and children it gave).
+      finished: the outer GA has stopped.
+    """
+
+    outer: dict
+    args: tuple
+    outer_it: int
+    xo: Any
+    k_eval: Any
+    inner: tuple
+    active: np.ndarray
+    inner_it: int
+    asked: tuple | None
+    finished: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class TwoStageGA:
+    """The two-stage GA (the source's GD2+6 scheme) as two GAs composed, ask/tell over explicit
+    state: an outer GA over the first ``n_outer`` variables whose every individual is scored by
+    an inner GA over the rest, within ``inner_bounds_fn(outer)``. ``ask`` gives JOINT designs
+    ``(N, k) = concat(outer, inner)``: the current children of every inner GA still running,
+    each next to its outer design (no padding rows); ``tell`` takes their cost and
+    constraints. An outer generation is as many asks as its slowest inner GA's generations.
+    The outer GA's and the inner GAs' steps are :func:`_ga_steps`, as in
+    :func:`two_stage_ga_run`: with the same costs, the same run as ``inner_map="vmap"``.
+
+    Host-driven (the rows an ask gives depend on which inner GAs still run): drive it with a
+    loop over ``ask``/``tell`` (:func:`two_stage_ga_host_loop` is one), not
+    :func:`diffcell.optim.run`; :func:`two_stage_ga` with ``inner_map="vmap"`` or ``"map"``
+    is the same algorithm as one compiled program.
+
+    Attributes:
+      outer, inner: the two GAs' :class:`GASettings` (``population=None``: 15 k of their own
+        variables; ``inner=None``: :func:`default_inner_settings`).
+      inner_bounds_fn: ``outer (B, n_outer) -> (lower, upper)``, each (B, k - n_outer), inside
+        the problem's box (``minimize(..., "two_stage_ga")`` clips them to it).
+      n_outer: the number of outer variables (first in ``x``).
+    """
+
+    outer: GASettings
+    inner: GASettings | None
+    inner_bounds_fn: Callable
+    n_outer: int
+
+    def needs(self, problem: Problem) -> tuple[str, ...]:
+        if problem.cost is None:
+            raise ValueError("TwoStageGA needs a scalar cost")
+        return ("cost", "constraints") if problem.constraints is not None else ("cost",)
+
+    def _setup(self, dtype):
+        """(programs, (p_outer, outer children, p_inner, inner children), inner dtype)."""
+        return _two_stage_setup(self, np.dtype(dtype).str)
+
+    def _build(self, dtype):
+        ko = int(self.n_outer)
+        outer = self.outer.resolve(ko)
+        aux_shape, ki = _two_stage_aux_shape(self.inner_bounds_fn, ko, dtype)
+        inner = default_inner_settings(ki) if self.inner is None else self.inner.resolve(ki)
+        p_o, e_o, _, _ = outer.counts(ko)
+        p_i, e_i, _, _ = inner.counts(ki)
+        progs = _two_stage_host_programs(
+            outer, inner, self.inner_bounds_fn,
+            tuple((k, v.shape, np.dtype(v.dtype).str) for k, v in aux_shape.items()),
+            (p_o - e_o) * inner.max_run_evaluations(ki))
+        return progs, (p_o, p_o - e_o, p_i, p_i - e_i), aux_shape["inner_x"].dtype
+
+    def init(self, key, problem: Problem, x0=None) -> TwoStageState:
+        """The first state: the outer GA started, its first batch's inner GAs too (``x0``:
+        (k,) or (n_outer,): its first ``n_outer`` entries start the outer GA; default
+        ``problem.x0``)."""
+        ko = int(self.n_outer)
+        if not 1 <= ko < problem.dim:
+            raise ValueError(f"n_outer must be in [1, {problem.dim - 1}], got {self.n_outer}")
+        self.needs(problem)
+        x0 = problem.x0 if x0 is None else np.asarray(x0)
+        return self.start(key, problem.lower[:ko], problem.upper[:ko],
+                          None if x0 is None else np.asarray(x0)[:ko])
+
+    def start(self, key, outer_lower, outer_upper, outer_x0=None) -> TwoStageState:
+        """:meth:`init` from the outer box alone (the problem's inner box is the bounds')."""
+        outer_lower, outer_upper = jnp.asarray(outer_lower), jnp.asarray(outer_upper)
+        dtype = jnp.result_type(outer_lower.dtype, outer_upper.dtype, float)
+        args = (outer_lower.astype(dtype), outer_upper.astype(dtype), as_key(key),
+                None if outer_x0 is None else jnp.asarray(outer_x0, dtype))
+        progs, _, _ = self._setup(dtype)
+        state = TwoStageState(outer=progs["outer_init"](*args), args=args, outer_it=0, xo=None,
+                              k_eval=None, inner=(), active=np.zeros(0, bool), inner_it=0,
+                              asked=None, finished=False)
+        return self._next_outer_batch(state)
+
+    def _programs(self, state: TwoStageState):
+        return self._setup(state.args[0].dtype)
+
+    def _next_outer_batch(self, state: TwoStageState) -> TwoStageState:
+        if int(state.outer["term"]) != _RUNNING:
+            return dataclasses.replace(state, finished=True)
+        progs, (p_o, nc_o, _, _), _ = self._programs(state)
+        outer, xo, k_eval = progs["outer_propose"](state.outer, *state.args)
+        return dataclasses.replace(state, outer=outer, xo=xo, k_eval=k_eval,
+                                   inner=progs["inner_start"](xo, k_eval),
+                                   active=_real_rows(state.outer_it, p_o, nc_o).copy(), inner_it=0)
+
+    def ask(self, state: TwoStageState):
+        """``(x (N, k) NumPy, state)``: the joint designs of the running inner GAs' next
+        children."""
+        if state.finished:
+            raise ValueError("TwoStageGA.ask: the run is over (done(state) is True)")
+        progs, (_, _, p_i, nc_i), _ = self._programs(state)
+        lo, hi, keys, S = state.inner
         S, kids = progs["inner_propose"](S, lo, hi, keys)
         kids_host = np.asarray(kids)  # (B, nc_i, ki)
-        rows = np.flatnonzero(active)
-        cols = np.flatnonzero(_real_rows(it, p_i, nc_i))
+        rows = np.flatnonzero(state.active)
+        cols = np.flatnonzero(_real_rows(state.inner_it, p_i, nc_i))
         xi = kids_host[rows][:, cols].reshape(-1, kids_host.shape[-1])
-        xo_rep = np.repeat(xo_host[rows], cols.size, axis=0)
-        f_sel, g_sel = (np.asarray(a) for a in cost_and_constraints(xo_rep, xi))
-        if f_sel.shape != (xi.shape[0],) or g_sel.ndim != 2 or g_sel.shape[0] != xi.shape[0]:
-            raise ValueError(f"two_stage_ga_host_loop: cost_and_constraints of {xi.shape[0]} "
-                             f"designs gave costs {f_sel.shape} and constraints "
-                             f"{g_sel.shape}; expected ({xi.shape[0]},) and "
-                             f"({xi.shape[0]}, m)")
-        f = np.zeros(kids_host.shape[:2], inner_dtype)
-        g = np.zeros(kids_host.shape[:2] + g_sel.shape[1:], inner_dtype)
+        xo = np.repeat(np.asarray(state.xo)[rows], cols.size, axis=0)
+        return (np.concatenate([xo, xi], axis=1),
+                dataclasses.replace(state, inner=(lo, hi, keys, S), asked=(rows, cols, kids)))
+
+    def tell(self, state: TwoStageState, x, evaluation) -> TwoStageState:
+        """The asked designs' cost (N,) and constraints (N, m) taken in: the inner GAs step;
+        once none runs, the outer GA takes their results and proposes its next batch."""
+        from .strategy import _check_rows
+
+        if state.asked is None:
+            raise ValueError("TwoStageGA.tell: nothing was asked")
+        progs, _, inner_dtype = self._programs(state)
+        f_sel = np.asarray(evaluation.cost)
+        g_sel = (np.zeros((f_sel.shape[0], 0)) if evaluation.constraints is None
+                 else np.asarray(evaluation.constraints))
+        _check_rows("TwoStageGA.tell", np.asarray(x), cost=f_sel, constraints=g_sel)
+        rows, cols, kids = state.asked
+        lo, hi, keys, S = state.inner
+        f = np.zeros(kids.shape[:2], inner_dtype)
+        g = np.zeros(kids.shape[:2] + g_sel.shape[1:], inner_dtype)
         f[np.ix_(rows, cols)] = f_sel.reshape(rows.size, cols.size)
         g[np.ix_(rows, cols)] = g_sel.reshape(rows.size, cols.size, -1)
-        S = progs["inner_absorb"](S, jnp.asarray(active), kids, jnp.asarray(f),
+        S = progs["inner_absorb"](S, jnp.asarray(state.active), kids, jnp.asarray(f),
                                   jnp.asarray(g), lo, hi, keys)
-        active &= np.asarray(progs["inner_term"](S)) == _RUNNING
-        it += 1
-    best_f, best_v, best_x, evaluations, _ = progs["inner_finish"](S, lo, hi, keys)
-    return best_f, best_v, {"inner_x": best_x, "inner_evaluations": evaluations}, evaluations
+        active = state.active & (np.asarray(progs["inner_term"](S)) == _RUNNING)
+        state = dataclasses.replace(state, inner=(lo, hi, keys, S), active=active,
+                                    inner_it=state.inner_it + 1, asked=None)
+        if active.any():
+            return state
+        best_f, best_v, best_x, evaluations, _ = progs["inner_finish"](S, lo, hi, keys)
+        outer = progs["outer_absorb"](state.outer, state.xo, best_f, best_v,
+                                      {"inner_x": best_x, "inner_evaluations": evaluations},
+                                      evaluations, *state.args)
+        return self._next_outer_batch(
+            dataclasses.replace(state, outer=outer, outer_it=state.outer_it + 1))
+
+    def done(self, state: TwoStageState) -> bool:
+        return state.finished
+
+    def output(self, state: TwoStageState):
+        """``(GAOutput of the outer GA, best inner x (ki,), its inner evaluations ())`` NumPy,
+        as :func:`two_stage_ga_run` returns them."""
+        progs, _, _ = self._programs(state)
+        core = jax.tree_util.tree_map(np.asarray, progs["outer_finish"](state.outer, *state.args))
+        return core.out, core.best_aux["inner_x"], core.best_aux["inner_evaluations"]
+
+
+@functools.lru_cache(maxsize=32)
+def _two_stage_setup(strategy: TwoStageGA, dtype: str):
+    """:meth:`TwoStageGA._setup`, once per strategy and dtype (it traces the bounds' shapes)."""
+    return strategy._build(np.dtype(dtype))
 
 
 def two_stage_ga_host_loop(cost_and_constraints: Callable, outer_lower, outer_upper,
@@ -1127,46 +1275,32 @@ def two_stage_ga_host_loop(cost_and_constraints: Callable, outer_lower, outer_up
                            inner_settings: GASettings, outer_x0=None):
     """:func:`two_stage_ga_run` with the generations driven from the host and the cost a host
     function ``cost_and_constraints(outer (N, ko), inner (N, ki)) -> (f (N,), g (N, m))``
-    NumPy (e.g. a compiled program several optimisers share): the same algorithm, draws and
-    counts (the same :func:`_ga_steps`), so with the same costs the same run.
+    NumPy (e.g. a compiled program several optimisers share): a loop over
+    :class:`TwoStageGA`'s ``ask``/``tell``, the same algorithm, draws and counts as
+    ``inner_map="vmap"``, so with the same costs the same run.
 
-    Each outer generation's inner GAs advance side by side (one vmapped program per step,
-    as ``inner_map="vmap"``), but only the designs of the inner GAs still running -- and no
-    padding rows of an initial population -- are evaluated, in ONE host call per inner
-    generation: ``inner_map="map"``'s evaluation count in calls of up to ``(P_outer -
-    elites) * (P_inner - elites)`` rows. Returns what :func:`two_stage_ga_run` returns, as
-    NumPy arrays.
+    Only the designs of the inner GAs still running -- and no padding rows of an initial
+    population -- are evaluated, in ONE host call per inner generation: ``inner_map="map"``'s
+    evaluation count in calls of up to ``(P_outer - elites) * (P_inner - elites)`` rows.
+    Returns what :func:`two_stage_ga_run` returns, as NumPy arrays.
 
     Why: on a CPU the fused two-stage GA compiles a whole inner GA with the cost in it
     (~17 CPU-seconds for GD2+6); this way nothing but the GA's own logic is compiled here."""
-    outer_lower = jnp.asarray(outer_lower)
-    outer_upper = jnp.asarray(outer_upper)
-    ko = outer_lower.shape[-1]
-    dtype = jnp.result_type(outer_lower.dtype, outer_upper.dtype, float)
-    outer = outer_settings.resolve(ko)
-    aux_shape, ki = _two_stage_aux_shape(inner_bounds_fn, ko, dtype)
-    inner = inner_settings.resolve(ki)
-    inner_dtype = aux_shape["inner_x"].dtype
-    p_o, e_o, _, _ = outer.counts(ko)
-    p_i, e_i, _, _ = inner.counts(ki)
-    nc_o, nc_i = p_o - e_o, p_i - e_i
-    progs = _two_stage_host_programs(
-        outer, inner, inner_bounds_fn,
-        tuple((k, v.shape, np.dtype(v.dtype).str) for k, v in aux_shape.items()),
-        nc_o * inner.max_run_evaluations(ki))
-    args = (outer_lower.astype(dtype), outer_upper.astype(dtype), as_key(key),
-            None if outer_x0 is None else jnp.asarray(outer_x0, dtype))
+    from .strategy import Evaluation
 
-    s = progs["outer_init"](*args)
-    it = 0
-    while int(s["term"]) == _RUNNING:
-        s, xo, k_eval = progs["outer_propose"](s, *args)
-        inner_out = _host_inner_gas(progs, cost_and_constraints, xo, k_eval,
-                                    _real_rows(it, p_o, nc_o), p_i, nc_i, inner_dtype)
-        s = progs["outer_absorb"](s, xo, *inner_out, *args)
-        it += 1
-    core = jax.tree_util.tree_map(np.asarray, progs["outer_finish"](s, *args))
-    return core.out, core.best_aux["inner_x"], core.best_aux["inner_evaluations"]
+    ko = jnp.asarray(outer_lower).shape[-1]
+    strategy = TwoStageGA(outer_settings, inner_settings, inner_bounds_fn, ko)
+    state = strategy.start(key, outer_lower, outer_upper, outer_x0)
+    while not strategy.done(state):
+        x, state = strategy.ask(state)
+        f, g = cost_and_constraints(x[:, :ko], x[:, ko:])
+        f, g = np.asarray(f), np.asarray(g)
+        if f.shape != (x.shape[0],) or g.ndim != 2 or g.shape[0] != x.shape[0]:
+            raise ValueError(f"two_stage_ga_host_loop: cost_and_constraints of {x.shape[0]} "
+                             f"designs gave costs {f.shape} and constraints {g.shape}; expected "
+                             f"({x.shape[0]},) and ({x.shape[0]}, m)")
+        state = strategy.tell(state, x, Evaluation(cost=f, constraints=g))
+    return strategy.output(state)
 
 
 def two_stage_ga(

@@ -265,6 +265,26 @@ def test_two_stage_host_loop_is_the_fused_two_stage_ga():
         two_stage_ga(lo, hi, _bounded_inner, None, 3, **kw,
                      host_cost_and_constraints=lambda a, b: (np.zeros(len(a)), np.zeros(len(a))))
 
+    # the two GAs composed as a strategy over a joint Problem (outer, inner), driven by the
+    # engine's loop (ask the running inner GAs' joint designs, tell their evaluation): the run
+    from diffcell.optim import TwoStageGA
+
+    joint = Problem(None, np.array([0.1, 0.1, 0.0, 0.0, 0.0]), np.array([1.0, 1.0, 1.0, 1.1, 0.4]),
+                    x0=np.array([0.7, 0.2, 0.0, 0.0, 0.0]),
+                    fused=lambda x: dict(zip(("cost", "constraints"), _two_stage_cost(x[:, :2], x[:, 2:]))))
+    strategy = TwoStageGA(GASettings(**kw["outer_settings"]), GASettings(**kw["inner_settings"]),
+                          _bounded_inner, 2)
+
+    def joint_on_host(X):
+        f, g = on_host(X[:, :2], X[:, 2:])
+        return Evaluation(cost=f, constraints=g)
+
+    best, inner_x, _ = strategy.output(_host_driven(strategy, joint, 3, joint_on_host))
+    np.testing.assert_array_equal(np.concatenate([best.best_x, inner_x]), out.x)
+    assert int(best.evaluations) == out.evaluations
+    with pytest.raises(ValueError, match="n_outer must be in"):
+        TwoStageGA(GASettings(), None, _bounded_inner, 5).init(0, joint)
+
 
 def test_gd26_two_stage_and_single_stage_ga_are_both_feasible():
     """GD2+6 by the source's two-stage GA (on a CPU driven from the host around the shared
