@@ -24,8 +24,9 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-err = Console(stderr=True)
-out = Console()
+# markup off: messages carry user text (paths, keys, values) that must print as it is
+err = Console(stderr=True, markup=False)
+out = Console(markup=False)
 
 
 def _version(value: bool):
@@ -73,7 +74,9 @@ def _setup_jax(float64: bool, gpu_autotune: bool = True) -> None:
 
 
 def _fail(message: str) -> None:
-    err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    from rich.text import Text
+
+    err.print(Text.assemble(("error:", "bold red"), " ", str(message)), highlight=False, soft_wrap=True)
     raise typer.Exit(2)
 
 
@@ -181,7 +184,7 @@ def drill_config(
 
     if not quiet:
         for i, p in enumerate(result["points"]):
-            flag = "[green]feasible[/]" if p["feasible"] else "[red]NOT feasible[/]"
+            flag = "feasible" if p["feasible"] else "NOT feasible"
             out.print(f"point {i} {p['point_m']}: {flag}, beta(a) = {p['force_transmission_ratio']:.4f} 1/m, "
                       f"track = {p['track_position_m']:.3f} m, "
                       f"CLIK error {p['clik_task_error_history'][-1]:.2e}", highlight=False)
@@ -234,7 +237,7 @@ def hexapod_evaluate(
     run.write_csv("leg_forces.csv", rows)
     run.write_manifest(seed=None)
     if not quiet:
-        flag = "[green]feasible[/]" if result["feasible"] else "[red]NOT feasible[/]"
+        flag = "feasible" if result["feasible"] else "NOT feasible"
         out.print(f"{cfg.geometry} case {cfg.case}: {flag}, F = {result['F']:.4f}, W1 = {result['W1']:.2f} N, "
                   f"V_W = {result['V_W'] * 1e3:.3f} L, max force positioning {result['max_force_positioning']:.1f} N, "
                   f"manufacturing {result['max_force_manufacturing']:.1f} N", highlight=False)
@@ -537,7 +540,7 @@ def optimize(
             stages("figures", 1, 1)
     run.write_manifest(seed=cfg.seed)
     if not quiet:
-        flag = "[green]feasible[/]" if rec["feasible"] else "[red]NOT feasible[/]"
+        flag = "feasible" if rec["feasible"] else "NOT feasible"
         out.print(f"{rec['geometry']} case {rec['case']} {rec['method']}: {flag}, F = {rec['F']:.4f}, "
                   f"V_W = {rec['V_W'] * 1e3:.3f} L, max force positioning {rec['max_force_positioning']:.1f} N, "
                   f"manufacturing {rec['max_force_manufacturing']:.1f} N, {rec['evaluations']} evaluations, "

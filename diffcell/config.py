@@ -141,6 +141,8 @@ Vec3 = tuple[float, float, float]
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegativeFloat = Annotated[float, Field(ge=0)]
 PositiveInt = Annotated[int, Field(gt=0)]
+# A PRNG seed: what jax.random.PRNGKey and NumPy take (a larger one overflows deep inside).
+Seed = Annotated[int, Field(ge=0, lt=2**32, description="PRNG seed, 0 <= seed < 2**32")]
 
 
 def _check_range(value: tuple[float, float], name: str) -> tuple[float, float]:
@@ -223,7 +225,7 @@ class DrillConfig(StrictModel):
     clik: ClikSection = ClikSection()
     weights: WeightsSection = WeightsSection()
     capability_map: CapabilityMapSection = CapabilityMapSection()
-    seed: int = 0
+    seed: Seed = 0
     float64: bool = True
 
     @model_validator(mode="after")
@@ -416,7 +418,7 @@ class DrillingEvaluateConfig(StrictModel):
     grid: DrillingGridSection = DrillingGridSection()
     metrics: DrillingMetricsSection = DrillingMetricsSection()
     steps: Annotated[int, Field(ge=10)] = 2000
-    seed: int = 0
+    seed: Seed = 0
     float64: bool = False
 
 
@@ -454,7 +456,7 @@ class ThermalEvaluateConfig(StrictModel):
     env: Literal["diffcell/ThermalMonitoring-v0"] = "diffcell/ThermalMonitoring-v0"
     cases: list[Literal["link3", "link6", "random"]] = Field(default_factory=lambda: ["link3", "link6"], min_length=1)
     random_episodes: PositiveInt = 8
-    seed: int = 0
+    seed: Seed = 0
     dt: Annotated[float, Field(gt=0, le=0.1)] = 0.01
     episode_time: PositiveFloat = 20.0
     camera: Literal["sim", "pi450"] = "sim"
@@ -632,7 +634,7 @@ class OptimizeConfig(_OptimizerSections):
     k1: NonNegativeFloat = 0.1
     k2: NonNegativeFloat = 100.0
     method: MethodName = "ga"
-    seed: int = 0
+    seed: Seed = 0
 
     @model_validator(mode="after")
     def _method_fits(self):
@@ -658,7 +660,7 @@ class ComparisonSection(StrictModel):
     methods: list[MethodName] = Field(default_factory=lambda: ["ga", "sqp", "multistart", "global_search"],
                                       min_length=1)
     max_evaluations: PositiveInt = Field(3000, description="evaluation cap of the GA and SQP")
-    seed: int = 0
+    seed: Seed = 0
 
     @model_validator(mode="after")
     def _methods(self):
@@ -675,7 +677,7 @@ class GDComparisonSection(StrictModel):
     case: CaseName = "I"
     k1: NonNegativeFloat = 0.1
     k2: NonNegativeFloat = 100.0
-    seed: int = 0
+    seed: Seed = 0
 
 
 class ParetoSection(StrictModel):
@@ -686,7 +688,7 @@ class ParetoSection(StrictModel):
     cases: list[CaseName] = Field(default_factory=lambda: ["I"])
     population: Annotated[int, Field(ge=4)] = 100
     generations: Annotated[int, Field(ge=0)] = 50
-    seed: int = 0
+    seed: Seed = 0
 
     @model_validator(mode="after")
     def _lists(self):
@@ -707,7 +709,7 @@ class SweepConfig(_OptimizerSections):
     k1: list[NonNegativeFloat] = Field(default_factory=lambda: [0.1], min_length=1)
     k2: list[NonNegativeFloat] = Field(default_factory=lambda: [100.0, 10.0], min_length=1)
     methods: list[MethodName] = Field(default_factory=lambda: ["ga"], min_length=1)
-    seeds: list[int] = Field(default_factory=lambda: [0], min_length=1)
+    seeds: list[Seed] = Field(default_factory=lambda: [0], min_length=1)
     comparison: ComparisonSection = ComparisonSection(enabled=False)
     gd_comparison: GDComparisonSection = GDComparisonSection(enabled=False)
     pareto: ParetoSection = ParetoSection(enabled=False)

@@ -96,6 +96,37 @@ def test_bad_input_gives_a_message_and_exit_code_2(tmp_path, monkeypatch, args, 
     assert not (tmp_path / "runs").exists()  # rejected before a run directory exists
 
 
+@pytest.mark.parametrize("command, args, message", [
+    # a seed JAX cannot take: refused with its key (it overflowed deep inside before)
+    ("optimize", [REPO / "configs" / "optimize" / "sg4_case_I.yaml", "--set", f"seed={10**23}"],
+     "key 'seed': Input should be less than 4294967296"),
+    ("sweep", [REPO / "configs" / "sweeps" / "smoke.yaml", "--set", "seeds=[0, -1]"],
+     "key 'seeds[1]': Input should be greater than or equal to 0"),
+    # user text with rich markup in it is printed as it is, not interpreted (or swallowed)
+    ("sweep", [REPO / "configs" / "sweeps" / "smoke.yaml", "--set", "[/x]"], "--set '[/x]': expected KEY=VALUE"),
+    ("optimize", ["[lo].yaml"], "[lo].yaml: config file not found"),
+])
+def test_bad_seeds_and_markup_in_messages(tmp_path, monkeypatch, command, args, message):
+    monkeypatch.chdir(tmp_path)
+    r = _invoke(command, *args)
+    assert r.exit_code == 2, r.stdout + r.stderr
+    assert message in r.stderr
+    assert "Traceback" not in r.stderr + r.stdout
+
+
+def test_result_files_get_the_usual_mode(tmp_path):
+    """Atomic writes go through a temporary file, which ``mkstemp`` makes 0600: the result gets
+    the mode of any new file under the process's umask instead."""
+    import os
+
+    from diffcell.runs import atomic_write_bytes
+
+    mask = os.umask(0o022)
+    os.umask(mask)
+    atomic_write_bytes(tmp_path / "r.json", b"{}")
+    assert (tmp_path / "r.json").stat().st_mode & 0o777 == 0o666 & ~mask
+
+
 def test_bad_cli_argument_is_a_usage_error():
     r = _invoke("drill-config", POINTING, "--no-such-flag")
     assert r.exit_code == 2 and "Traceback" not in r.stderr

@@ -13,7 +13,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, model_validator
 
-from diffcell.config import StrictModel
+from diffcell.config import Seed, StrictModel
 
 __all__ = ["TrainConfig", "NetworkSection", "EvaluationSection", "ALGORITHMS"]
 
@@ -68,7 +68,7 @@ class EvaluationSection(StrictModel):
     every_steps: PositiveInt = Field(20000, description="environment steps between evaluations")
     episodes: Annotated[int, Field(ge=0)] = Field(16, description="0: no diffcell evaluation (Brax still runs "
                                                   "its own unless hyperparameters.run_evals is false)")
-    seed: int = Field(12345, description="seed of the evaluation episodes (the same set every time)")
+    seed: Seed = Field(12345, description="seed of the evaluation episodes (the same set every time)")
     classical_reference: bool = Field(True, description="also score the classical controller on the same episodes")
     fixed_episodes: bool = Field(False, description="Brax: also score the policy on these fixed, seeded episodes "
                                  "(the classical reference's) at every brax evaluation; brax's own evaluator draws "
@@ -86,7 +86,7 @@ class TrainConfig(StrictModel):
     algorithm: Literal["sb3_ppo", "sb3_sac", "brax_ppo"]
     total_timesteps: PositiveInt
     num_envs: PositiveInt = 8
-    seed: int = 0
+    seed: Seed = 0
     network: NetworkSection = NetworkSection()
     hyperparameters: dict[str, Any] = Field(default_factory=dict,
                                             description="keyword arguments of SB3 PPO/SAC or brax ppo.train")
