@@ -375,20 +375,55 @@ def train(
     out.print(f"policy: {summary['policy']}; logs: {run.path}/tb, evaluations.jsonl", highlight=False)
 
 
-def _stored_records(run: RunDir, specs, prefix: str) -> dict:
-    """Results already in the run directory: ``{run id: record}`` (unreadable ones are redone)."""
+def _stored_records(run: RunDir, specs, prefix: str, notes: list | None = None) -> dict:
+    """Results already in the run directory: ``{run id: record}``. A result file that cannot be
+    read as this run's record is set aside (renamed ``result.json.corrupt``) and the run is
+    redone; ``notes`` gets a line for each such file."""
     import json
 
     done = {}
     for s in specs:
         path = run.path / prefix / s.id / "result.json" if prefix else run.path / "result.json"
+        if not path.exists():
+            continue
         try:
             rec = json.loads(path.read_text(encoding="utf-8"))
+            ok = isinstance(rec, dict) and rec.get("run_id") == s.id
+        except (OSError, ValueError):
+            ok = False
+        if ok:
+            done[s.id] = rec
+            continue
+        if notes is None:  # only counting: the run that redoes it sets it aside and says so
+            continue
+        aside = path.with_name("result.json.corrupt")
+        try:
+            path.replace(aside)
+        except OSError:
+            aside = path
+        notes.append(f"{path}: not a readable result of run {s.id}; set aside as {aside.name}, "
+                     "run again")
+    return done
+
+
+def _stale_notes(run: RunDir, specs, prefix: str) -> list[str]:
+    """Lines naming the stored results of these runs computed under other settings (not
+    reused: their run ids differ), from ``diffcell.jobs.sweep.stale_runs``."""
+    import json
+
+    from diffcell.jobs.sweep import stale_runs
+
+    stored = {}
+    for path in sorted((run.path / prefix).glob("*/result.json")):
+        try:
+            stored[path.parent.name] = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             continue
-        if isinstance(rec, dict) and rec.get("run_id") == s.id:
-            done[s.id] = rec
-    return done
+    lines = stale_runs(stored, specs)
+    if lines:
+        lines.insert(0, f"{len(lines)} stored result(s) were computed under other settings and are "
+                        "not reused (run again with the current ones):")
+    return lines
 
 
 class _Figures:
@@ -496,7 +531,12 @@ def _execute(cfg, specs, run: RunDir, folder: str, stages, on_record=None) -> di
 
     from diffcell.jobs.sweep_runs import run_sweep
 
-    records = _stored_records(run, specs, folder)
+    notes: list = []
+    records = _stored_records(run, specs, folder, notes)
+    if folder:
+        notes += _stale_notes(run, specs, folder)
+    for line in notes:
+        err.print(f"warning: {line}", highlight=False, soft_wrap=True)
     try:
         for spec, rec in run_sweep(specs, done=records, reevaluate_other=cfg.reevaluate, progress=stages,
                                    execution=cfg.execution.sweep_execution(jax.default_backend())):

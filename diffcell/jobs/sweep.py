@@ -8,6 +8,7 @@ the functions here turn finished records into the sweep's tables and the data of
 from __future__ import annotations
 
 import dataclasses
+import json
 from typing import Any, Sequence
 
 import jax
@@ -23,7 +24,7 @@ from diffcell.hexapod.geometry import geometry
 from diffcell.hexapod.problem import REEVALUATE_CHUNK, host_build, reevaluate
 from diffcell.jobs.sweep_runs import RunSpec, canonical
 
-__all__ = ["sweep_specs", "optimize_specs", "figure_data", "cross_case_rows", "robustness_rows",
+__all__ = ["sweep_specs", "optimize_specs", "run_context", "stale_runs", "figure_data", "cross_case_rows", "robustness_rows",
            "pareto_sets", "FIGURE_CASES", "gd_comparison_rows"]
 
 # Trajectory 1, trajectory 2, trajectory 1 with the +x force, and the -y robustness force.
@@ -40,10 +41,46 @@ def _options(cfg, method: str, **extra) -> str:
     return canonical({**cfg.options.get(method, {}), **extra})
 
 
+def run_context(cfg) -> str:
+    """:attr:`RunSpec.context` of a config's runs: the precision and the package version."""
+    from diffcell import __version__
+
+    return canonical({"float64": bool(cfg.float64), "diffcell": __version__})
+
+
 def _spec(cfg, geometry_name, case, k1, k2, method, seed, study, **extra) -> RunSpec:
     return RunSpec(geometry=geometry_name, case=case, k1=float(k1), k2=float(k2), method=method,
                    seed=int(seed), options=_options(cfg, method, **extra),
-                   model=canonical(cfg.model.options()), study=study)
+                   model=canonical(cfg.model.options()), study=study, context=run_context(cfg))
+
+
+def stale_runs(stored: dict, specs) -> list[str]:
+    """Which stored records (``{run directory name: record}``) are runs of ``specs`` computed
+    under other settings: one line per record, naming the settings that differ (method
+    options, model settings, precision or package version). Such a record has another run id,
+    so it is never reused; this says why it is not."""
+    current = {(s.geometry, s.case, float(s.k1), float(s.k2), s.method, int(s.seed)): s for s in specs}
+    ids = {s.id for s in specs}
+    lines = []
+    for name, rec in sorted(stored.items()):
+        if name in ids or not isinstance(rec, dict):
+            continue
+        try:
+            key = (rec["geometry"], rec["case"], float(rec["k1"]), float(rec["k2"]), rec["method"],
+                   int(rec["seed"]))
+        except (KeyError, TypeError, ValueError):
+            continue
+        spec = current.get(key)
+        if spec is None:
+            continue
+        ctx = json.loads(spec.context)
+        differ = [what for what, old, new in (
+            ("options", rec.get("options"), spec.options_dict()),
+            ("model", rec.get("model"), json.loads(spec.model)),
+            *((k, (rec.get("context") or {}).get(k), v) for k, v in ctx.items()))
+            if canonical(old) != canonical(new)]
+        lines.append(f"{name}: {', '.join(differ) or 'settings'} differ")
+    return lines
 
 
 def _ga_cap(ga: dict, k: int, cap: int) -> dict:

@@ -77,6 +77,8 @@ class RunSpec:
       model: JSON text of :func:`~diffcell.hexapod.problem.hexapod_model`'s keyword arguments.
       study: which part of the sweep asked for it (``"grid"``, ``"comparison"``, ...); several
         studies may share one run.
+      context: JSON text of the other settings a result depends on: the precision
+        (``float64``) and the package version that computed it.
     """
 
     geometry: str
@@ -88,6 +90,7 @@ class RunSpec:
     options: str = "{}"
     model: str = "{}"
     study: str = "grid"
+    context: str = "{}"
 
     @property
     def id(self) -> str:
@@ -110,9 +113,11 @@ def canonical(obj) -> str:
 
 def run_id(spec: RunSpec) -> str:
     """Directory name of a run: readable fields plus a hash of everything that shapes its result
-    (options, model settings), so a changed setting never reuses a stale result."""
+    (options, model settings, precision, package version: :attr:`RunSpec.context`), so a
+    changed setting never reuses a stale result."""
     digest = hashlib.sha256(canonical([spec.geometry, spec.case, spec.k1, spec.k2, spec.method,
-                                       spec.seed, spec.options, spec.model]).encode()).hexdigest()[:8]
+                                       spec.seed, spec.options, spec.model, spec.context]
+                                      ).encode()).hexdigest()[:8]
     return (f"{spec.geometry}-case{spec.case}-k1_{spec.k1:g}-k2_{spec.k2:g}-{spec.method}"
             f"-seed{spec.seed}-{digest}")
 
@@ -646,6 +651,7 @@ def record_fields(spec: RunSpec, raw: dict, metrics: dict, other: dict | None) -
         "min_inverse_condition": float(metrics["min_inverse_condition"]),
         "evaluator": model.evaluator, "run_id": spec.id, "study": spec.study,
         "options": spec.options_dict(), "model": spec.model_dict(),
+        "context": json.loads(spec.context),
         "optimizer_f": raw["optimizer_f"], "optimizer_feasible": raw["optimizer_feasible"],
         "batch_wall_time_s": raw["batch_wall_time_s"], "compile_time_s": raw["compile_time_s"],
         "batch_size": raw["batch_size"], "devices": raw["devices"],

@@ -401,3 +401,46 @@ def test_baselines_batch_of_the_shared_evaluation_is_the_fused_batch():
     for a, b in zip(baselines._batch_eval(host, X), baselines._batch_eval(program, X)):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
     assert program.batch._cache_size() == 1  # the test above's program, not another
+
+
+def test_run_identity_covers_precision_and_version_and_stale_results_are_named(tmp_path):
+    """A run's id hashes every setting its result depends on, precision and package version
+    included: a stored result of other settings is never reused, and the sweep says which
+    setting differs. A result file that is not this run's record is set aside and redone."""
+    import dataclasses
+    import json
+    from types import SimpleNamespace
+
+    from diffcell.cli import _stale_notes, _stored_records
+    from diffcell.jobs.sweep import stale_runs
+
+    f64 = _spec(context=canonical({"float64": True, "diffcell": "0.1.0"}))
+    f32 = dataclasses.replace(f64, context=canonical({"float64": False, "diffcell": "0.1.0"}))
+    newer = dataclasses.replace(f64, context=canonical({"float64": True, "diffcell": "0.2.0"}))
+    assert len({f64.id, f32.id, newer.id}) == 3
+
+    def stored(spec):
+        return {"geometry": spec.geometry, "case": spec.case, "k1": spec.k1, "k2": spec.k2,
+                "method": spec.method, "seed": spec.seed, "options": spec.options_dict(),
+                "model": spec.model_dict(), "context": json.loads(spec.context), "run_id": spec.id}
+
+    assert stale_runs({f64.id: stored(f64)}, [f64]) == []
+    assert stale_runs({f64.id: stored(f64)}, [f32]) == [f"{f64.id}: float64 differ"]
+    assert stale_runs({f64.id: stored(f64)}, [newer]) == [f"{f64.id}: diffcell differ"]
+    other_opts = dataclasses.replace(f64, options=canonical({"generations": 9}))
+    assert stale_runs({f64.id: stored(f64)}, [other_opts]) == [f"{f64.id}: options differ"]
+
+    run = SimpleNamespace(path=tmp_path)
+    good, broken = f64, dataclasses.replace(f64, seed=7)
+    for spec, text in ((good, json.dumps(stored(good))), (broken, '{"run_id": "trunc')):
+        (tmp_path / "runs" / spec.id).mkdir(parents=True)
+        (tmp_path / "runs" / spec.id / "result.json").write_text(text)
+    assert set(_stored_records(run, [good, broken], "runs")) == {good.id}  # counting: no change
+    assert (tmp_path / "runs" / broken.id / "result.json").exists()
+    notes = []
+    assert set(_stored_records(run, [good, broken], "runs", notes)) == {good.id}
+    assert len(notes) == 1 and broken.id in notes[0] and "set aside" in notes[0]
+    assert (tmp_path / "runs" / broken.id / "result.json.corrupt").exists()
+    assert not (tmp_path / "runs" / broken.id / "result.json").exists()
+    lines = _stale_notes(run, [f32], "runs")
+    assert "not reused" in lines[0] and lines[1] == f"{good.id}: float64 differ"
