@@ -8,7 +8,10 @@ Layout of a run directory (``runs/<command>-<UTC time>-<id>/`` or ``--out DIR``)
     *.png            figures
 
 Every file is written to a temporary file in the same directory, flushed, then renamed over the
-target (``os.replace``), so a crash never leaves a half-written result.
+target (``os.replace``), so a crash never leaves a half-written result. One process writes into
+a directory at a time: :class:`RunDir` holds an OS lock on ``.lock`` (the holder's pid in
+``.lock.pid``); a second process is refused with that pid, and the lock of a process that died
+goes with it.
 """
 
 from __future__ import annotations
@@ -143,13 +146,45 @@ def _make_dir(path: Path) -> Path:
     return path
 
 
+def _take_lock(path: Path):
+    """One writer per run directory: an OS lock on ``<dir>/.lock`` (``filelock``: ``flock``,
+    released by the OS when the holder ends, so a dead process's lock is simply taken over),
+    the holder's pid in ``<dir>/.lock.pid``. Returns the held lock.
+
+    Raises:
+      RunDirError: another live process holds it (its pid named).
+    """
+    from filelock import FileLock, Timeout
+
+    lock = FileLock(str(path / ".lock"), timeout=0)
+    try:
+        lock.acquire()
+    except Timeout:
+        try:
+            holder = (path / ".lock.pid").read_text(encoding="utf-8").strip() or "unknown"
+        except OSError:
+            holder = "unknown"
+        raise RunDirError(f"{path}: another diffcell process (pid {holder}) is writing into this "
+                          "directory; wait for it to end or choose another --out") from None
+    except OSError as exc:
+        raise RunDirError(f"{path}: cannot lock the run directory ({exc})") from None
+    atomic_write_bytes(path / ".lock.pid", str(os.getpid()).encode())
+    return lock
+
+
 class RunDir:
-    """A run directory; create with :meth:`create`."""
+    """A run directory; create with :meth:`create` or :meth:`resume`. The object holds the
+    directory's lock (one writer per directory) while it lives."""
 
     def __init__(self, path: Path, command: str):
         self.path = Path(path)
         self.command = command
         self.started = utc_now()
+        self._lock = _take_lock(self.path)
+
+    def release(self) -> None:
+        """Give the directory's lock back (it also goes when the process ends)."""
+        self._lock.release(force=True)
 
     @classmethod
     def create(cls, command: str, out: str | Path | None = None, root: str | Path = "runs") -> "RunDir":

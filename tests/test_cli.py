@@ -210,3 +210,28 @@ def test_setup_jax_keeps_every_compiled_program(tmp_path, monkeypatch):
     finally:
         for n, v in before.items():
             jax.config.update(n, v)
+
+
+def test_one_writer_per_run_directory_and_a_dead_holder_is_taken_over(tmp_path):
+    """A second process writing into a run directory is refused, with the holder's pid; once
+    the holder is gone (here: SIGKILL, no clean-up), its lock goes with it."""
+    import signal
+
+    from diffcell.runs import RunDir, RunDirError
+
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from diffcell.runs import RunDir; "
+         f"r = RunDir.resume('sweep', {str(tmp_path / 'out')!r}); print('held', flush=True); "
+         "time.sleep(60)"], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(RunDirError, match=f"another diffcell process \\(pid {holder.pid}\\)"):
+            RunDir.resume("sweep", tmp_path / "out")
+        r = _invoke("sweep", REPO / "configs" / "sweeps" / "smoke.yaml", "--out", tmp_path / "out")
+        assert r.exit_code == 2 and f"pid {holder.pid}" in r.stderr
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait()
+    run = RunDir.resume("sweep", tmp_path / "out")  # the dead holder's lock is taken over
+    assert (tmp_path / "out" / ".lock.pid").read_text() == str(__import__("os").getpid())
+    run.release()
