@@ -109,6 +109,9 @@ def load_config(path: str | Path, model: type[M], overrides: Sequence[str] = ())
         bounds, non-finite number, ...). The message names the file and the key.
     """
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a directory, not a config file (give a YAML file, e.g. "
+                          "configs/sweeps/thesis.yaml)")
     if not path.is_file():
         raise ConfigError(f"{path}: config file not found")
     try:
@@ -558,6 +561,38 @@ def _check_method_options(options: dict[str, dict]) -> None:
         unknown = sorted(set(opts) - set(valid))
         if unknown:
             raise ValueError(f"options.{method}: unknown option(s) {unknown}; valid: {valid}")
+        for name, value in list(opts.items()):
+            opts[name] = _checked_option(f"options.{method}.{name}", params[name], value)
+
+
+def _checked_option(key: str, param, value):
+    """``value`` of a method option checked against the parameter's annotation, with the
+    dotted ``key`` in the message: integers (counts, caps) are whole numbers >= 1, floats
+    finite numbers; a YAML string that reads as a number (``3e3``) counts as one."""
+    annotation = str(param.annotation)
+    optional = "None" in annotation
+    if value is None:
+        if optional or param.default is None:
+            return None
+        raise ValueError(f"{key}: must be given (null is not accepted)")
+    kind = ("int" if annotation.replace(" ", "") in ("int", "int|None")
+            else "float" if annotation.replace(" ", "") in ("float", "float|None") else None)
+    if kind is None:
+        return value
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            raise ValueError(f"{key}: expected a number, got {value!r}") from None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{key}: expected a finite number, got {value!r}")
+    if kind == "int":
+        if float(value) != int(value):
+            raise ValueError(f"{key}: expected a whole number, got {value!r}")
+        if int(value) < 1:
+            raise ValueError(f"{key}: must be >= 1, got {int(value)}")
+        return int(value)
+    return float(value)
 
 
 class ExecutionSection(StrictModel):

@@ -105,6 +105,7 @@ def test_bad_input_gives_a_message_and_exit_code_2(tmp_path, monkeypatch, args, 
     # user text with rich markup in it is printed as it is, not interpreted (or swallowed)
     ("sweep", [REPO / "configs" / "sweeps" / "smoke.yaml", "--set", "[/x]"], "--set '[/x]': expected KEY=VALUE"),
     ("optimize", ["[lo].yaml"], "[lo].yaml: config file not found"),
+    ("sweep", [REPO / "configs"], "is a directory, not a config file"),
 ])
 def test_bad_seeds_and_markup_in_messages(tmp_path, monkeypatch, command, args, message):
     monkeypatch.chdir(tmp_path)

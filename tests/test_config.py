@@ -93,3 +93,22 @@ def test_overrides(tmp_path):
     with pytest.raises(ConfigError, match="clik.k1.*finite"):
         load_config(POINTING, DrillConfig, ["clik.k1=.nan"])
     assert not math.isnan(load_config(POINTING, DrillConfig).clik.k1)
+
+
+def test_method_options_are_checked_by_their_parameters_before_any_run():
+    """Method options are checked against the optimiser's parameters when the config loads (so
+    before a run directory exists), the dotted key in the message; a YAML scalar that reads as
+    a number (``3e3``, a string to YAML) counts as one."""
+    from diffcell.config import ConfigError, SweepConfig, load_config
+
+    smoke = Path(__file__).resolve().parent.parent / "configs" / "sweeps" / "smoke.yaml"
+    cfg = load_config(smoke, SweepConfig, ["options.sqp.max_evaluations=3e3",
+                                           "options.sqp.tolerance=1e-7"])
+    assert cfg.options["sqp"]["max_evaluations"] == 3000
+    assert isinstance(cfg.options["sqp"]["max_evaluations"], int)
+    for override, message in (("options.sqp.max_iterations=-1", "options.sqp.max_iterations: must be >= 1"),
+                              ("options.sqp.max_iterations=abc", "options.sqp.max_iterations: expected a number"),
+                              ("options.sqp.max_iterations=2.5", "expected a whole number"),
+                              ("options.multistart.n_points=.nan", "expected a finite number")):
+        with pytest.raises(ConfigError, match=message):
+            load_config(smoke, SweepConfig, [override])
