@@ -77,6 +77,9 @@ def _fail(message: str) -> None:
     from rich.text import Text
 
     err.print(Text.assemble(("error:", "bold red"), " ", str(message)), highlight=False, soft_wrap=True)
+    from diffcell.runs import release_all
+
+    release_all()  # the command ends here: its run directory is free for the next writer
     raise typer.Exit(2)
 
 
@@ -375,6 +378,23 @@ def train(
     out.print(f"policy: {summary['policy']}; logs: {run.path}/tb, evaluations.jsonl", highlight=False)
 
 
+def _changed_config_keys(run: RunDir, cfg) -> list[str]:
+    """The top-level keys in which ``cfg`` differs from the config a run directory holds
+    (``config.yaml``), the ``execution`` section aside (choices of speed, not of results); none
+    for a new directory or an unreadable file."""
+    import yaml
+
+    try:
+        before = yaml.safe_load((run.path / "config.yaml").read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError):
+        return []
+    if not isinstance(before, dict):
+        return []
+    now = yaml.safe_load(dump_config(cfg))
+    return sorted(k for k in set(before) | set(now)
+                  if k != "execution" and before.get(k) != now.get(k))
+
+
 def _stored_records(run: RunDir, specs, prefix: str, notes: list | None = None) -> dict:
     """Results already in the run directory: ``{run id: record}``. A result file that cannot be
     read as this run's record is set aside (renamed ``result.json.corrupt``) and the run is
@@ -545,7 +565,15 @@ def _execute(cfg, specs, run: RunDir, folder: str, stages, on_record=None) -> di
             if on_record is not None:
                 on_record(spec, rec)
     except ValueError as exc:  # an option value an optimiser rejects
+        run.write_manifest(seed=getattr(cfg, "seed", None), status="failed", extra={"error": str(exc)})
         _fail(str(exc))
+    except KeyboardInterrupt:
+        run.write_manifest(seed=getattr(cfg, "seed", None), status="interrupted")
+        raise
+    except Exception as exc:  # recorded, then shown as it is (a bug to report)
+        run.write_manifest(seed=getattr(cfg, "seed", None), status="failed",
+                           extra={"error": f"{type(exc).__name__}: {exc}"})
+        raise
     return records
 
 
@@ -597,6 +625,9 @@ def sweep(
     out_dir: Optional[Path] = typer.Option(
         None, "--out", help="Sweep directory (default runs/sweep-<name>); rerunning into it resumes."),
     quiet: bool = QuietOption,
+    force_new: bool = typer.Option(
+        False, "--force-new", help="Continue a sweep directory that holds a sweep of another "
+        "config (its stored runs of other settings are not reused)."),
 ):
     """Run a resumable grid of hexapod design optimisations: geometry x case x weights x method x seed.
 
@@ -610,6 +641,11 @@ def sweep(
         run = RunDir.resume("sweep", out_dir or Path("runs") / f"sweep-{cfg.name}")
     except (ConfigError, RunDirError) as exc:
         _fail(str(exc))
+    changed = _changed_config_keys(run, cfg)
+    if changed and not force_new:
+        _fail(f"{run.path}: holds a sweep of another config (it differs in {', '.join(changed)}); "
+              "choose another --out, or give --force-new to continue there with this one (its "
+              "stored runs of other settings are not reused)")
     _setup_jax(cfg.float64, gpu_autotune=False)
     run.write_text("config.yaml", dump_config(cfg))
     from diffcell.jobs import sweep as job

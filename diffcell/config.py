@@ -11,6 +11,7 @@ Units: SI throughout (m, rad, N); keys that take degrees end in ``_deg``.
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Annotated, Any, Literal, Sequence, TypeVar
 
@@ -87,7 +88,14 @@ def _format_location(loc: tuple) -> str:
     return out or "(top level)"
 
 
-def format_validation_error(source: str, exc: ValidationError) -> str:
+# "key: message" at the start of a section validator's message: the key it is about
+_LEADING_KEY = re.compile(r"^([A-Za-z_][\w]*(?:\.[\w]+|\[\d+\])*): (.*)$", re.S)
+
+
+def format_validation_error(source: str, exc: ValidationError, origin=None) -> str:
+    """One line per error: ``SOURCE: key 'a.b[1]': message``. A cross-field check of a section
+    (no location of its own) that names its key first (``"ga: ..."``) is placed at that key;
+    ``origin(location) -> source`` (optional) names where a key came from (a ``--set``)."""
     lines = []
     for err in exc.errors():
         loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-")))
@@ -96,7 +104,22 @@ def format_validation_error(source: str, exc: ValidationError) -> str:
             msg = "unknown key"
         elif msg.startswith("Value error, "):
             msg = msg[len("Value error, "):]
-        lines.append(f"{source}: key '{_format_location(loc)}': {msg}")
+            m = _LEADING_KEY.match(msg)
+            if m:
+                prefix = _format_location(loc) if loc else ""
+                key = m.group(1)
+                if prefix and (key == prefix or key.startswith(prefix + ".")):
+                    prefix = ""  # the message names the whole path already
+                    loc = ()
+                loc = tuple(loc) + tuple(p.strip("[]") if p.startswith("[") else p
+                                         for p in re.split(r"\.|(?=\[)", key) if p)
+                msg = m.group(2)
+                label = (prefix + "." if prefix else "") + key
+                src = origin(loc) if origin else source
+                lines.append(f"{src}: key '{label}': {msg}")
+                continue
+        src = origin(loc) if origin else source
+        lines.append(f"{src}: key '{_format_location(loc)}': {msg}")
     return "\n".join(lines)
 
 
@@ -130,7 +153,24 @@ def load_config(path: str | Path, model: type[M], overrides: Sequence[str] = ())
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(str(path), exc)) from None
+        raise ConfigError(format_validation_error(
+            str(path), exc, origin=_origin(str(path), overrides))) from None
+
+
+def _origin(source: str, overrides: Sequence[str]):
+    """``location -> source`` of a validation error: the last ``--set`` whose key lies on the
+    location's path (it set that value, or a value inside that section), else the file."""
+    sets = [(_parse_override(item)[0], item) for item in overrides]
+
+    def origin(loc) -> str:
+        keys = [str(p) for p in loc if not isinstance(p, int)]
+        for parts, item in reversed(sets):
+            n = min(len(parts), len(keys))
+            if n and parts[:n] == keys[:n]:
+                return f"--set {item!r}"
+        return source
+
+    return origin
 
 
 def dump_config(config: BaseModel) -> str:
@@ -497,7 +537,7 @@ def _ga_settings(values: dict, where: str):
     valid = [f.name for f in _dc.fields(GASettings)]
     unknown = sorted(set(values) - set(valid))
     if unknown:
-        raise ValueError(f"unknown {where} setting(s) {unknown}; valid: {valid}")
+        raise ValueError(f"{where}: unknown setting(s) {unknown}; valid: {valid}")
     try:
         return GASettings(**values)
     except (TypeError, ValueError) as exc:
@@ -679,7 +719,7 @@ class OptimizeConfig(_OptimizerSections):
 
 def _unique(values: list, name: str) -> list:
     if len(set(values)) != len(values):
-        raise ValueError(f"{name} lists a value twice: {values}")
+        raise ValueError(f"{name}: lists a value twice: {values}")
     return values
 
 

@@ -25,11 +25,12 @@ import secrets
 import subprocess
 import sys
 import tempfile
+import weakref
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-__all__ = ["RunDir", "RunDirError", "atomic_write_bytes", "collect_manifest", "utc_now"]
+__all__ = ["RunDir", "RunDirError", "atomic_write_bytes", "collect_manifest", "release_all", "utc_now"]
 
 
 class RunDirError(Exception):
@@ -181,10 +182,13 @@ class RunDir:
         self.command = command
         self.started = utc_now()
         self._lock = _take_lock(self.path)
+        _HELD.add(self)
 
     def release(self) -> None:
         """Give the directory's lock back (it also goes when the process ends)."""
         self._lock.release(force=True)
+        _HELD.discard(self)
+
 
     @classmethod
     def create(cls, command: str, out: str | Path | None = None, root: str | Path = "runs") -> "RunDir":
@@ -263,3 +267,13 @@ class RunDir:
         if extra:
             manifest.update(extra)
         return self.write_json("manifest.json", manifest)
+_HELD: "weakref.WeakSet[RunDir]" = weakref.WeakSet()
+
+
+def release_all() -> None:
+    """Give back every run directory's lock this process holds (a command that stops early: the
+    CLI's error exit, so that a caller in the same process can write there next)."""
+    for run in list(_HELD):
+        run.release()
+
+

@@ -101,7 +101,7 @@ def test_bad_input_gives_a_message_and_exit_code_2(tmp_path, monkeypatch, args, 
     ("optimize", [REPO / "configs" / "optimize" / "sg4_case_I.yaml", "--set", f"seed={10**23}"],
      "key 'seed': Input should be less than 4294967296"),
     ("sweep", [REPO / "configs" / "sweeps" / "smoke.yaml", "--set", "seeds=[0, -1]"],
-     "key 'seeds[1]': Input should be greater than or equal to 0"),
+     "--set 'seeds=[0, -1]': key 'seeds[1]': Input should be greater than or equal to 0"),
     # user text with rich markup in it is printed as it is, not interpreted (or swallowed)
     ("sweep", [REPO / "configs" / "sweeps" / "smoke.yaml", "--set", "[/x]"], "--set '[/x]': expected KEY=VALUE"),
     ("optimize", ["[lo].yaml"], "[lo].yaml: config file not found"),
@@ -235,4 +235,40 @@ def test_one_writer_per_run_directory_and_a_dead_holder_is_taken_over(tmp_path):
         holder.wait()
     run = RunDir.resume("sweep", tmp_path / "out")  # the dead holder's lock is taken over
     assert (tmp_path / "out" / ".lock.pid").read_text() == str(__import__("os").getpid())
+    run.release()
+
+
+def test_a_failed_run_leaves_a_failed_manifest(tmp_path):
+    """An option value the optimiser itself rejects (GlobalSearch's speculative solves need the
+    side-by-side local solves): exit code 2, the message, and the manifest says ``failed`` with
+    the error rather than staying unfinished."""
+    out = tmp_path / "opt"
+    r = _cli("optimize", REPO / "configs" / "optimize" / "sg4_case_I.yaml", "--out", out, "--quiet",
+             "--set", "method=global_search", "--set", "options.global_search.speculative_solves=5",
+             "--set", "model.dt=0.1", "--set", "model.n_slices=16", "--set", "figures=false")
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "speculative_solves" in r.stderr and "Traceback" not in r.stderr
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "failed" and "speculative_solves" in manifest["error"]
+
+
+def test_resuming_a_sweep_of_another_config_is_refused_unless_forced(tmp_path, monkeypatch):
+    """A sweep directory holds one config: resuming it with other settings (here float32) is
+    refused, naming the keys that differ; the execution section (speed, not results) may
+    change. Nothing is computed here: the refusal comes before any run."""
+    from diffcell.config import SweepConfig, dump_config, load_config
+
+    smoke = REPO / "configs" / "sweeps" / "smoke.yaml"
+    out = tmp_path / "sweep"
+    out.mkdir()
+    (out / "config.yaml").write_text(dump_config(load_config(smoke, SweepConfig, [])))
+    r = _invoke("sweep", smoke, "--out", out, "--set", "float64=false", "--set", "seeds=[0, 3]")
+    assert r.exit_code == 2
+    assert "holds a sweep of another config (it differs in float64, seeds)" in r.stderr
+    assert "--force-new" in r.stderr
+    from diffcell.cli import _changed_config_keys
+    from diffcell.runs import RunDir
+
+    run = RunDir.resume("sweep", out)
+    assert _changed_config_keys(run, load_config(smoke, SweepConfig, ["execution.workers=1"])) == []
     run.release()

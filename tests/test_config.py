@@ -1,6 +1,7 @@
 """Config loading: clear errors naming the file, the key and the problem."""
 
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -106,9 +107,11 @@ def test_method_options_are_checked_by_their_parameters_before_any_run():
                                            "options.sqp.tolerance=1e-7"])
     assert cfg.options["sqp"]["max_evaluations"] == 3000
     assert isinstance(cfg.options["sqp"]["max_evaluations"], int)
-    for override, message in (("options.sqp.max_iterations=-1", "options.sqp.max_iterations: must be >= 1"),
-                              ("options.sqp.max_iterations=abc", "options.sqp.max_iterations: expected a number"),
+    for override, message in (("options.sqp.max_iterations=-1",
+                               "--set 'options.sqp.max_iterations=-1': key 'options.sqp.max_iterations': must be >= 1"),
+                              ("options.sqp.max_iterations=abc",
+                               "key 'options.sqp.max_iterations': expected a number"),
                               ("options.sqp.max_iterations=2.5", "expected a whole number"),
                               ("options.multistart.n_points=.nan", "expected a finite number")):
-        with pytest.raises(ConfigError, match=message):
+        with pytest.raises(ConfigError, match=re.escape(message)):
             load_config(smoke, SweepConfig, [override])
