@@ -802,5 +802,5 @@ class SweepConfig(_OptimizerSections):
             for g in self.geometries:
                 if m == "nsga2":
                     raise ValueError("methods: nsga2 is multi-objective; use the pareto section")
-                _check_method_geometry(m, g, f"methods ({m} on {g})")
+                _check_method_geometry(m, g, f"methods: {m} on {g}")
         return self

@@ -198,16 +198,16 @@ def test_sharded_batch_equals_one_device_and_single_runs():
 @pytest.mark.parametrize("override, message", [
     ("geometries=[gd26]", "use method two_stage_ga"),
     ("methods=[two_stage_ga]", "needs geometry gd26"),
-    ("ga={generatons: 3}", "unknown ga setting(s) ['generatons']"),
+    ("ga={generatons: 3}", "key 'ga': unknown setting(s) ['generatons']"),
     ("ga={population: 1}", "population must be >= 2"),
-    ("k2=[100, 100]", "k2 lists a value twice"),
+    ("k2=[100, 100]", "key 'k2': lists a value twice"),
     ("cases=[III]", "cases[0]"),
-    ("options={sqp: {maxiter: 3}}", "options.sqp: unknown option(s) ['maxiter']"),
-    ("options={bfgs: {}}", "options.bfgs: unknown method"),
+    ("options={sqp: {maxiter: 3}}", "key 'options.sqp': unknown option(s) ['maxiter']"),
+    ("options={bfgs: {}}", "key 'options.bfgs': unknown method"),
     ("model={dt: 0.5}", "model.dt"),
     ("model={leg_length_range: [0.7, 0.45]}", "inverted"),
-    ("two_stage={inner: {generations: -1}}", "two_stage.inner: GASettings: generations"),
-    ("comparison={methods: [ga, ga]}", "comparison.methods lists a value twice"),
+    ("two_stage={inner: {generations: -1}}", "key 'two_stage.inner': GASettings: generations"),
+    ("comparison={methods: [ga, ga]}", "key 'comparison.methods': lists a value twice"),
     ("pareto={geometries: [gd26]}", "use method two_stage_ga"),
     ("name=a/b", "name"),
     ("seeds=[]", "seeds"),
@@ -219,7 +219,10 @@ def test_bad_sweep_configs_give_clear_errors(tmp_path, override, message):
     with pytest.raises(ConfigError) as info:
         load_config(REPO / "configs" / "sweeps" / "smoke.yaml", SweepConfig, [override])
     text = str(info.value)
-    assert message in text and "smoke.yaml" in text, text
+    assert message in text and "(top level)" not in text, text
+    # where the key came from: the --set, not the file (a check across keys names the file)
+    cross = override.startswith("geometries=")
+    assert (f"--set {override!r}" in text) != cross and ("smoke.yaml" in text) == cross, text
 
 
 def test_shipped_sweep_and_optimize_configs_validate():
