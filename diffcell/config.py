@@ -606,17 +606,30 @@ def _check_method_options(options: dict[str, dict]) -> None:
 
 
 def _checked_option(key: str, param, value):
-    """``value`` of a method option checked against the parameter's annotation, with the
-    dotted ``key`` in the message: integers (counts, caps) are whole numbers >= 1, floats
-    finite numbers; a YAML string that reads as a number (``3e3``) counts as one."""
-    annotation = str(param.annotation)
-    optional = "None" in annotation
+    """A method option's ``value`` (:func:`checked_parameter`; counts and caps are >= 1)."""
+    return checked_parameter(key, param, value, int_minimum=1)
+
+
+def checked_parameter(key: str, param, value, int_minimum: int | None = None,
+                      bounds: tuple | None = None):
+    """``value`` for the parameter ``param`` (an ``inspect.Parameter``) of a function a config
+    passes keywords to, checked against its annotation, with the dotted ``key`` in the message:
+    an ``int`` parameter takes a whole number (>= ``int_minimum`` if given), a ``float`` one (or
+    ``float | Callable``: YAML gives no callables) a finite number; a YAML string that reads as a
+    number (``3e3``) counts as one. ``bounds`` ``(low, high)`` (either None) bounds the number.
+    Other annotations pass the value through."""
+    ann = param.annotation
+    text = (ann if isinstance(ann, str) else getattr(ann, "__name__", str(ann)))
+    text = text.replace(" ", "").replace("collections.abc.", "").replace("typing.", "")
+    optional = "None" in text
     if value is None:
         if optional or param.default is None:
             return None
         raise ValueError(f"{key}: must be given (null is not accepted)")
-    kind = ("int" if annotation.replace(" ", "") in ("int", "int|None")
-            else "float" if annotation.replace(" ", "") in ("float", "float|None") else None)
+    plain = text.replace("|None", "")
+    kind = ("int" if plain == "int" else
+            "float" if plain == "float" or (plain.startswith("float|Callable") and "str" not in plain)
+            else None)
     if kind is None:
         return value
     if isinstance(value, str):
@@ -629,10 +642,17 @@ def _checked_option(key: str, param, value):
     if kind == "int":
         if float(value) != int(value):
             raise ValueError(f"{key}: expected a whole number, got {value!r}")
-        if int(value) < 1:
-            raise ValueError(f"{key}: must be >= 1, got {int(value)}")
-        return int(value)
-    return float(value)
+        value = int(value)
+        if int_minimum is not None and value < int_minimum:
+            raise ValueError(f"{key}: must be >= {int_minimum}, got {value}")
+    else:
+        value = float(value)
+    if bounds is not None:
+        low, high = bounds
+        if (low is not None and value < low) or (high is not None and value > high):
+            raise ValueError(f"{key}: must be in [{'-inf' if low is None else low}, "
+                             f"{'inf' if high is None else high}], got {value}")
+    return value
 
 
 class ExecutionSection(StrictModel):

@@ -115,3 +115,23 @@ def test_method_options_are_checked_by_their_parameters_before_any_run():
                               ("options.multistart.n_points=.nan", "expected a finite number")):
         with pytest.raises(ConfigError, match=re.escape(message)):
             load_config(smoke, SweepConfig, [override])
+
+
+def test_hyperparameters_are_checked_by_the_learners_signatures_and_ranges():
+    """A learner's hyperparameters are checked when the config loads, before any run: their
+    types from SB3's / Brax's own signatures (``learning_rate=fast`` is no number), their ranges
+    where they mean something (a discount in [0, 1]); numbers given as YAML strings count."""
+    from diffcell.config import ConfigError, load_config
+    from diffcell.training.config import TrainConfig
+
+    sb3 = REPO / "configs" / "train" / "drilling_sb3_ppo.yaml"
+    brax = REPO / "configs" / "train" / "drilling_brax_ppo.yaml"
+    ok = load_config(sb3, TrainConfig, ["hyperparameters.gamma=0.95", "hyperparameters.n_epochs=4"])
+    assert ok.hyperparameters["gamma"] == 0.95 and ok.hyperparameters["n_epochs"] == 4
+    for path, override, message in (
+            (sb3, "hyperparameters.learning_rate=fast", "key 'hyperparameters.learning_rate': expected a number"),
+            (sb3, "hyperparameters.gamma=-5", "key 'hyperparameters.gamma': must be in [0.0, 1.0]"),
+            (sb3, "hyperparameters.n_epochs=0", "key 'hyperparameters.n_epochs': must be in [1, inf]"),
+            (brax, "hyperparameters.discounting=2", "key 'hyperparameters.discounting': must be in [0.0, 1.0]")):
+        with pytest.raises(ConfigError, match=re.escape(message)):
+            load_config(path, TrainConfig, [override])

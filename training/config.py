@@ -13,7 +13,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, model_validator
 
-from diffcell.config import Seed, StrictModel
+from diffcell.config import Seed, StrictModel, checked_parameter
 
 __all__ = ["TrainConfig", "NetworkSection", "EvaluationSection", "ALGORITHMS"]
 
@@ -75,6 +75,19 @@ class EvaluationSection(StrictModel):
                                  "new episodes each time, too noisy to compare with the classical score")
 
 
+# The ranges in which the learners' hyperparameters mean something (their types come from
+# the learners' own signatures): a discount or GAE lambda outside [0, 1], a step size <= 0 or a
+# count below 1 trains to NaNs or fails deep inside.
+_HYPERPARAMETER_BOUNDS = {
+    **{n: (0.0, 1.0) for n in ("gamma", "gae_lambda", "discounting", "tau", "reward_scaling_clip")},
+    **{n: (1e-12, None) for n in ("learning_rate", "clip_range", "clipping_epsilon")},
+    **{n: (0.0, None) for n in ("vf_coef", "max_grad_norm", "entropy_cost", "reward_scaling")},
+    **{n: (1, None) for n in ("n_steps", "batch_size", "n_epochs", "buffer_size", "train_freq",
+                              "gradient_steps", "num_minibatches", "unroll_length",
+                              "num_updates_per_batch", "episode_length", "num_evals")},
+}
+
+
 class TrainConfig(StrictModel):
     """``diffcell train``: one learner on one registered environment."""
 
@@ -117,6 +130,9 @@ class TrainConfig(StrictModel):
         unknown = sorted(set(self.hyperparameters) - set(valid))
         if unknown:
             raise ValueError(f"hyperparameters: unknown key(s) {unknown} for {self.algorithm}; valid: {valid}")
+        for name, value in list(self.hyperparameters.items()):
+            self.hyperparameters[name] = checked_parameter(
+                f"hyperparameters.{name}", params[name], value, bounds=_HYPERPARAMETER_BOUNDS.get(name))
         if self.algorithm == "brax_ppo":
             h = self.hyperparameters
             batch, minibatches = h.get("batch_size", 32), h.get("num_minibatches", 16)
