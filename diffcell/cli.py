@@ -308,6 +308,17 @@ def evaluate(
     out.print(f"figures: {', '.join(str(f) for f in figures)}", highlight=False)
 
 
+def _check_env_kwargs(cfg) -> None:
+    """The training config's env settings, checked by building the env (``make_task``, cached:
+    the run then uses this one); a bad one is a :class:`ConfigError` naming ``env_kwargs``."""
+    from diffcell.training.envs import make_task
+
+    try:
+        make_task(cfg.env, cfg.env_kwargs, cfg.residual)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"env_kwargs: {exc}") from None
+
+
 @app.command("train")
 def train(
     config: Optional[Path] = typer.Argument(None, help="YAML config, e.g. configs/train/drilling_sb3_ppo.yaml "
@@ -342,6 +353,8 @@ def train(
             run = RunDir.resume("train", resume)
         else:
             cfg = load_config(config, TrainConfig, set_ or [])
+            _setup_jax(cfg.float64)
+            _check_env_kwargs(cfg)  # before the run directory exists
             run = RunDir.create("train", out_dir)
     except (ConfigError, RunDirError) as exc:
         _fail(str(exc))

@@ -272,3 +272,11 @@ def test_resuming_a_sweep_of_another_config_is_refused_unless_forced(tmp_path, m
     run = RunDir.resume("sweep", out)
     assert _changed_config_keys(run, load_config(smoke, SweepConfig, ["execution.workers=1"])) == []
     run.release()
+
+
+def test_bad_env_settings_of_a_training_run_are_refused_before_its_directory_exists(tmp_path):
+    out = tmp_path / "train"
+    r = _cli("train", REPO / "configs" / "train" / "drilling_sb3_ppo.yaml", "--out", out,
+             "--set", "env_kwargs.max_steps=abc")
+    assert r.returncode == 2 and "env_kwargs" in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()
