@@ -14,7 +14,11 @@ Policy files (one file each, small):
 
 ``load_policy(ref)`` takes a path or ``policy:NAME`` (a file ``NAME.zip`` / ``NAME.msgpack`` in
 the repository's ``policies/`` folder, or ``$DIFFCELL_POLICY_DIR``). Every failure -- missing
-file, not a policy, corrupt archive, wrong env -- is a :class:`PolicyError` with the path.
+file, not a policy, corrupt archive or record, wrong env -- is a :class:`PolicyError` with the
+path. Trust: loading never runs code from a file. An SB3 archive's ``policy.pth`` is read with
+torch's weights-only unpickler (tensors only) and its ``diffcell.json`` as JSON; SB3's own
+pickled members are not read. A Brax file is msgpack and JSON. Policies are loaded only from
+the paths (or ``policy:`` names) the user gives.
 """
 
 from __future__ import annotations
@@ -174,6 +178,21 @@ def save_sb3(model, path: str | Path, meta: dict) -> Path:
     return path
 
 
+# The policy record's fields and their types (diffcell.json / the Brax blob's meta).
+_META_TYPES = {"env_id": str, "obs_size": int, "action_size": int, "kind": str, "activation": str,
+               "env_kwargs": dict, "residual_scale": (int, float, type(None))}
+
+
+def _check_meta(path: Path, meta) -> None:
+    """The policy record is a mapping whose known fields have their types (a clear
+    :class:`PolicyError` otherwise, before anything else of the file is read)."""
+    if not isinstance(meta, dict):
+        raise PolicyError(f"{path}: corrupt policy record (expected a mapping, got {type(meta).__name__})")
+    for key, types in _META_TYPES.items():
+        if key in meta and (not isinstance(meta[key], types) or isinstance(meta[key], bool)):
+            raise PolicyError(f"{path}: corrupt policy record ({key!r} is a {type(meta[key]).__name__})")
+
+
 def _load_sb3(path: Path) -> LearnedPolicy:
     try:
         with zipfile.ZipFile(path) as zf:
@@ -186,9 +205,16 @@ def _load_sb3(path: Path) -> LearnedPolicy:
                 raise PolicyError(f"{path}: corrupt SB3 archive (no policy.pth)")
             import torch
 
+            _check_meta(path, meta)
+            # weights_only: the tensors alone are unpickled, never code (SB3's own load would
+            # unpickle the whole archive); anything else in policy.pth is refused
             state = torch.load(io.BytesIO(zf.read("policy.pth")), map_location="cpu", weights_only=True)
-    except (zipfile.BadZipFile, OSError, ValueError, KeyError, EOFError, RuntimeError, UnicodeDecodeError) as exc:
+    except PolicyError:
+        raise
+    except Exception as exc:  # zipfile, json and torch's weights-only unpickler raise many types
         raise PolicyError(f"{path}: corrupt or unreadable policy file ({type(exc).__name__}: {exc})") from None
+    if not isinstance(state, dict):
+        raise PolicyError(f"{path}: corrupt SB3 policy weights (policy.pth holds no state dict)")
     kind = meta.get("kind")
     prefix = {"sb3_ppo": ("mlp_extractor.policy_net.", "action_net."), "sb3_sac": ("actor.latent_pi.", "actor.mu.")}
     if kind not in prefix:
@@ -273,7 +299,10 @@ def read_brax_blob(path: Path) -> dict:
     try:
         blob = serialization.msgpack_restore(path.read_bytes())
         meta = json.loads(blob["meta"])
+        _check_meta(path, meta)
         return {**blob, "meta": meta}
+    except PolicyError:
+        raise
     except Exception as exc:  # msgpack raises several unrelated types on garbage
         raise PolicyError(f"{path}: corrupt or unreadable Brax policy file ({type(exc).__name__}: {exc})") from None
 

@@ -6,6 +6,7 @@ step compiles once per process; the runs are a few hundred steps with 8-unit net
 """
 
 import json
+import re
 import zipfile
 from pathlib import Path
 
@@ -215,6 +216,22 @@ def test_missing_or_corrupt_policy_files_give_clear_errors(tmp_path, ppo_run, mo
         load_policy("policy:ghost")
     (tmp_path / "mine.zip").write_bytes(Path(summary["policy"]).read_bytes())
     assert load_policy("policy:mine").kind == "sb3_ppo"
+    # a real archive with garbage weights, or a record with fields of the wrong type: clear
+    # errors (an UnpicklingError and an AttributeError escaped before)
+    good = Path(summary["policy"])
+    with zipfile.ZipFile(good) as src:
+        members = {n: src.read(n) for n in src.namelist()}
+    for name, change, message in (
+            ("garbage_weights.zip", {"policy.pth": b"\x80\x04garbage"}, "corrupt or unreadable"),
+            ("list_record.zip", {"diffcell.json": b"[1, 2]"}, "expected a mapping, got list"),
+            ("bad_field.zip", {"diffcell.json": json.dumps({**json.loads(members["diffcell.json"]),
+                                                             "env_id": ["x"]}).encode()},
+             "'env_id' is a list")):
+        with zipfile.ZipFile(tmp_path / name, "w") as zf:
+            for n, data in {**members, **change}.items():
+                zf.writestr(n, data)
+        with pytest.raises(PolicyError, match=re.escape(message)):
+            load_policy(str(tmp_path / name))
 
 
 def test_classical_evaluation_is_deterministic_for_a_seed(ppo_run):
