@@ -280,3 +280,30 @@ def test_bad_env_settings_of_a_training_run_are_refused_before_its_directory_exi
              "--set", "env_kwargs.max_steps=abc")
     assert r.returncode == 2 and "env_kwargs" in r.stderr and "Traceback" not in r.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["sweep", REPO / "configs" / "sweeps" / "smoke.yaml", "--set", f"seeds=[{2**40}]"], "seeds[0]"),
+    (["optimize", REPO / "configs" / "optimize" / "sg4_case_I.yaml", "--set", "case=[x]"], "key 'case'"),
+    (["sweep", REPO / "configs" / "sweeps" / "smoke.yaml", "--set", "options.sqp.max_iterations=-1"],
+     "key 'options.sqp.max_iterations': must be >= 1"),
+    (["train", REPO / "configs" / "train" / "drilling_sb3_ppo.yaml", "--set", "hyperparameters.gamma=-5"],
+     "key 'hyperparameters.gamma': must be in [0.0, 1.0]"),
+    (["train", REPO / "configs" / "train" / "drilling_sb3_ppo.yaml", "--set", "hyperparameters.learning_rate=fast"],
+     "key 'hyperparameters.learning_rate': expected a number"),
+    (["hexapod", "evaluate", REPO / "configs"], "is a directory, not a config file"),
+    (["sweep", REPO / "configs" / "sweeps" / "smoke.yaml", "--set", "nosuch.key=[1"], "--set 'nosuch.key=[1'"),
+    (["evaluate", "--env", "diffcell/DrillingForce-v0", "--controller", "[bold]x.zip[/]",
+      "--config", REPO / "configs" / "eval" / "drilling_thesis.yaml"], "[bold]x.zip[/]"),
+])
+def test_bad_input_of_every_class_is_one_clear_message(tmp_path, monkeypatch, args, message):
+    """One case of each class of bad input (seed range, markup in user text, a method option's
+    value, a learner's hyperparameter type and range, a directory for a config, a bad --set, a
+    policy path): exit code 2, the message names the key or the input as given, no traceback,
+    no run directory."""
+    monkeypatch.chdir(tmp_path)
+    r = _invoke(*args)
+    assert r.exit_code == 2, r.stdout + r.stderr
+    assert message in r.stderr, r.stderr
+    assert "Traceback" not in r.stdout + r.stderr
+    assert not (tmp_path / "runs").exists()
