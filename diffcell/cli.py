@@ -311,8 +311,29 @@ def evaluate(
 def _check_env_kwargs(cfg) -> None:
     """The training config's env settings, checked by building the env (``make_task``, cached:
     the run then uses this one); a bad one is a :class:`ConfigError` naming ``env_kwargs``."""
+    import dataclasses
+    import inspect
+
+    import diffcell.envs  # noqa: F401  (registers the ids)
+    from gymnasium.envs.registration import load_env_creator, registry
+
+    from diffcell.config import checked_parameter
     from diffcell.training.envs import make_task
 
+    # the settings' types from the env's config dataclass, where it has one (the drilling and
+    # jig envs), with the dotted key; then the env itself checks the rest by being built
+    config_class = getattr(load_env_creator(registry[cfg.env].vector_entry_point), "config_class", None)
+    if config_class is not None and dataclasses.is_dataclass(config_class):
+        fields = {f.name: f for f in dataclasses.fields(config_class)}
+        for name, value in list(cfg.env_kwargs.items()):
+            if name in fields:
+                f = fields[name]
+                param = inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, annotation=f.type,
+                                          default=None if f.default is dataclasses.MISSING else f.default)
+                try:
+                    cfg.env_kwargs[name] = checked_parameter(f"env_kwargs.{name}", param, value)
+                except ValueError as exc:
+                    raise ConfigError(str(exc)) from None
     try:
         make_task(cfg.env, cfg.env_kwargs, cfg.residual)
     except (TypeError, ValueError) as exc:

@@ -278,8 +278,8 @@ def test_bad_env_settings_of_a_training_run_are_refused_before_its_directory_exi
     out = tmp_path / "train"
     r = _cli("train", REPO / "configs" / "train" / "drilling_sb3_ppo.yaml", "--out", out,
              "--set", "env_kwargs.max_steps=abc")
-    assert r.returncode == 2 and "env_kwargs" in r.stderr and "Traceback" not in r.stderr
-    assert not out.exists()
+    assert r.returncode == 2 and "env_kwargs.max_steps: expected a number, got 'abc'" in r.stderr
+    assert "Traceback" not in r.stderr and not out.exists()
 
 
 @pytest.mark.parametrize("args, message", [
