@@ -252,7 +252,8 @@ def hexapod_evaluate(
 def evaluate(
     env: str = typer.Option(..., "--env", help="Environment id, e.g. diffcell/DrillingForce-v0"),
     controller: str = typer.Option("classical", "--controller", help="Controller(s) to evaluate, comma-separated: "
-                                   "classical, a policy file (SB3 .zip, Brax .msgpack) or policy:NAME (policies/)"),
+                                   "classical, a policy file (SB3 .zip, Brax .msgpack) or policy:NAME (policies/); "
+                                   "files are read as tensors and JSON only, no code from them runs"),
     config: Path = typer.Option(..., "--config", help="YAML config, e.g. configs/eval/drilling_thesis.yaml"),
     set_: Optional[List[str]] = SetOption,
     out_dir: Optional[Path] = OutOption,
