@@ -44,10 +44,14 @@ def log(msg: str) -> None:
 
 
 def _records(out: Path) -> dict:
+    """The stored records by what the run is (not by run id: the id's hash changes with the
+    package version, so two codes' ids differ)."""
     recs = {}
     for p in sorted(out.glob("runs/*/result.json")):
         r = json.loads(p.read_text())
-        recs[r["run_id"]] = {"F": r["F"], "variables": r["variables"], "evaluations": r["evaluations"]}
+        key = json.dumps([r["geometry"], r["case"], r["k1"], r["k2"], r["method"], r["seed"],
+                          r.get("options"), r.get("model")], sort_keys=True)
+        recs[key] = {"F": r["F"], "variables": r["variables"], "evaluations": r["evaluations"]}
     return recs
 
 
