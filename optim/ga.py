@@ -799,8 +799,8 @@ def host_loop_jit(fn: Callable) -> Callable:
     ranking, history; not the evaluation), compiled at XLA's backend optimisation level 1
     instead of the default 2. Why: these programs run once a generation, milliseconds in all,
     but their compilation is most of a new problem's start on a CPU; level 1 compiles them in
-    ~40 % less with the same numbers bit for bit in the thesis sweep (docs/optim.md). Level 0
-    halves it but rounds differently."""
+    markedly less time with the same numbers bit for bit in the thesis sweep. Level 0
+    is faster still but rounds differently."""
     return jax.jit(fn, compiler_options={"xla_backend_optimization_level": 1})
 
 
@@ -1284,8 +1284,8 @@ def two_stage_ga_host_loop(cost_and_constraints: Callable, outer_lower, outer_up
     evaluation count in calls of up to ``(P_outer - elites) * (P_inner - elites)`` rows.
     Returns what :func:`two_stage_ga_run` returns, as NumPy arrays.
 
-    Why: on a CPU the fused two-stage GA compiles a whole inner GA with the cost in it
-    (~17 CPU-seconds for GD2+6); this way nothing but the GA's own logic is compiled here."""
+    Why: on a CPU the fused two-stage GA compiles a whole inner GA with the cost in it; this
+    way nothing but the GA's own logic is compiled here."""
     from .strategy import Evaluation
 
     ko = jnp.asarray(outer_lower).shape[-1]

@@ -59,8 +59,8 @@ def evaluation_layout(layout: str = "fused") -> str:
     for the hexapod problems ONE compiled program of the ``joints`` pseudo-family for every
     family, :func:`~diffcell.hexapod.problem.shared_joints_runner`).
 
-    Why ``shared`` exists: compiling the hexapod evaluation (~10 CPU-seconds) is most of a
-    program's compile time on a CPU (a family's GA: 15-19 CPU-seconds with it, ~3 without), so
+    Why ``shared`` exists: compiling the hexapod evaluation is most of a program's compile time
+    on a CPU (docs/optim.md, "What gets compiled"), so
     a sweep that compiles it into a program per family and optimiser spends most of a cold
     run compiling. ``fused`` keeps a whole optimisation one device program, with no host round
     trip per generation (what a GPU wants). A sweep's choice is

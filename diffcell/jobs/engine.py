@@ -17,7 +17,7 @@ Each run's numbers are those of the same run alone (a strategy's draws come from
 and a design's evaluation does not depend on the other rows of its block), so a sweep resumed
 with fewer runs, or run in another order, gives the same records.
 
-Why host-driven: the evaluation (the hexapod model, ~10 CPU-seconds to compile) is compiled
+Why host-driven: the evaluation (the hexapod model, the costliest program to compile) is compiled
 once for every family and optimiser instead of into each one's program; the strategies' own
 programs are small. The host's round trip per step (a few dispatches per run) is what the
 shared program costs in exchange.

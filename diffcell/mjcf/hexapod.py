@@ -835,7 +835,7 @@ def simulate_leg_forces_mujoco(
     read-outs, step for step; the numbers agree with MJX's to the constraint solver's tolerance.
 
     Why: MJX's thousands of sequential steps are latency-bound on a GPU and slow to compile
-    (tens of CPU-seconds); MuJoCo's C step takes microseconds and compiles nothing, so a sweep's
+    for XLA's CPU backend; MuJoCo's C step compiles nothing, so a sweep's
     re-evaluation of a few dozen optima takes seconds on the host's cores
     (:func:`diffcell.hexapod.problem.reevaluate_layout` ``"mujoco"``). Not differentiable, not
     batched: one design per call (threads may run calls side by side).
