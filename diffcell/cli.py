@@ -3,6 +3,7 @@ directories, shows progress and turns expected errors into messages with exit co
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 from typing import List, Optional
@@ -73,9 +74,13 @@ def _setup_jax(float64: bool, gpu_autotune: bool = True) -> None:
         pass  # read-only home: run without the persistent cache
 
 
-def _fail(message: str) -> None:
+def _fail(message: str, run: RunDir | None = None, seed: int | None = None) -> None:
+    """Print ``error: message`` and exit with code 2; with ``run``, its manifest first ends as
+    ``failed`` with the message."""
     from rich.text import Text
 
+    if run is not None:
+        run.write_manifest(seed=seed, status="failed", extra={"error": str(message)})
     err.print(Text.assemble(("error:", "bold red"), " ", str(message)), highlight=False, soft_wrap=True)
     from diffcell.runs import release_all
 
@@ -107,7 +112,8 @@ class _Stages:
 
 
 def _start(config: Path, model, command: str, overrides, out_dir, gpu_autotune: bool = True):
-    """Load and validate the config, create the run directory, write config.yaml, set up JAX."""
+    """Load and validate the config, create the run directory, write config.yaml and a
+    ``running`` manifest, set up JAX."""
     try:
         cfg = load_config(config, model, overrides or [])
         run = RunDir.create(command, out_dir)
@@ -115,7 +121,25 @@ def _start(config: Path, model, command: str, overrides, out_dir, gpu_autotune: 
         _fail(str(exc))
     _setup_jax(getattr(cfg, "float64", False), gpu_autotune)
     run.write_text("config.yaml", dump_config(cfg))
+    run.write_manifest(seed=getattr(cfg, "seed", None), status="running")
     return cfg, run
+
+
+@contextlib.contextmanager
+def _recorded(run: RunDir, seed: int | None = None):
+    """The body of a command that writes into ``run``: if it stops on an error, the manifest
+    ends as ``failed`` with the error (``_fail`` records its own message), or as
+    ``interrupted`` on Ctrl-C; the error then goes on as it is."""
+    try:
+        yield
+    except typer.Exit:
+        raise
+    except KeyboardInterrupt:
+        run.write_manifest(seed=seed, status="interrupted")
+        raise
+    except Exception as exc:  # recorded, then shown as it is (a bug to report)
+        run.write_manifest(seed=seed, status="failed", extra={"error": f"{type(exc).__name__}: {exc}"})
+        raise
 
 
 SetOption = typer.Option(None, "--set", metavar="KEY=VALUE",
@@ -136,64 +160,65 @@ def drill_config(
     CLIK with null-space motion (SPEC §1.3), per hole and as a map over the panel.
     """
     cfg, run = _start(config, DrillConfig, "drill-config", set_, out_dir)
-    from diffcell import plots
-    from diffcell.config import panel_axes
-    from diffcell.jobs.drill_config import run_drill_config
+    with _recorded(run, cfg.seed):
+        from diffcell import plots
+        from diffcell.config import panel_axes
+        from diffcell.jobs.drill_config import run_drill_config
 
-    import numpy as np
+        import numpy as np
 
-    with _Stages(quiet) as stages:
-        result = run_drill_config(cfg, progress=stages)
-        arrays = result.pop("_arrays")
-        stages("figures", 0, 1)
-        n = np.asarray(cfg.panel.normal, float) / np.linalg.norm(cfg.panel.normal)
-        u, v = panel_axes(n)
-        panel = {"center": cfg.panel.center, "u": u, "v": v, "width": cfg.panel.width,
-                 "height": cfg.panel.height}
-        figures = []
-        for i, pt in enumerate(result["points"][:8]):
-            lengths, axes = arrays["ellipsoids"][i]
-            fig = plots.force_ellipsoid_figure(
-                arrays["frames"][i], arrays["tcp"][i], lengths, axes, n, panel,
-                title=f"point {i}: beta(a) = {pt['force_transmission_ratio']:.3f} 1/m, "
-                f"track {pt['track_position_m']:.3f} m")
-            figures.append(run.save_figure(f"force_ellipsoid_point{i}.png", fig))
-        figures.append(run.save_figure("clik_history.png", plots.clik_history_figure(result["points"])))
+        with _Stages(quiet) as stages:
+            result = run_drill_config(cfg, progress=stages)
+            arrays = result.pop("_arrays")
+            stages("figures", 0, 1)
+            n = np.asarray(cfg.panel.normal, float) / np.linalg.norm(cfg.panel.normal)
+            u, v = panel_axes(n)
+            panel = {"center": cfg.panel.center, "u": u, "v": v, "width": cfg.panel.width,
+                     "height": cfg.panel.height}
+            figures = []
+            for i, pt in enumerate(result["points"][:8]):
+                lengths, axes = arrays["ellipsoids"][i]
+                fig = plots.force_ellipsoid_figure(
+                    arrays["frames"][i], arrays["tcp"][i], lengths, axes, n, panel,
+                    title=f"point {i}: beta(a) = {pt['force_transmission_ratio']:.3f} 1/m, "
+                    f"track {pt['track_position_m']:.3f} m")
+                figures.append(run.save_figure(f"force_ellipsoid_point{i}.png", fig))
+            figures.append(run.save_figure("clik_history.png", plots.clik_history_figure(result["points"])))
+            if result["capability_map"] is not None:
+                uv = [((np.asarray(p) - cfg.panel.center) @ u, (np.asarray(p) - cfg.panel.center) @ v)
+                      for p in cfg.points]
+                figures.append(run.save_figure("capability_map.png",
+                                               plots.capability_map_figure(result["capability_map"], uv)))
+            stages("figures", 1, 1)
+
+        run.write_json("report.json", result)
+        rows = [{k: v for k, v in p.items() if not isinstance(v, list) or k in ("point_m",)}
+                for p in result["points"]]
+        for row, p in zip(rows, result["points"]):
+            row["point_m"] = " ".join(f"{x:.4f}" for x in p["point_m"])
+            row.update({f"q{j + 1}_dh": val for j, val in enumerate(p["q_dh_rad"])})
+        run.write_csv("points.csv", rows)
         if result["capability_map"] is not None:
-            uv = [((np.asarray(p) - cfg.panel.center) @ u, (np.asarray(p) - cfg.panel.center) @ v)
-                  for p in cfg.points]
-            figures.append(run.save_figure("capability_map.png",
-                                           plots.capability_map_figure(result["capability_map"], uv)))
-        stages("figures", 1, 1)
+            cap = result["capability_map"]
+            cap_rows = []
+            for r_i, v_m in enumerate(cap["v_m"]):
+                for c_i, u_m in enumerate(cap["u_m"]):
+                    cap_rows.append({"u_m": u_m, "v_m": v_m,
+                                     "force_transmission_ratio": cap["force_transmission_ratio"][r_i][c_i],
+                                     "feasible": cap["feasible"][r_i][c_i],
+                                     "track_position_m": cap["track_position_m"][r_i][c_i]})
+            run.write_csv("capability_map.csv", cap_rows)
+        run.write_manifest(seed=cfg.seed)
 
-    run.write_json("report.json", result)
-    rows = [{k: v for k, v in p.items() if not isinstance(v, list) or k in ("point_m",)}
-            for p in result["points"]]
-    for row, p in zip(rows, result["points"]):
-        row["point_m"] = " ".join(f"{x:.4f}" for x in p["point_m"])
-        row.update({f"q{j + 1}_dh": val for j, val in enumerate(p["q_dh_rad"])})
-    run.write_csv("points.csv", rows)
-    if result["capability_map"] is not None:
-        cap = result["capability_map"]
-        cap_rows = []
-        for r_i, v_m in enumerate(cap["v_m"]):
-            for c_i, u_m in enumerate(cap["u_m"]):
-                cap_rows.append({"u_m": u_m, "v_m": v_m,
-                                 "force_transmission_ratio": cap["force_transmission_ratio"][r_i][c_i],
-                                 "feasible": cap["feasible"][r_i][c_i],
-                                 "track_position_m": cap["track_position_m"][r_i][c_i]})
-        run.write_csv("capability_map.csv", cap_rows)
-    run.write_manifest(seed=cfg.seed)
-
-    if not quiet:
-        for i, p in enumerate(result["points"]):
-            flag = "feasible" if p["feasible"] else "NOT feasible"
-            out.print(f"point {i} {p['point_m']}: {flag}, beta(a) = {p['force_transmission_ratio']:.4f} 1/m, "
-                      f"track = {p['track_position_m']:.3f} m, "
-                      f"CLIK error {p['clik_task_error_history'][-1]:.2e}", highlight=False)
-    out.print(f"results: {run.path}/report.json, points.csv"
-              + (", capability_map.csv" if result["capability_map"] is not None else ""), highlight=False)
-    out.print(f"figures: {', '.join(str(f) for f in figures)}", highlight=False)
+        if not quiet:
+            for i, p in enumerate(result["points"]):
+                flag = "feasible" if p["feasible"] else "NOT feasible"
+                out.print(f"point {i} {p['point_m']}: {flag}, beta(a) = {p['force_transmission_ratio']:.4f} 1/m, "
+                          f"track = {p['track_position_m']:.3f} m, "
+                          f"CLIK error {p['clik_task_error_history'][-1]:.2e}", highlight=False)
+        out.print(f"results: {run.path}/report.json, points.csv"
+                  + (", capability_map.csv" if result["capability_map"] is not None else ""), highlight=False)
+        out.print(f"figures: {', '.join(str(f) for f in figures)}", highlight=False)
 
 
 hexapod_app = typer.Typer(help="Stewart-platform models: evaluate designs (SPEC §2).",
@@ -210,42 +235,43 @@ def hexapod_evaluate(
 ):
     """Evaluate one hexapod design: cost, leg forces, workspace, feasibility, figures."""
     cfg, run = _start(config, HexapodEvaluateConfig, "hexapod-evaluate", set_, out_dir)
-    from diffcell import plots
-    from diffcell.jobs.hexapod_evaluate import FIGURE_CASES, run_hexapod_evaluate
+    with _recorded(run, None):
+        from diffcell import plots
+        from diffcell.jobs.hexapod_evaluate import FIGURE_CASES, run_hexapod_evaluate
 
-    titles = {"I": "trajectory 1", "traj2": "trajectory 2", "II": "trajectory 1 + 500 N along +x",
-              "robust": "trajectory 1 + 500 N along -y"}
-    with _Stages(quiet) as stages:
-        result = run_hexapod_evaluate(cfg, progress=stages)
-        arr = result.pop("_arrays")
-        stages("figures", 0, 1)
-        figures = [
-            run.save_figure("attachment_points.png", plots.attachment_points_figure(
-                arr["A0"], arr["B0"], arr["A"], arr["B"], title=f"{cfg.geometry}: initial vs this design")),
-            run.save_figure("workspace.png", plots.workspace_figure(
-                arr["zs"], arr["areas"], arr["sections"], result["V_W"], result["V_W_grid"])),
-            run.save_figure("leg_forces.png", plots.leg_forces_figure(
-                [arr["t"][c] for c in FIGURE_CASES], [arr["forces"][c] for c in FIGURE_CASES],
-                [titles[c] for c in FIGURE_CASES])),
-            run.save_figure("leg_lengths.png", plots.leg_lengths_figure(
-                [arr["t"][c] for c in ("I", "traj2")], [arr["lengths"][c] for c in ("I", "traj2")],
-                [titles[c] for c in ("I", "traj2")], arr["leg_range"])),
-        ]
-        stages("figures", 1, 1)
-    run.write_json("result.json", result)
-    rows = []
-    for c in FIGURE_CASES:
-        for t, f in zip(arr["t"][c], arr["forces"][c]):
-            rows.append({"case": c, "t_s": float(t), **{f"leg{i + 1}_N": float(x) for i, x in enumerate(f)}})
-    run.write_csv("leg_forces.csv", rows)
-    run.write_manifest(seed=None)
-    if not quiet:
-        flag = "feasible" if result["feasible"] else "NOT feasible"
-        out.print(f"{cfg.geometry} case {cfg.case}: {flag}, F = {result['F']:.4f}, W1 = {result['W1']:.2f} N, "
-                  f"V_W = {result['V_W'] * 1e3:.3f} L, max force positioning {result['max_force_positioning']:.1f} N, "
-                  f"manufacturing {result['max_force_manufacturing']:.1f} N", highlight=False)
-    out.print(f"results: {run.path}/result.json, leg_forces.csv", highlight=False)
-    out.print(f"figures: {', '.join(str(f) for f in figures)}", highlight=False)
+        titles = {"I": "trajectory 1", "traj2": "trajectory 2", "II": "trajectory 1 + 500 N along +x",
+                  "robust": "trajectory 1 + 500 N along -y"}
+        with _Stages(quiet) as stages:
+            result = run_hexapod_evaluate(cfg, progress=stages)
+            arr = result.pop("_arrays")
+            stages("figures", 0, 1)
+            figures = [
+                run.save_figure("attachment_points.png", plots.attachment_points_figure(
+                    arr["A0"], arr["B0"], arr["A"], arr["B"], title=f"{cfg.geometry}: initial vs this design")),
+                run.save_figure("workspace.png", plots.workspace_figure(
+                    arr["zs"], arr["areas"], arr["sections"], result["V_W"], result["V_W_grid"])),
+                run.save_figure("leg_forces.png", plots.leg_forces_figure(
+                    [arr["t"][c] for c in FIGURE_CASES], [arr["forces"][c] for c in FIGURE_CASES],
+                    [titles[c] for c in FIGURE_CASES])),
+                run.save_figure("leg_lengths.png", plots.leg_lengths_figure(
+                    [arr["t"][c] for c in ("I", "traj2")], [arr["lengths"][c] for c in ("I", "traj2")],
+                    [titles[c] for c in ("I", "traj2")], arr["leg_range"])),
+            ]
+            stages("figures", 1, 1)
+        run.write_json("result.json", result)
+        rows = []
+        for c in FIGURE_CASES:
+            for t, f in zip(arr["t"][c], arr["forces"][c]):
+                rows.append({"case": c, "t_s": float(t), **{f"leg{i + 1}_N": float(x) for i, x in enumerate(f)}})
+        run.write_csv("leg_forces.csv", rows)
+        run.write_manifest(seed=None)
+        if not quiet:
+            flag = "feasible" if result["feasible"] else "NOT feasible"
+            out.print(f"{cfg.geometry} case {cfg.case}: {flag}, F = {result['F']:.4f}, W1 = {result['W1']:.2f} N, "
+                      f"V_W = {result['V_W'] * 1e3:.3f} L, max force positioning {result['max_force_positioning']:.1f} N, "
+                      f"manufacturing {result['max_force_manufacturing']:.1f} N", highlight=False)
+        out.print(f"results: {run.path}/result.json, leg_forces.csv", highlight=False)
+        out.print(f"figures: {', '.join(str(f) for f in figures)}", highlight=False)
 
 
 @app.command("evaluate")
@@ -284,29 +310,30 @@ def evaluate(
             except PolicyError as exc:
                 _fail(str(exc))
     cfg, run = _start(config, model, "evaluate", set_, out_dir)
-    with _Stages(quiet) as stages:
-        # every controller on the same scenarios; statistics (means, 95 % CIs) and comparison plots
-        from diffcell.training.evaluate import evaluate_controllers
+    with _recorded(run, getattr(cfg, "seed", None)):
+        with _Stages(quiet) as stages:
+            # every controller on the same scenarios; statistics (means, 95 % CIs) and comparison plots
+            from diffcell.training.evaluate import evaluate_controllers
 
-        try:
-            result = evaluate_controllers(run_evaluation, cfg, names, env, stages)
-        except PolicyError as exc:
-            _fail(str(exc))
-        figures = [run.save_figure(name, fig) for name, fig in result.pop("figures").items()]
-    run.write_json("metrics.json", {"env": env, "controller": controller, "episodes": result["records"],
-                                    "summary": result["summary"]})
-    if "design" in result:
-        run.write_json("control_design.json", result["design"])
-    run.write_csv("metrics.csv", result["records"])
-    run.write_manifest(seed=getattr(cfg, "seed", None))
-    if not quiet:
-        for key, value in result["summary"].items():
-            if isinstance(value, dict) and "statistics" in value:  # one entry per compared controller
-                value = {k: v for k, v in value.items() if k != "statistics"}
-            if key != "statistics":
-                out.print(f"{key}: {value}", highlight=False)
-    out.print(f"results: {run.path}/metrics.json, metrics.csv", highlight=False)
-    out.print(f"figures: {', '.join(str(f) for f in figures)}", highlight=False)
+            try:
+                result = evaluate_controllers(run_evaluation, cfg, names, env, stages)
+            except PolicyError as exc:
+                _fail(str(exc), run, getattr(cfg, "seed", None))
+            figures = [run.save_figure(name, fig) for name, fig in result.pop("figures").items()]
+        run.write_json("metrics.json", {"env": env, "controller": controller, "episodes": result["records"],
+                                        "summary": result["summary"]})
+        if "design" in result:
+            run.write_json("control_design.json", result["design"])
+        run.write_csv("metrics.csv", result["records"])
+        run.write_manifest(seed=getattr(cfg, "seed", None))
+        if not quiet:
+            for key, value in result["summary"].items():
+                if isinstance(value, dict) and "statistics" in value:  # one entry per compared controller
+                    value = {k: v for k, v in value.items() if k != "statistics"}
+                if key != "statistics":
+                    out.print(f"{key}: {value}", highlight=False)
+        out.print(f"results: {run.path}/metrics.json, metrics.csv", highlight=False)
+        out.print(f"figures: {', '.join(str(f) for f in figures)}", highlight=False)
 
 
 def _check_env_kwargs(cfg) -> None:
@@ -321,24 +348,40 @@ def _check_env_kwargs(cfg) -> None:
     from diffcell.config import checked_parameter
     from diffcell.training.envs import make_task
 
-    # the settings' types from the env's config dataclass, where it has one (the drilling and
-    # jig envs), with the dotted key; then the env itself checks the rest by being built
+    # the settings' names and types from the env's config dataclass (every registered env has
+    # one), with the dotted key; then the env itself checks the rest by being built
     config_class = getattr(load_env_creator(registry[cfg.env].vector_entry_point), "config_class", None)
     if config_class is not None and dataclasses.is_dataclass(config_class):
         fields = {f.name: f for f in dataclasses.fields(config_class)}
         for name, value in list(cfg.env_kwargs.items()):
-            if name in fields:
-                f = fields[name]
-                param = inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, annotation=f.type,
-                                          default=None if f.default is dataclasses.MISSING else f.default)
-                try:
-                    cfg.env_kwargs[name] = checked_parameter(f"env_kwargs.{name}", param, value)
-                except ValueError as exc:
-                    raise ConfigError(str(exc)) from None
+            if name not in fields:
+                raise ConfigError(f"env_kwargs.{name}: not a setting of {cfg.env}; expected one of "
+                                  f"{sorted(fields)}")
+            f = fields[name]
+            param = inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, annotation=f.type,
+                                      default=None if f.default is dataclasses.MISSING else f.default)
+            try:
+                cfg.env_kwargs[name] = checked_parameter(f"env_kwargs.{name}", param, value)
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
     try:
         make_task(cfg.env, cfg.env_kwargs, cfg.residual)
     except (TypeError, ValueError) as exc:
-        raise ConfigError(f"env_kwargs: {exc}") from None
+        text = str(exc).removeprefix(f"env_kwargs for {cfg.env}: ")
+        raise ConfigError(f"{_env_kwargs_culprit(cfg.env, cfg.env_kwargs, cfg.residual)}: {text}") from None
+
+
+def _env_kwargs_culprit(env: str, env_kwargs: dict, residual) -> str:
+    """The dotted key of the one setting the env rejects (each tried alone over the env's
+    defaults), or ``env_kwargs`` when none fails alone (a combination does)."""
+    from diffcell.training.envs import make_task
+
+    for name, value in env_kwargs.items():
+        try:
+            make_task(env, {name: value}, residual)
+        except (TypeError, ValueError):
+            return f"env_kwargs.{name}"
+    return "env_kwargs"
 
 
 @app.command("train")
@@ -630,27 +673,28 @@ def optimize(
 ):
     """Optimise one hexapod design problem (family, case study, weights) with one method."""
     cfg, run = _start(config, OptimizeConfig, "optimize", set_, out_dir, gpu_autotune=False)
-    from diffcell.jobs.sweep import figure_data, optimize_specs
+    with _recorded(run, cfg.seed):
+        from diffcell.jobs.sweep import figure_data, optimize_specs
 
-    specs = optimize_specs(cfg)
-    with _Stages(quiet) as stages:
-        records = _execute(cfg, specs, run, "", stages)
-        rec = records[specs[0].id]
-        figures = []
-        if cfg.figures:
-            stages("figures", 0, 1)
-            figures = _run_figures(run, "", [rec], figure_data([rec], cfg.model.options()))
-            stages("figures", 1, 1)
-    run.write_manifest(seed=cfg.seed)
-    if not quiet:
-        flag = "feasible" if rec["feasible"] else "NOT feasible"
-        out.print(f"{rec['geometry']} case {rec['case']} {rec['method']}: {flag}, F = {rec['F']:.4f}, "
-                  f"V_W = {rec['V_W'] * 1e3:.3f} L, max force positioning {rec['max_force_positioning']:.1f} N, "
-                  f"manufacturing {rec['max_force_manufacturing']:.1f} N, {rec['evaluations']} evaluations, "
-                  f"{rec['termination']}", highlight=False)
-    out.print(f"results: {run.path}/result.json", highlight=False)
-    if figures:
-        out.print(f"figures: {', '.join(str(f) for f in figures)}", highlight=False)
+        specs = optimize_specs(cfg)
+        with _Stages(quiet) as stages:
+            records = _execute(cfg, specs, run, "", stages)
+            rec = records[specs[0].id]
+            figures = []
+            if cfg.figures:
+                stages("figures", 0, 1)
+                figures = _run_figures(run, "", [rec], figure_data([rec], cfg.model.options()))
+                stages("figures", 1, 1)
+        run.write_manifest(seed=cfg.seed)
+        if not quiet:
+            flag = "feasible" if rec["feasible"] else "NOT feasible"
+            out.print(f"{rec['geometry']} case {rec['case']} {rec['method']}: {flag}, F = {rec['F']:.4f}, "
+                      f"V_W = {rec['V_W'] * 1e3:.3f} L, max force positioning {rec['max_force_positioning']:.1f} N, "
+                      f"manufacturing {rec['max_force_manufacturing']:.1f} N, {rec['evaluations']} evaluations, "
+                      f"{rec['termination']}", highlight=False)
+        out.print(f"results: {run.path}/result.json", highlight=False)
+        if figures:
+            out.print(f"figures: {', '.join(str(f) for f in figures)}", highlight=False)
 
 
 @app.command("sweep")

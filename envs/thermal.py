@@ -350,6 +350,7 @@ class ThermalMonitoringEnv(gym.Env):
     """Single Gymnasium env over the JAX core (numpy float32 in and out)."""
 
     metadata = {"render_modes": []}
+    config_class = ThermalParams  # the keyword settings, as a config's env_kwargs gives them
 
     def __init__(self, **kwargs: Any):
         self.core = ThermalMonitoring(_make_params(dict(kwargs)))
@@ -379,6 +380,7 @@ class ThermalMonitoringVectorEnv(gym.vector.VectorEnv):
     """Batched core (``jax.vmap``) as a Gymnasium vector env; next-step autoreset."""
 
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP}
+    config_class = ThermalParams
 
     def __init__(self, num_envs: int = 1, **kwargs: Any):
         self.core = ThermalMonitoring(_make_params(dict(kwargs)))

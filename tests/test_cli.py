@@ -307,3 +307,59 @@ def test_bad_input_of_every_class_is_one_clear_message(tmp_path, monkeypatch, ar
     assert message in r.stderr, r.stderr
     assert "Traceback" not in r.stdout + r.stderr
     assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("command, target, error", [
+    (["drill-config", POINTING], "diffcell.jobs.drill_config.run_drill_config", RuntimeError),
+    (["hexapod", "evaluate", REPO / "configs" / "hexapod" / "evaluate_sg4_initial.yaml"],
+     "diffcell.jobs.hexapod_evaluate.run_hexapod_evaluate", RuntimeError),
+    (["evaluate", "--env", "diffcell/DrillingForce-v0", "--config", REPO / "configs" / "eval" / "drilling_thesis.yaml"],
+     "diffcell.training.evaluate.evaluate_controllers", KeyboardInterrupt),
+])
+def test_an_unexpected_stop_ends_every_commands_manifest(tmp_path, monkeypatch, command, target, error):
+    """drill-config, hexapod evaluate and evaluate write a ``running`` manifest when their run
+    directory is made; a job that stops on an unexpected error leaves it ``failed`` with the
+    error, Ctrl-C leaves it ``interrupted``, and the error goes on as it is (the job is replaced
+    by one that raises at once: this tests the shell's bookkeeping, not the job)."""
+    import importlib
+
+    from typer.testing import CliRunner
+
+    import diffcell.cli as cli
+
+    module, name = target.rsplit(".", 1)
+
+    def stop(*args, **kwargs):
+        raise error("stopped on purpose")
+
+    monkeypatch.setattr(importlib.import_module(module), name, stop)
+    monkeypatch.setattr(cli, "_setup_jax", lambda *a, **k: None)  # this worker's JAX stays as it is
+    out = tmp_path / "run"
+    r = CliRunner().invoke(cli.app, [*map(str, command), "--out", str(out), "--quiet"])
+    if error is KeyboardInterrupt:  # click ends the command with exit code 130
+        assert isinstance(r.exception, SystemExit) and r.exit_code == 130, r.output
+    else:
+        assert isinstance(r.exception, error), r.output
+    manifest = json.loads((out / "manifest.json").read_text())
+    if error is KeyboardInterrupt:
+        assert manifest["status"] == "interrupted"
+    else:
+        assert manifest["status"] == "failed" and manifest["error"] == "RuntimeError: stopped on purpose"
+
+
+@pytest.mark.parametrize("setting, message", [
+    ("env_kwargs.scenario=link9", "env_kwargs.scenario: unknown scenario 'link9'"),
+    ("env_kwargs.dt=fast", "env_kwargs.dt: expected a number, got 'fast'"),
+    ("env_kwargs.nosuch=1", "env_kwargs.nosuch: not a setting of diffcell/ThermalMonitoring-v0"),
+])
+def test_bad_thermal_env_settings_name_their_key(setting, message):
+    """The thermal env's settings are typed by its config dataclass, an unknown one is named, and
+    a value the env rejects when it is built is blamed on its own key."""
+    from diffcell.cli import _check_env_kwargs
+    from diffcell.config import ConfigError, load_config
+    from diffcell.training.config import TrainConfig
+
+    cfg = load_config(REPO / "configs" / "train" / "thermal_sb3_ppo.yaml", TrainConfig, [setting])
+    with pytest.raises(ConfigError) as info:
+        _check_env_kwargs(cfg)
+    assert str(info.value).startswith(message), str(info.value)
