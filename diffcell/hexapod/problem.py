@@ -409,13 +409,16 @@ def host_constraints(geometry_name: str, leg_range: tuple, c_min: float) -> Call
 
 
 def shared_cost_and_constraints(model: HexapodModel, k1, k2, case_args,
-                                objectives: bool = False) -> Callable:
+                                objectives: bool = False, rows: int = SHARED_ROWS) -> Callable:
     """A host function ``X (N, k) NumPy -> (F (N,), constraints (N, 3))`` NumPy: the cost
     and constraints of :attr:`HexapodModel.evaluate_case` (analytic evaluator) through the
     shared program (:func:`shared_joints_runner`), for one weighting and case: the
     problem's :attr:`~diffcell.optim.Problem.host_cost_and_constraints` with
     ``evaluation="shared"``. With ``objectives=True``: ``X -> (objectives (N, 2) = (W1, -V_W),
-    constraints, F)``."""
+    constraints, F)``. Every program runs in blocks of ``rows`` rows (a CPU's
+    :data:`SHARED_ROWS`; a GPU wants a whole call in one block); a row's numbers depend on
+    ``rows`` at most in the last bits."""
+    rows = int(rows)
     if model.joints_runner is None:
         raise ValueError(f"the shared evaluation needs the analytic evaluator, not {model.evaluator!r}")
     g = model.geometry
@@ -425,17 +428,17 @@ def shared_cost_and_constraints(model: HexapodModel, k1, k2, case_args,
     def evaluate(X):
         X = np.asarray(X)
         n = X.shape[0]
-        # the family's own programs (joints, constraints) run in SHARED_ROWS-row blocks too:
+        # the family's own programs (joints, constraints) run in blocks of ``rows`` too:
         # one compiled shape each, whatever the batch (the two-stage GA's vary every call)
-        m = -(-n // SHARED_ROWS) * SHARED_ROWS
+        m = -(-n // rows) * rows
         Xp = np.concatenate([X, np.repeat(X[-1:], m - n, axis=0)])
-        blocks = [Xp[i:i + SHARED_ROWS] for i in range(0, m, SHARED_ROWS)]
-        J = np.concatenate([np.concatenate([np.asarray(A).reshape(SHARED_ROWS, -1),
-                                            np.asarray(B).reshape(SHARED_ROWS, -1)], axis=1)
+        blocks = [Xp[i:i + rows] for i in range(0, m, rows)]
+        J = np.concatenate([np.concatenate([np.asarray(A).reshape(rows, -1),
+                                            np.asarray(B).reshape(rows, -1)], axis=1)
                             for A, B, _ in map(build, blocks)])
-        F, W1, V, _, _, margin, inv_cond = model.joints_runner(J, k1, k2, case_args)
-        g = np.concatenate([np.asarray(constraints(b, margin[i:i + SHARED_ROWS], inv_cond[i:i + SHARED_ROWS]))
-                            for b, i in zip(blocks, range(0, m, SHARED_ROWS))])
+        F, W1, V, _, _, margin, inv_cond = model.joints_runner(J, k1, k2, case_args, rows)
+        g = np.concatenate([np.asarray(constraints(b, margin[i:i + rows], inv_cond[i:i + rows]))
+                            for b, i in zip(blocks, range(0, m, rows))])
         F, W1, V, g = F[:n], W1[:n], V[:n], g[:n]
         return (np.stack([W1, -V], axis=-1), g, F) if objectives else (F, g)
 
@@ -567,31 +570,39 @@ def _mjx_batch(geometry_name: str, dt_case: float, payload, leg_range, c_min, n_
 
 @functools.lru_cache(maxsize=64)
 def _cached_problem(geometry_name: str, case: str, k1: float, k2: float, shared: bool,
-                    options: tuple) -> Problem:
-    return _make_problem(geometry_name, case, k1, k2, shared, **dict(options))
+                    shared_rows: int, options: tuple) -> Problem:
+    return _make_problem(geometry_name, case, k1, k2, shared, shared_rows, **dict(options))
 
 
 def hexapod_problem(geometry_name: str, case: str = "I", k1: float = 0.1, k2: float = 100.0,
-                    evaluation: str = "fused", **model_options) -> Problem:
+                    evaluation: str = "fused", shared_rows: int = SHARED_ROWS,
+                    **model_options) -> Problem:
     """The design problem of SPEC §2.2 for one family, case and weighting.
 
     ``model_options`` go to :func:`hexapod_model` (evaluator, dt, n_slices, ...). The problem's
     :attr:`~Problem.fused` gives cost, constraints and objectives from one evaluation; with
     ``evaluation`` (:func:`evaluation_layout`) ``"shared"`` and the analytic evaluator it also
     carries the same numbers as a host function (:attr:`~Problem.host_cost_and_constraints`,
-    the program every family shares), which host-driven optimisers then use. Bounds
+    the program every family shares, in blocks of ``shared_rows`` rows), which host-driven
+    optimisers then use. Bounds
     and ``x0`` are the family's (for ``gd26`` the fixed box is the loosest one and the
     side-dependent bounds are the ``bounds`` constraint; prefer ``gd26u`` or the two-stage GA).
     Cached: equal arguments give the same :class:`Problem`, so compiled programs (the SQP
     baselines' gradients, the GA) are reused across runs.
     """
     return _cached_problem(geometry_name, case, float(k1), float(k2),
-                           evaluation_layout(evaluation) == "shared",
+                           evaluation_layout(evaluation) == "shared", _checked_rows(shared_rows),
                            tuple(sorted(model_options.items())))
 
 
+def _checked_rows(rows) -> int:
+    if isinstance(rows, bool) or int(rows) != rows or int(rows) < 1:
+        raise ValueError(f"shared_rows must be a whole number >= 1, got {rows!r}")
+    return int(rows)
+
+
 def _make_problem(geometry_name: str, case: str = "I", k1: float = 0.1, k2: float = 100.0,
-                  shared: bool = True, **model_options) -> Problem:
+                  shared: bool = True, shared_rows: int = SHARED_ROWS, **model_options) -> Problem:
     model = hexapod_model(geometry_name, case, **model_options)
     g = model.geometry
     k1 = float(k1)
@@ -613,7 +624,7 @@ def _make_problem(geometry_name: str, case: str = "I", k1: float = 0.1, k2: floa
     # the same cost and constraints through the program every family shares (analytic
     # evaluator): what host-driven optimisers then call (optim.problem.host_evaluation)
     host = (None if model.joints_runner is None or not shared
-            else shared_cost_and_constraints(model, k1, k2, model.case_args))
+            else shared_cost_and_constraints(model, k1, k2, model.case_args, rows=shared_rows))
     return Problem(cost=None, lower=g.lower, upper=g.upper, x0=g.x0, names=g.names,
                    name=f"{g.name}-{model.case.name}-k1={k1:g}-k2={k2:g}-{model.evaluator}",
                    constraints=constraints, fused=fused, host_cost_and_constraints=host)
@@ -740,7 +751,7 @@ def joints_of(geometry_name: str, X) -> tuple[np.ndarray, np.ndarray]:
 
 def reevaluate_joints(J, in_bounds, case, k1, k2, chunk: int | None = None,
                       layout: str = "per_design", evaluation: str = "fused",
-                      **model_options) -> dict:
+                      shared_rows: int = SHARED_ROWS, **model_options) -> dict:
     """:func:`reevaluate` of designs of ANY families given as joints ``J`` (N, 36) (see
     :func:`joints_of`) with their own bounds tests ``in_bounds`` (N,): one program and, with
     ``chunk`` rows per call (default :data:`REEVALUATE_CHUNK`; used by the ``"chunked"``
@@ -748,8 +759,8 @@ def reevaluate_joints(J, in_bounds, case, k1, k2, chunk: int | None = None,
     the MJX evaluator in one call of 32 rows (``diffcell.jobs.sweep_runs.run_sweep``). ``layout``:
     :func:`reevaluate_layout`. With the analytic evaluator and ``evaluation``
     (:func:`evaluation_layout`) ``"shared"`` the designs go through the
-    shared program instead, a call per case: a GA that ran through the same program then
-    gets the same numbers bit for bit."""
+    shared program instead, a call per case in blocks of ``shared_rows`` rows: a GA that ran
+    through the same program (and block size) then gets the same numbers bit for bit."""
     J = np.atleast_2d(np.asarray(J, float))
     n = J.shape[0]
     in_bounds = np.broadcast_to(np.asarray(in_bounds, bool), (n,))
@@ -764,7 +775,8 @@ def reevaluate_joints(J, in_bounds, case, k1, k2, chunk: int | None = None,
     out = {f: np.zeros(n, bool if f == "feasible" else float) for f in REPORT_FIELDS}
     layout = reevaluate_layout(layout)
     if layout == "mujoco" and model_options.get("evaluator", "analytic") == "mjx":
-        return _reevaluate_mujoco(J, in_bounds, cases, k1, k2, models, evaluation, model_options)
+        return _reevaluate_mujoco(J, in_bounds, cases, k1, k2, models, evaluation, model_options,
+                                  shared_rows)
     if (model_options.get("evaluator", "analytic") == "analytic"
             and evaluation_layout(evaluation) == "shared"):
         m0 = next(iter(models.values()))
@@ -772,7 +784,7 @@ def reevaluate_joints(J, in_bounds, case, k1, k2, chunk: int | None = None,
         for c, model in models.items():
             rows = np.flatnonzero(np.asarray([ci == c for ci in cases]))
             res = dict(zip(_SHARED_FIELDS, runner(J[rows].astype(np.dtype(dtype)), k1[rows],
-                                                  k2[rows], model.case_args)))
+                                                  k2[rows], model.case_args, shared_rows)))
             res["W2"] = -res["V_W"]
             res["feasible"] = ((res["min_leg_margin"] >= 0)
                                & (res["min_inverse_condition"] >= m0.min_inverse_condition))
@@ -821,7 +833,8 @@ def reevaluate_joints(J, in_bounds, case, k1, k2, chunk: int | None = None,
     return out
 
 
-def _reevaluate_mujoco(J, in_bounds, cases, k1, k2, models, evaluation, model_options) -> dict:
+def _reevaluate_mujoco(J, in_bounds, cases, k1, k2, models, evaluation, model_options,
+                       shared_rows: int = SHARED_ROWS) -> dict:
     """:func:`reevaluate_joints` of the MJX evaluator with its simulation stepped by MuJoCo's C
     engine (layout ``"mujoco"``): the leg-force numbers (W1, maxima) from
     :func:`~diffcell.mjcf.hexapod.simulate_leg_forces_mujoco` of each design along its case
@@ -834,7 +847,7 @@ def _reevaluate_mujoco(J, in_bounds, cases, k1, k2, models, evaluation, model_op
 
     n = J.shape[0]
     analytic = reevaluate_joints(J, in_bounds, cases, k1, k2, evaluation=evaluation,
-                                 **dict(model_options, evaluator="analytic"))
+                                 shared_rows=shared_rows, **dict(model_options, evaluator="analytic"))
     dt = float(model_options.get("dt", 0.01))
     payload = model_options.get("payload", WORKOBJECT)
     mjcf = dict(model_options.get("mjx_options", ()))

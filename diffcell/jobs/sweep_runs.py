@@ -297,9 +297,7 @@ class SweepExecution:
         cores, was slower on one H200 with 16 cores: BENCHMARKS.md.) Everywhere the MJX re-evaluation steps MuJoCo's C engine on
         the host (``mujoco``): thousands of sequential 1 ms steps are latency-bound on a GPU
         and slow to compile for XLA's CPU backend."""
-        base = {} if platform == "cpu" else dict(
-            evaluation_rows=1024, evaluation_layout="fused",
-            local_solves="lockstep")
+        base = {} if platform == "cpu" else dict(evaluation_rows=1024, local_solves="lockstep")
         base.update({k: v for k, v in choices.items() if v is not None})
         return cls(**base)
 
@@ -592,7 +590,9 @@ def _run_ga_group(specs: Sequence[RunSpec], n_devices: int, batch: int,
 def run_one(spec: RunSpec, execution: SweepExecution | None = None) -> dict:
     """Run a single spec through :func:`minimize`; its raw output (x, counts, history...)."""
     opts = spec.options_dict()
-    model_opts = dict(spec.model_dict(), evaluation=(execution or SweepExecution()).evaluation_layout)
+    execution = execution or SweepExecution()
+    model_opts = dict(spec.model_dict(), evaluation=execution.evaluation_layout,
+                      shared_rows=execution.evaluation_rows)
     if spec.method == "two_stage_ga":
         problem = hexapod_problem("gd26", spec.case, spec.k1, spec.k2, **model_opts)
         opts = {"outer_settings": opts.get("outer") or None, "inner_settings": opts.get("inner") or None}
@@ -604,7 +604,7 @@ def run_one(spec: RunSpec, execution: SweepExecution | None = None) -> dict:
             res = minimize(problem, "ga", key=spec.seed, settings=GASettings(**opts))
         else:
             if spec.method in BASELINES:
-                opts.setdefault("local_solves", (execution or SweepExecution()).local_solves)
+                opts.setdefault("local_solves", execution.local_solves)
             res = minimize(problem, spec.method, key=spec.seed, **opts)
     return _raw_from_result(spec, res)
 
@@ -676,7 +676,8 @@ def _metrics(group: Sequence[RunSpec], X, evaluator: str | None = None,
     execution = execution or SweepExecution()
     res = reevaluate(geometry, np.asarray(X), [s.case for s in group], [s.k1 for s in group],
                      [s.k2 for s in group], layout=execution.reevaluate_layout,
-                     evaluation=execution.evaluation_layout, **opts)
+                     evaluation=execution.evaluation_layout,
+                     shared_rows=execution.evaluation_rows, **opts)
     return [{**tag, **{f: res[f][i] for f in REPORT_FIELDS}} for i in range(len(group))]
 
 
@@ -710,7 +711,8 @@ def _complete_other_evaluator(pending: Sequence[tuple[RunSpec, dict]],
         res = reevaluate_joints(np.stack(J), np.asarray(inb), [s.case for s, _ in items],
                                 [s.k1 for s, _ in items], [s.k2 for s, _ in items],
                                 chunk=OTHER_EVALUATOR_CHUNK, layout=execution.reevaluate_layout,
-                                evaluation=execution.evaluation_layout, **opts)
+                                evaluation=execution.evaluation_layout,
+                                shared_rows=execution.evaluation_rows, **opts)
         for i, (spec, rec) in enumerate(items):
             other = {"evaluator": opts["evaluator"], **{f: res[f][i] for f in REPORT_FIELDS}}
             done.append((spec, {**rec, "other_evaluator": to_jsonable(other)}))
@@ -754,7 +756,8 @@ def _warm_other_evaluator(specs: Sequence[RunSpec], execution: SweepExecution) -
         J, inb = joints_of(g.name, np.asarray(g.x0, float)[None])
         reevaluate_joints(J, inb, [spec.case], [spec.k1], [spec.k2],
                           chunk=OTHER_EVALUATOR_CHUNK, layout=execution.reevaluate_layout,
-                          evaluation=execution.evaluation_layout, **opts)
+                          evaluation=execution.evaluation_layout,
+                          shared_rows=execution.evaluation_rows, **opts)
 
     return _in_background("sweep-warm-reevaluation",
                           [functools.partial(warm, spec) for spec in firsts.values()])
@@ -779,6 +782,7 @@ def _warm_baseline_batches(specs: Sequence[RunSpec], execution: SweepExecution) 
             if key not in problems:  # built here, before the lanes: they share the cached one
                 problems[key] = hexapod_problem(s.geometry, s.case, s.k1, s.k2,
                                                 evaluation=execution.evaluation_layout,
+                                                shared_rows=execution.evaluation_rows,
                                                 **s.model_dict())
     if not problems:
         return lambda: None

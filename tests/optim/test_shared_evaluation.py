@@ -45,10 +45,16 @@ def test_shared_evaluation_gives_the_fused_cost_constraints_and_report():
     model = hx.hexapod_model(family, case, **FAST)
     X = _designs(family, 23)  # not a multiple of the 19-row blocks
     fused = _fused_program(model)(jnp.asarray(X), 0.1, 10.0)
-    F, g = hx.shared_cost_and_constraints(model, 0.1, 10.0, model.case_args)(X)
-    np.testing.assert_allclose(F, fused["F"], rtol=1e-12)
-    np.testing.assert_allclose(g, fused["constraints"], rtol=1e-12, atol=1e-12)
-    rec = hx.reevaluate(family, X, case, 0.1, 10.0, evaluation="shared", **FAST)
+    for rows in (hx.SHARED_ROWS, 64):  # a CPU's blocks, and one block padded (a GPU's choice)
+        F, g = hx.shared_cost_and_constraints(model, 0.1, 10.0, model.case_args, rows=rows)(X)
+        np.testing.assert_allclose(F, fused["F"], rtol=1e-12)
+        np.testing.assert_allclose(g, fused["constraints"], rtol=1e-12, atol=1e-12)
+    host = hx.hexapod_problem(family, case, 0.1, 10.0, evaluation="shared", shared_rows=64,
+                              **FAST).host_cost_and_constraints
+    np.testing.assert_allclose(host(X)[0], fused["F"], rtol=1e-12)
+    with pytest.raises(ValueError, match="shared_rows must be a whole number >= 1, got 0"):
+        hx.hexapod_problem(family, case, 0.1, 10.0, evaluation="shared", shared_rows=0, **FAST)
+    rec = hx.reevaluate(family, X, case, 0.1, 10.0, evaluation="shared", shared_rows=64, **FAST)
     ref = hx.reevaluate(family, X, case, 0.1, 10.0, evaluation="fused", **FAST)
     for f in hx.REPORT_FIELDS:
         np.testing.assert_allclose(np.asarray(rec[f], float), np.asarray(ref[f], float),

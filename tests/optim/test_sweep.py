@@ -128,11 +128,11 @@ def test_execution_choices_follow_the_platform_only_where_asked():
     assert SweepExecution.recommended("cpu") == SweepExecution()
     gpu = SweepExecution.recommended("gpu")
     assert (gpu.evaluation_rows, gpu.evaluation_layout, gpu.reevaluate_layout, gpu.local_solves) == (
-        1024, "fused", "mujoco", "lockstep")
+        1024, "shared", "mujoco", "lockstep")
     assert gpu.ga_layout == "engine" and gpu.workers is None
     section = ExecutionSection(local_solves="sequential", evaluation_rows=64)
     mixed = section.sweep_execution("gpu")
-    assert (mixed.local_solves, mixed.evaluation_rows, mixed.evaluation_layout) == ("sequential", 64, "fused")
+    assert (mixed.local_solves, mixed.evaluation_rows, mixed.evaluation_layout) == ("sequential", 64, "shared")
     assert ExecutionSection().sweep_execution("cpu") == SweepExecution()
     with pytest.raises(ValueError, match="local_solves must be one of sequential, lockstep, host_threads"):
         SweepExecution(local_solves="auto")
