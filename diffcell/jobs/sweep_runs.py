@@ -249,7 +249,8 @@ class SweepExecution:
         GPU one call a step.
       evaluation_layout: the analytic evaluation of the two-stage GA, the SciPy baselines and
         the analytic re-evaluation, :func:`~diffcell.hexapod.problem.evaluation_layout`
-        (``"shared"``: the one program every family shares, driven from the host).
+        (``"shared"``, every platform: the one program every family shares, driven from the
+        host in blocks of ``evaluation_rows``).
       reevaluate_layout: the re-evaluation of optima with the MJX evaluator,
         :func:`~diffcell.hexapod.problem.reevaluate_layout` (default ``"mujoco"``: its model
         stepped by MuJoCo's C engine on the host's cores, every platform).
@@ -290,8 +291,9 @@ class SweepExecution:
         evaluation is compiled once (``shared``) and driven from the host in
         :data:`~diffcell.hexapod.problem.SHARED_ROWS`-row blocks, and single designs are
         evaluated one per call. Elsewhere one call a generation (1024 rows: the thesis sweep's
-        GA runs ask ~1 100 designs a step over two cases), the evaluation fused into each
-        optimiser's program, and the SciPy baselines' local solves side by side through one
+        GA runs ask ~1 100 designs a step over two cases; the host-driven evaluations use the
+        same program and blocks: a program of their own per problem costs more tracing and
+        compiling than its host round trips save), and the SciPy baselines' local solves side by side through one
         32-row device program (``lockstep``): single designs are latency-bound on a GPU, and
         SLSQP asks for one design at a time. (``host_threads``, the solves on the host's CPU
         cores, was slower on one H200 with 16 cores: BENCHMARKS.md.) Everywhere the MJX re-evaluation steps MuJoCo's C engine on
