@@ -130,6 +130,8 @@ def main() -> None:
                     (abs(recs[k]["F"] - ref[k]["F"]) / max(abs(ref[k]["F"]), 1e-12)
                      for k in recs if k in ref and recs[k]["F"] is not None and ref[k]["F"] is not None),
                     default=None)
+                row["records_F"] = {k: {"F": v["F"], "evaluations": v["evaluations"]}
+                                    for k, v in recs.items()}
                 result["runs"].append(row)
                 log(f"{label} {variant} {phase}: {row['wall_s']} s wall, {row['cpu_s']} CPU-s, "
                     f"rc {row['returncode']}, {row['runs_stored']} runs")
