@@ -8,7 +8,7 @@ a batched cost and its bounds; they never import environments or training code.
 """
 
 from .baselines import global_search, multistart_sqp, sqp
-from .evosax_strategies import evosax_minimize
+from .evosax_strategies import Evosax, EvosaxState, evosax_minimize
 from .ga import (AdaptFeasibleMutation, BlendCrossover, GAOutput, GASettings, GaussianMutation,
                  HeuristicCrossover, IntermediateCrossover, ScatteredCrossover,
                  StochasticUniformSelection, TournamentSelection, TwoStageGA, TwoStageState, ga,
@@ -59,4 +59,6 @@ __all__ = [
     "multistart_sqp",
     "global_search",
     "evosax_minimize",
+    "Evosax",
+    "EvosaxState",
 ]
