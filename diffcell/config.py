@@ -325,6 +325,9 @@ class WorkspaceSection(StrictModel):
 
     n_slices: Annotated[int, Field(ge=4, le=1024)] = 48
     grid_resolution: Annotated[int, Field(ge=8, le=256)] = 48
+    floor: Literal["shell_centres", "base_plane"] = Field(
+        "shell_centres", description="the workspace's floor: the shells' centre plane, or the "
+        "base frame's plane p_z >= 0 (the thesis's volumes)")
 
 
 class HexapodEvaluateConfig(StrictModel):
@@ -553,6 +556,9 @@ class ModelSection(StrictModel):
     n_slices: Annotated[int, Field(ge=4, le=1024)] = 48
     leg_length_range: tuple[PositiveFloat, PositiveFloat] = (0.45, 0.70)
     min_inverse_condition: Annotated[float, Field(gt=0, lt=1)] = 1e-3
+    workspace_floor: Literal["shell_centres", "base_plane"] = Field(
+        "shell_centres", description="the workspace volume's floor: the shells' centre plane, or "
+        "the base frame's plane p_z >= 0 (the thesis's volumes)")
 
     @field_validator("leg_length_range")
     @classmethod
@@ -563,7 +569,8 @@ class ModelSection(StrictModel):
         """Keyword arguments of :func:`diffcell.hexapod.problem.hexapod_model`."""
         return {"evaluator": evaluator or self.evaluator, "dt": self.dt, "n_slices": self.n_slices,
                 "leg_range": tuple(self.leg_length_range),
-                "min_inverse_condition": self.min_inverse_condition}
+                "min_inverse_condition": self.min_inverse_condition,
+                "workspace_floor": self.workspace_floor}
 
 
 class TwoStageSection(StrictModel):

@@ -135,3 +135,19 @@ def test_hyperparameters_are_checked_by_the_learners_signatures_and_ranges():
             (brax, "hyperparameters.discounting=2", "key 'hyperparameters.discounting': must be in [0.0, 1.0]")):
         with pytest.raises(ConfigError, match=re.escape(message)):
             load_config(path, TrainConfig, [override])
+
+
+def test_the_workspace_floor_is_a_model_setting():
+    """``model.workspace_floor`` reaches the model options (and so every evaluation and the run
+    id); ``hexapod evaluate`` has it as ``workspace.floor``; another value names the choices."""
+    from diffcell.config import HexapodEvaluateConfig, SweepConfig
+
+    thesis = REPO / "configs" / "sweeps" / "thesis.yaml"
+    cfg = load_config(thesis, SweepConfig, ["model.workspace_floor=base_plane"])
+    assert cfg.model.options()["workspace_floor"] == "base_plane"
+    assert load_config(thesis, SweepConfig).model.options()["workspace_floor"] == "shell_centres"
+    with pytest.raises(ConfigError, match=r"model\.workspace_floor.*'shell_centres' or 'base_plane'"):
+        load_config(thesis, SweepConfig, ["model.workspace_floor=ground"])
+    ev = load_config(REPO / "configs" / "hexapod" / "evaluate_sg4_initial.yaml", HexapodEvaluateConfig,
+                     ["workspace.floor=base_plane"])
+    assert ev.workspace.floor == "base_plane"

@@ -15,7 +15,6 @@ rank them; nothing returns NaN.
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -26,7 +25,7 @@ from diffcell.hexapod.dynamics import inverse_dynamics, inverse_dynamics_at
 from diffcell.hexapod.newton_euler import inverse_condition_numbers, leg_forces_and_lengths, platform_motion
 from diffcell.hexapod.geometry import INITIAL_POSE, LEG_LENGTH_RANGE, Geometry
 from diffcell.hexapod.kinematics import inverse_condition_number, leg_lengths
-from diffcell.hexapod.workspace import workspace_volume
+from diffcell.hexapod.workspace import WORKSPACE_FLOORS, workspace_volume
 
 __all__ = ["DesignEvaluation", "evaluate", "leg_forces"]
 
@@ -82,7 +81,7 @@ def evaluate(geometry: Geometry, params, case: Case, k1: float = 0.1, k2: float 
              condition_stride: int = 10, min_inverse_condition: float = 1e-3,
              force_cap: float = 1e6, method: str = "newton_euler", time_chunk: int = 0,
              compress: bool = True, slice_batch: int = 8,
-             condition_poses=None) -> DesignEvaluation:
+             condition_poses=None, workspace_floor: str = "shell_centres") -> DesignEvaluation:
     """Evaluate one design (SPEC §2.2).
 
     Args:
@@ -109,7 +108,12 @@ def evaluate(geometry: Geometry, params, case: Case, k1: float = 0.1, k2: float 
         every ``condition_stride``-th sample of the (compressed) case; lets a caller pass a case
         padded to a common length as a traced argument (padding repeats the last sample with
         weight 0) and keep exactly the conditioning checks of the unpadded case.
+      workspace_floor: the workspace's floor (static; ``"shell_centres"`` or ``"base_plane"``,
+        :data:`diffcell.hexapod.workspace.WORKSPACE_FLOORS`).
     """
+    if workspace_floor not in WORKSPACE_FLOORS:
+        raise ValueError(f"workspace_floor must be one of {', '.join(WORKSPACE_FLOORS)}, got "
+                         f"{workspace_floor!r}")
     if method not in METHODS:
         raise ValueError(f"unknown inverse-dynamics method {method!r}: expected one of {', '.join(METHODS)}")
     params = jnp.asarray(params)
@@ -125,7 +129,7 @@ def evaluate(geometry: Geometry, params, case: Case, k1: float = 0.1, k2: float 
         A, B, case, k1, k2, condition_poses, payload=payload,
         leg_range=(float(leg_range[0]), float(leg_range[1])), n_slices=int(n_slices),
         condition_stride=int(condition_stride), force_cap=float(force_cap), method=method,
-        time_chunk=int(time_chunk), slice_batch=int(slice_batch))
+        time_chunk=int(time_chunk), slice_batch=int(slice_batch), workspace_floor=workspace_floor)
     in_bounds = geometry.in_bounds(params)
     legs_ok = margin >= 0
     regular = inv_cond >= min_inverse_condition
@@ -153,7 +157,8 @@ def evaluate(geometry: Geometry, params, case: Case, k1: float = 0.1, k2: float 
 # (vmap, grad) the cached trace. XLA inlines the call, so the compiled programs are the same.
 def _evaluate_joints_traced(A, B, case: Case, k1, k2, condition_poses, *, payload: Payload,
                      leg_range: tuple, n_slices: int, condition_stride: int, force_cap: float,
-                     method: str, time_chunk: int, slice_batch: int):
+                     method: str, time_chunk: int, slice_batch: int,
+                     workspace_floor: str = "shell_centres"):
     """:func:`evaluate` from the joint centres ``A``, ``B`` (6, 3) m on: ``(F, W1, V_W,
     max_force_positioning, max_force_manufacturing, min_leg_margin, min_inverse_condition)``."""
     bodies = hexapod_bodies(A, B, payload)
@@ -210,10 +215,11 @@ def _evaluate_joints_traced(A, B, case: Case, k1, k2, condition_poses, *, payloa
         inv_cond = jnp.min(inverse_condition_numbers(A, B, sampled))
     else:
         inv_cond = jnp.min(jax.vmap(lambda x: inverse_condition_number(A, B, x))(sampled))
-    volume = workspace_volume(A, B, l_min, l_max, n_slices=n_slices, slice_batch=slice_batch)
+    volume = workspace_volume(A, B, l_min, l_max, n_slices=n_slices, slice_batch=slice_batch,
+                              floor=workspace_floor)
     return k1 * W1 - k2 * volume, W1, volume, max_pos, max_man, margin, inv_cond
 
 
 _evaluate_joints = jax.jit(_evaluate_joints_traced, static_argnames=(
     "payload", "leg_range", "n_slices", "condition_stride", "force_cap", "method", "time_chunk",
-    "slice_batch"))
+    "slice_batch", "workspace_floor"))

@@ -47,7 +47,7 @@ from diffcell.hexapod.cases import CASES, Case, case_study, compress_case
 from diffcell.hexapod.design import evaluate
 from diffcell.hexapod.geometry import LEG_LENGTH_RANGE, Geometry, geometry
 from diffcell.hexapod.kinematics import inverse_condition_number, leg_lengths
-from diffcell.hexapod.workspace import workspace_volume
+from diffcell.hexapod.workspace import WORKSPACE_FLOORS, workspace_volume
 
 from diffcell.optim.problem import EVALUATION_LAYOUTS, Problem, checked_choice, evaluation_layout
 from diffcell.optim.strategy import Evaluation
@@ -213,7 +213,8 @@ def _constraints(g: Geometry, x, margin, inv_cond, leg_range, c_min):
 def hexapod_model(geometry_name: str, case: str = "I", *, evaluator: str = "analytic",
                   dt: float = 0.01, n_slices: int = 48, leg_range=LEG_LENGTH_RANGE,
                   min_inverse_condition: float = 1e-3, payload: Payload = WORKOBJECT,
-                  float64: bool | None = None, mjx_options: tuple = ()) -> HexapodModel:
+                  float64: bool | None = None, mjx_options: tuple = (),
+                  workspace_floor: str = "shell_centres") -> HexapodModel:
     """The batched evaluation of family ``geometry_name`` along ``case``.
 
     Args:
@@ -226,11 +227,16 @@ def hexapod_model(geometry_name: str, case: str = "I", *, evaluator: str = "anal
       float64: dtype of the case samples (default: JAX's x64 flag).
       mjx_options: ``(name, value)`` pairs for the MJCF builder (e.g. ``(("timestep", 0.002),)``)
         when ``evaluator="mjx"``.
+      workspace_floor: the workspace volume's floor, ``"shell_centres"`` or ``"base_plane"``
+        (:data:`diffcell.hexapod.workspace.WORKSPACE_FLOORS`).
 
     Cached: the same arguments give the same object, so compiled programs are reused.
     """
     if evaluator not in EVALUATORS:
         raise ValueError(f"unknown evaluator {evaluator!r}: expected one of {EVALUATORS}")
+    if workspace_floor not in WORKSPACE_FLOORS:
+        raise ValueError(f"workspace_floor must be one of {', '.join(WORKSPACE_FLOORS)}, got "
+                         f"{workspace_floor!r}")
     g = _family(geometry_name)
     x64 = jax.config.jax_enable_x64 if float64 is None else bool(float64)
     dtype = jnp.float64 if x64 else jnp.float32
@@ -239,7 +245,8 @@ def hexapod_model(geometry_name: str, case: str = "I", *, evaluator: str = "anal
     c_min = float(min_inverse_condition)
 
     if evaluator == "analytic":
-        batch_case = _analytic_batch(geometry_name, n_slices, leg_range, c_min, payload)
+        batch_case = _analytic_batch(geometry_name, n_slices, leg_range, c_min, payload,
+                                     workspace_floor)
         args = case_arguments(case, float(dt), payload, x64)
 
         def batch(x, k1, k2):
@@ -249,9 +256,10 @@ def hexapod_model(geometry_name: str, case: str = "I", *, evaluator: str = "anal
                             leg_range=leg_range, min_inverse_condition=c_min,
                             evaluate_case=batch_case, case_args=args,
                             constraints_case=_analytic_constraints(geometry_name, leg_range, c_min),
-                            joints_runner=shared_joints_runner(n_slices, leg_range, c_min, payload))
+                            joints_runner=shared_joints_runner(n_slices, leg_range, c_min, payload,
+                                                               workspace_floor))
     batch_case = _mjx_batch(geometry_name, float(dt), payload, leg_range, c_min, n_slices,
-                            tuple(mjx_options))
+                            tuple(mjx_options), workspace_floor)
     args = _mjx_case_arguments(case, float(dt), payload, x64)
 
     def batch(x, k1, k2):
@@ -282,14 +290,15 @@ def _mjx_case_arguments(case: str, dt: float, payload: Payload, float64: bool):
 
 @functools.lru_cache(maxsize=64)
 def _analytic_batch(geometry_name: str, n_slices: int, leg_range: tuple, c_min: float,
-                    payload: Payload) -> Callable:
+                    payload: Payload, workspace_floor: str = "shell_centres") -> Callable:
     """``batch_case(x (B, k), k1, k2, case_args)``: the analytic evaluation with the case as an
     argument (:func:`case_arguments`); one function object per family and settings."""
     g = _family(geometry_name)
 
     def one(p, k1, k2, case, cond):
         return evaluate(g, p, case, k1, k2, payload, leg_range, n_slices=n_slices,
-                        min_inverse_condition=c_min, compress=False, condition_poses=cond)
+                        min_inverse_condition=c_min, compress=False, condition_poses=cond,
+                        workspace_floor=workspace_floor)
 
     def batch_case(x, k1, k2, case_args):
         case, cond = case_args
@@ -319,8 +328,9 @@ class _SharedJoints:
     sweep's lanes call it from several threads). A row's numbers do not depend on the other
     rows of its block (checked in tests)."""
 
-    def __init__(self, n_slices: int, leg_range: tuple, c_min: float, payload: Payload):
-        batch_case = _analytic_batch("joints", n_slices, leg_range, c_min, payload)
+    def __init__(self, n_slices: int, leg_range: tuple, c_min: float, payload: Payload,
+                 workspace_floor: str = "shell_centres"):
+        batch_case = _analytic_batch("joints", n_slices, leg_range, c_min, payload, workspace_floor)
 
         def block(J, k1, k2, case_args):
             def row(j, a, b):
@@ -386,17 +396,23 @@ def _block_pool():
     return ThreadPoolExecutor(max(1, min(os.cpu_count() or 1, 8)), thread_name_prefix="shared-blocks")
 
 
-@functools.lru_cache(maxsize=16)
 def shared_joints_runner(n_slices: int = 48, leg_range: tuple = LEG_LENGTH_RANGE,
                          min_inverse_condition: float = 1e-3,
-                         payload: Payload = WORKOBJECT) -> _SharedJoints:
+                         payload: Payload = WORKOBJECT,
+                         workspace_floor: str = "shell_centres") -> _SharedJoints:
     """The host-side runner of the shared analytic evaluation (:func:`evaluation_layout`) for
     these settings: ``runner(J (N, 36), k1, k2, case_args) -> (F, W1, V_W,
     max_force_positioning, max_force_manufacturing, min_leg_margin, min_inverse_condition)``,
-    each (N,) NumPy (``case_args``: :func:`case_arguments`). One per settings, so every caller
-    shares its compiled program."""
-    return _SharedJoints(int(n_slices), (float(leg_range[0]), float(leg_range[1])),
-                         float(min_inverse_condition), payload)
+    each (N,) NumPy (``case_args``: :func:`case_arguments`). One per settings (however they
+    are passed), so every caller shares its compiled program."""
+    return _shared_joints_runner(int(n_slices), (float(leg_range[0]), float(leg_range[1])),
+                                 float(min_inverse_condition), payload, str(workspace_floor))
+
+
+@functools.lru_cache(maxsize=16)
+def _shared_joints_runner(n_slices: int, leg_range: tuple, c_min: float, payload: Payload,
+                          workspace_floor: str) -> _SharedJoints:
+    return _SharedJoints(n_slices, leg_range, c_min, payload, workspace_floor)
 
 
 @functools.lru_cache(maxsize=64)
@@ -512,7 +528,7 @@ def _analytic_constraints(geometry_name: str, leg_range: tuple, c_min: float) ->
 
 @functools.lru_cache(maxsize=64)
 def _mjx_batch(geometry_name: str, dt_case: float, payload, leg_range, c_min, n_slices,
-               mjcf_options: tuple):
+               mjcf_options: tuple, workspace_floor: str = "shell_centres"):
     """``batch_case(x, k1, k2, case_args)`` with the leg forces from the MJX forward simulation
     (``case_args`` from ``_mjx_case_arguments``: one program for every case)."""
     from diffcell.mjcf import hexapod as hx
@@ -555,7 +571,8 @@ def _mjx_batch(geometry_name: str, dt_case: float, payload, leg_range, c_min, n_
             lengths = jax.vmap(lambda p: leg_lengths(Ai, Bi, p))(c.pose)
             margin = jnp.min(jnp.minimum(lengths - l_min, l_max - lengths))
             inv = jnp.min(jax.vmap(lambda p: inverse_condition_number(Ai, Bi, p))(cond))
-            return margin, inv, workspace_volume(Ai, Bi, l_min, l_max, n_slices=n_slices)
+            return margin, inv, workspace_volume(Ai, Bi, l_min, l_max, n_slices=n_slices,
+                                                 floor=workspace_floor)
 
         margin, inv_cond, V = jax.vmap(kinematics)(A.astype(x.dtype), B.astype(x.dtype))
         cons = _constraints(g, x, margin, inv_cond, leg_range, c_min)

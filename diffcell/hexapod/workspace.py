@@ -7,12 +7,18 @@ With the platform held at a fixed orientation ``R`` the leg ``i`` has length
 base frame) to a spherical shell about ``c_i``, and the positional workspace is the
 intersection of the six shells.
 
-**Upper half only.** The shells are symmetric about the horizontal planes of their centres, so
+**The floor.** The shells are symmetric about the horizontal planes of their centres, so
 their intersection also has a mirrored part *below* the base joints (the platform hanging under
-its base, legs pointing down), which no hexapod can reach. Every function here keeps only the
-positions with ``p_z > z_lo = max_i c_i,z`` (the platform above all its base joints, relative to
-its top joints). With ``R = I`` every ``c_i,z = a_z - b~_z`` (0.0585 m for the SPEC families) and
-this is exactly the upper half of the shells.
+its base, legs pointing down), which no hexapod can reach. Every function here takes a
+``floor`` (:data:`WORKSPACE_FLOORS`) and keeps only the positions above it:
+
+* ``"shell_centres"`` (the default here): ``p_z > z_lo = max_i c_i,z``, the platform above all
+  its base joints relative to its top joints. With ``R = I`` every ``c_i,z = a_z - b~_z``
+  (0.0585 m for the SPEC families) and this is exactly the upper half of the shells.
+* ``"base_plane"``: ``p_z >= 0``, the platform-frame origin on or above the base frame's plane,
+  which adds the slab between that plane and the shells' centres. The thesis's volumes are
+  counted so: the SG4 initial design's V_W is 0.2009 m^3 with it (the thesis: 0.20086 m^3),
+  0.1899 m^3 with ``shell_centres`` (tested).
 
 A horizontal slice at height ``z`` is the intersection of six annuli in the plane: leg ``i``
 contributes an outer circle of radius ``sqrt(l_max^2 - (z - c_i,z)^2)`` and, while
@@ -61,7 +67,20 @@ __all__ = [
     "workspace_volume",
     "workspace_volume_grid",
     "COINCIDENT_TOL",
+    "WORKSPACE_FLOORS",
 ]
+
+WORKSPACE_FLOORS = ("shell_centres", "base_plane")
+"""The workspace's lower bounds a function here takes (``floor``; module docstring)."""
+
+
+def _floor_height(c, floor: str):
+    """The lowest platform height ``floor`` allows, m (``c`` the (6, 3) shell centres)."""
+    if floor == "shell_centres":
+        return jnp.max(c[:, 2])
+    if floor == "base_plane":
+        return jnp.zeros((), c.dtype)
+    raise ValueError(f"workspace floor must be one of {', '.join(WORKSPACE_FLOORS)}, got {floor!r}")
 
 COINCIDENT_TOL = 1e-6
 """Relative tolerance (times ``l_max``) under which two legs' shell centres count as the same
@@ -132,21 +151,24 @@ def shell_centres(A, B, rotation=None):
     return A - B @ R.T
 
 
-def inside_workspace(A, B, positions, l_min, l_max, rotation=None):
-    """Whether platform positions lie in the (upper-half) positional workspace.
+def inside_workspace(A, B, positions, l_min, l_max, rotation=None, floor="shell_centres"):
+    """Whether platform positions lie in the positional workspace above ``floor``.
 
     Args:
       A, B, rotation: as :func:`shell_centres`. positions: (..., 3) platform-frame origins in the
-        base frame, m. l_min, l_max: leg length range, m.
+        base frame, m. l_min, l_max: leg length range, m. floor: :data:`WORKSPACE_FLOORS`.
 
     Returns:
-      bool (...,): every leg length in ``[l_min, l_max]`` and ``p_z > max_i c_i,z``.
+      bool (...,): every leg length in ``[l_min, l_max]`` and the position above the floor
+      (``p_z > max_i c_i,z``, or ``p_z >= 0`` for ``"base_plane"``).
     """
     c = shell_centres(A, B, rotation)
     p = jnp.asarray(positions, c.dtype)
     d2 = jnp.sum((p[..., None, :] - c) ** 2, axis=-1)  # (..., 6)
     ok = jnp.all((d2 >= l_min**2) & (d2 <= l_max**2), axis=-1)
-    return ok & (p[..., 2] > jnp.max(c[:, 2]))
+    above = (p[..., 2] > jnp.max(c[:, 2])) if floor == "shell_centres" else (
+        p[..., 2] >= _floor_height(c, floor))
+    return ok & above
 
 
 # ------------------------------------------------------------------ z range
@@ -199,17 +221,18 @@ def _highest_point_of_balls(c, radius):
     return jnp.max(jnp.where(ok & inside, cand[:, 2], -jnp.inf))
 
 
-def workspace_z_range(A, B, l_min, l_max, rotation=None):
-    """Height range ``(z_lo, z_hi)`` (m) that contains the upper-half workspace.
+def workspace_z_range(A, B, l_min, l_max, rotation=None, floor="shell_centres"):
+    """Height range ``(z_lo, z_hi)`` (m) that contains the workspace above ``floor``.
 
-    ``z_lo = max_i c_i,z`` (the upper-half restriction). ``z_hi`` is the highest point of the
+    ``z_lo`` is the floor's height (``max_i c_i,z`` for ``"shell_centres"``, 0 for
+    ``"base_plane"``). ``z_hi`` is the highest point of the
     intersection of the six outer balls ``|p - c_i| <= l_max`` (exact; never above
     ``min_i c_i,z + l_max``); the inner spheres are ignored there, so ``z_hi`` can only be an
     over-estimate, and only when an inner sphere bounds the top. Empty workspace: ``z_hi = z_lo``.
     """
     c = shell_centres(A, B, rotation)
     del l_min  # the inner spheres do not enter (see above)
-    z_lo = jnp.max(c[:, 2])
+    z_lo = _floor_height(c, floor)
     z_top = _highest_point_of_balls(c, jnp.asarray(l_max, c.dtype))
     z_hi = jnp.clip(z_top, z_lo, jnp.min(c[:, 2]) + l_max)
     return z_lo, jnp.maximum(z_hi, z_lo)
@@ -345,32 +368,36 @@ def _prepare(c, l_max):
     return cxy, c[:, 2], active
 
 
-def _slice_area_prepared(prep, z, l_min, l_max):
+def _slice_area_prepared(prep, z, l_min, l_max, floor="shell_centres"):
     cxy, cz, active = prep
     area = _slice_area_centred(cxy, z - cz, active, l_min, l_max)
-    return jnp.where(z > jnp.max(cz), area, 0.0)  # upper half only
+    above = (z > jnp.max(cz)) if floor == "shell_centres" else (z >= 0.0)
+    return jnp.where(above, area, 0.0)
 
 
-def slice_area(A, B, z, l_min, l_max, rotation=None):
+def slice_area(A, B, z, l_min, l_max, rotation=None, floor="shell_centres"):
     """Exact area (m^2) of the workspace slice at height ``z`` (m), a scalar.
 
-    The slice is the intersection of six annuli (module docstring); it is empty (area 0) when
-    ``z <= max_i c_i,z`` (upper half only) or when some leg cannot reach the height.
+    The slice is the intersection of six annuli (module docstring); it is empty (area 0) below
+    the floor (``z <= max_i c_i,z`` for ``"shell_centres"``, ``z < 0`` for ``"base_plane"``)
+    or when some leg cannot reach the height.
 
     Args:
       A, B, rotation: as :func:`shell_centres`. z: () slice height, base frame, m.
-      l_min, l_max: leg length range, m.
+      l_min, l_max: leg length range, m. floor: :data:`WORKSPACE_FLOORS`.
     """
     c = shell_centres(A, B, rotation)
-    return _slice_area_prepared(_prepare(c, l_max), jnp.asarray(z, c.dtype), l_min, l_max)
+    _floor_height(c, floor)  # checked
+    return _slice_area_prepared(_prepare(c, l_max), jnp.asarray(z, c.dtype), l_min, l_max, floor)
 
 
-def slice_areas(A, B, zs, l_min, l_max, rotation=None):
+def slice_areas(A, B, zs, l_min, l_max, rotation=None, floor="shell_centres"):
     """Slice areas (n,) m^2 at heights ``zs`` (n,) m (e.g. to plot area against height)."""
     c = shell_centres(A, B, rotation)
+    _floor_height(c, floor)  # checked
     zs = jnp.asarray(zs, c.dtype)
     prep = _prepare(c, l_max)
-    return jax.vmap(lambda z: _slice_area_prepared(prep, z, l_min, l_max))(zs)
+    return jax.vmap(lambda z: _slice_area_prepared(prep, z, l_min, l_max, floor))(zs)
 
 
 # ------------------------------------------------------------------ volume
@@ -423,10 +450,12 @@ def _volume_nodes(c, z_lo, z_hi, l_min, n_slices, uniform_height):
     return jnp.concatenate(zs), jnp.concatenate(ws)
 
 
-def workspace_volume(A, B, l_min, l_max, rotation=None, n_slices=64, slice_batch=8):
-    """Volume (m^3) of the upper-half positional workspace: exact slice areas integrated over z.
+def workspace_volume(A, B, l_min, l_max, rotation=None, n_slices=64, slice_batch=8,
+                     floor="shell_centres"):
+    """Volume (m^3) of the positional workspace above ``floor``: exact slice areas integrated
+    over z.
 
-    The height range is :func:`workspace_z_range` (``max_i c_i,z`` up to the exact top of the
+    The height range is :func:`workspace_z_range` (the floor up to the exact top of the
     outer balls' intersection, so no node is wasted above the workspace and the area's
     vanishing at the top is a panel end rather than an interior kink); the quadrature is
     Gauss-Legendre on panels that end where the area has its square-root cusps, with a
@@ -444,6 +473,11 @@ def workspace_volume(A, B, l_min, l_max, rotation=None, n_slices=64, slice_batch
       slice_batch: slices computed side by side (static; 0: all; default 8). A speed/memory knob that
         does not change the result: under ``vmap`` over many designs a smaller value keeps each
         step's intermediates small enough for the GPU's cache.
+      floor: :data:`WORKSPACE_FLOORS` (static). With ``"base_plane"`` the slab between the
+        base plane and the shells' highest centre gets a panel of its own (``max(2, n_slices
+        // 8)`` more nodes; the area is smooth there, a function of ``(z - c_i,z)^2``), and the
+        nodes above it are those of ``"shell_centres"``: the two volumes differ by the slab's
+        integral alone.
 
     Returns:
       () volume, m^3; 0 for an empty workspace.
@@ -451,10 +485,19 @@ def workspace_volume(A, B, l_min, l_max, rotation=None, n_slices=64, slice_batch
     if n_slices < 2:
         raise ValueError(f"n_slices must be at least 2, got {n_slices}")
     c = shell_centres(A, B, rotation)
+    _floor_height(c, floor)  # checked
     z_lo, z_hi = workspace_z_range(A, B, l_min, l_max, rotation)
+    if floor == "base_plane":  # centres below the base plane: the floor cuts the upper part
+        z_lo = jnp.maximum(z_lo, 0.0)
+        z_hi = jnp.maximum(z_hi, z_lo)
     zs, ws = _volume_nodes(c, z_lo, z_hi, l_min, n_slices, uniform_height=rotation is None)
+    if floor == "base_plane":
+        u, w = (jnp.asarray(v, c.dtype) for v in _gauss_legendre01(max(2, n_slices // 8)))
+        slab = jnp.maximum(jnp.max(c[:, 2]), 0.0)  # its height; 0 when the centres are below the floor
+        zs = jnp.concatenate([zs, z_lo - slab + slab * u])
+        ws = jnp.concatenate([ws, w * slab])
     prep = _prepare(c, l_max)
-    area = lambda z: _slice_area_prepared(prep, z, l_min, l_max)
+    area = lambda z: _slice_area_prepared(prep, z, l_min, l_max, floor)  # noqa: E731
     if slice_batch <= 0 or slice_batch >= n_slices:
         areas = jax.vmap(area)(zs)
     else:
@@ -462,13 +505,14 @@ def workspace_volume(A, B, l_min, l_max, rotation=None, n_slices=64, slice_batch
     return jnp.sum(ws * areas)
 
 
-def workspace_volume_grid(A, B, l_min, l_max, rotation=None, resolution=48, bounds=None):
+def workspace_volume_grid(A, B, l_min, l_max, rotation=None, resolution=48, bounds=None,
+                          floor="shell_centres"):
     """Workspace volume (m^3) by counting grid-cell centres inside all shells (a cross-check).
 
     Independent of the slice machinery: only :func:`inside_workspace` at the centres of
     ``resolution^3`` cells (``resolution`` static) of the box ``bounds = (lower (3,), upper (3,))``
-    m if given, else the intersection of the outer balls' bounding boxes, from
-    ``z_lo = max_i c_i,z`` (upper half) up to ``min_i c_i,z + l_max``. One z-layer at a time
+    m if given, else the intersection of the outer balls' bounding boxes, from the floor's
+    height (``floor``, :data:`WORKSPACE_FLOORS`) up to ``min_i c_i,z + l_max``. One z-layer at a time
     (``lax.map``): resolution 128 holds ~128^2 x 6 distances at once. Its error is that of a
     cell count, ~1e-3 relative at resolution 128 for the SPEC designs; not differentiable.
     """
@@ -477,7 +521,7 @@ def workspace_volume_grid(A, B, l_min, l_max, rotation=None, resolution=48, boun
     if bounds is None:
         lo = jnp.max(c, axis=0) - l_max
         hi = jnp.min(c, axis=0) + l_max
-        lo = lo.at[2].set(jnp.max(c[:, 2]))
+        lo = lo.at[2].set(_floor_height(c, floor))
     else:
         lo, hi = (jnp.asarray(b, dt) for b in bounds)
     hi = jnp.maximum(hi, lo)
@@ -489,7 +533,7 @@ def workspace_volume_grid(A, B, l_min, l_max, rotation=None, resolution=48, boun
 
     def layer(z):
         p = jnp.concatenate([xy, jnp.full((xy.shape[0], 1), z, dt)], axis=1)
-        return jnp.sum(inside_workspace(A, B, p, l_min, l_max, rotation))
+        return jnp.sum(inside_workspace(A, B, p, l_min, l_max, rotation, floor))
 
     counts = jax.lax.map(layer, centres[2])
     return jnp.sum(counts).astype(dt) * jnp.prod(h)

@@ -41,7 +41,8 @@ def run_hexapod_evaluate(cfg: HexapodEvaluateConfig,
     total = len(FIGURE_CASES) + 2
     report("evaluate", 0, total)
     ev = jax.jit(lambda p, c: evaluate(g, p, c, cfg.k1, cfg.k2, payload, cfg.leg_length_range,
-                                       n_slices=cfg.workspace.n_slices))
+                                       n_slices=cfg.workspace.n_slices,
+                                       workspace_floor=cfg.workspace.floor))
     per_case, forces, lengths = {}, {}, {}
     id_fn = jax.jit(lambda c: inverse_dynamics(A, B, bodies, c))
     len_fn = jax.jit(jax.vmap(lambda x: leg_lengths(A, B, x)))
@@ -52,11 +53,13 @@ def run_hexapod_evaluate(cfg: HexapodEvaluateConfig,
         lengths[name] = np.asarray(len_fn(cases[name].pose))
         report("evaluate", i + 1, total)
     main = dict(per_case[cfg.case])
-    V_grid = float(ws.workspace_volume_grid(A, B, l_min, l_max, resolution=cfg.workspace.grid_resolution))
+    floor = cfg.workspace.floor
+    V_grid = float(ws.workspace_volume_grid(A, B, l_min, l_max, resolution=cfg.workspace.grid_resolution,
+                                            floor=floor))
     report("evaluate", total - 1, total)
-    z_lo, z_hi = (float(z) for z in ws.workspace_z_range(A, B, l_min, l_max))
+    z_lo, z_hi = (float(z) for z in ws.workspace_z_range(A, B, l_min, l_max, floor=floor))
     zs = np.linspace(z_lo, z_hi, 60)
-    areas = np.asarray(ws.slice_areas(A, B, jnp.asarray(zs, dtype), l_min, l_max))
+    areas = np.asarray(ws.slice_areas(A, B, jnp.asarray(zs, dtype), l_min, l_max, floor=floor))
     report("evaluate", total, total)
 
     g0 = geometry("sg4")
@@ -89,6 +92,6 @@ def run_hexapod_evaluate(cfg: HexapodEvaluateConfig,
     masks = []
     for z in levels:
         pts = jnp.asarray(np.stack([X, Y, np.full_like(X, z)], -1), dtype)
-        masks.append(np.asarray(ws.inside_workspace(A, B, pts, l_min, l_max)))
+        masks.append(np.asarray(ws.inside_workspace(A, B, pts, l_min, l_max, floor=floor)))
     arrays["sections"] = {"z": levels, "x": xy, "y": xy, "masks": masks}
     return {**result, "_arrays": arrays}

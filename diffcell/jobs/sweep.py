@@ -8,6 +8,7 @@ the functions here turn finished records into the sweep's tables and the data of
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 from typing import Any, Sequence
 
@@ -260,17 +261,17 @@ def _forces_fn(case_name: str, dt: float):
     return (lambda A, B: program(A, B, case)[:, :m]), t
 
 
-@jax.jit
-def _workspace_data(A, B, l_min, l_max):
-    z_lo, z_hi = ws.workspace_z_range(A, B, l_min, l_max)
+@functools.partial(jax.jit, static_argnames="floor")
+def _workspace_data(A, B, l_min, l_max, floor="shell_centres"):
+    z_lo, z_hi = ws.workspace_z_range(A, B, l_min, l_max, floor=floor)
     zs = z_lo + (z_hi - z_lo) * jnp.linspace(0.0, 1.0, 60, dtype=A.dtype)
-    areas = ws.slice_areas(A, B, zs, l_min, l_max)
+    areas = ws.slice_areas(A, B, zs, l_min, l_max, floor=floor)
     levels = z_lo + (z_hi - z_lo) * jnp.asarray([0.2, 0.4, 0.6, 0.8], A.dtype)
     xy = jnp.linspace(-0.7, 0.7, 121, dtype=A.dtype)
     X, Y = jnp.meshgrid(xy, xy, indexing="xy")
     masks = jax.vmap(lambda z: ws.inside_workspace(
-        A, B, jnp.stack([X, Y, jnp.full_like(X, z)], -1), l_min, l_max))(levels)
-    volume_grid = ws.workspace_volume_grid(A, B, l_min, l_max, resolution=32)
+        A, B, jnp.stack([X, Y, jnp.full_like(X, z)], -1), l_min, l_max, floor=floor))(levels)
+    volume_grid = ws.workspace_volume_grid(A, B, l_min, l_max, resolution=32, floor=floor)
     return zs, areas, levels, xy, masks, volume_grid
 
 
@@ -302,7 +303,8 @@ def figure_data(records: Sequence[dict], model_options: dict) -> list[dict[str, 
     out = []
     for i, r in enumerate(records):
         zs, areas, levels, xy, masks, vg = (np.asarray(v) for v in _workspace_data(
-            jnp.asarray(A[i], dtype), jnp.asarray(B[i], dtype), l_min, l_max))
+            jnp.asarray(A[i], dtype), jnp.asarray(B[i], dtype), l_min, l_max,
+            floor=model_options.get("workspace_floor", "shell_centres")))
         out.append({"A": A[i], "B": B[i], "A0": A0, "B0": B0, "t": times,
                     "forces": {c: forces[c][i] for c in FIGURE_CASES}, "zs": zs, "areas": areas,
                     "sections": {"z": levels, "x": xy, "y": xy, "masks": list(masks)},

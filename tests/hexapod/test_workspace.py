@@ -214,6 +214,45 @@ def test_hemispherical_shell_volume_when_all_legs_are_co_centred():
     assert float(volume_grid(A, B, L_MIN, L_MAX, resolution=GRID_RES)) == pytest.approx(exact, rel=1e-2)
 
 
+volume_from = jax.jit(ws.workspace_volume, static_argnames=("n_slices", "floor"))
+volume_grid_from = jax.jit(ws.workspace_volume_grid, static_argnames=("resolution", "floor"))
+
+
+def test_base_plane_floor_adds_the_slab_below_the_shell_centres():
+    """Co-centred legs: the base-plane floor adds the shell's band between the base plane and
+    its centre, pi (l_max^2 - l_min^2) h (closed form); the grid count (inside_workspace only)
+    agrees; below the floor no slice has area."""
+    A = jnp.tile(jnp.array([0.1, -0.05, 0.04]), (6, 1))
+    B = jnp.tile(jnp.array([0.02, 0.03, -0.0185]), (6, 1))
+    h = 0.04 + 0.0185
+    exact = 2.0 / 3.0 * np.pi * (L_MAX**3 - L_MIN**3) + np.pi * (L_MAX**2 - L_MIN**2) * h
+    assert float(volume_from(A, B, L_MIN, L_MAX, floor="base_plane")) == pytest.approx(exact, rel=1e-10)
+    assert float(volume_grid_from(A, B, L_MIN, L_MAX, resolution=GRID_RES, floor="base_plane")) == (
+        pytest.approx(exact, rel=1e-2))
+    annulus = np.pi * (L_MAX**2 - L_MIN**2)
+    areas = ws.slice_areas(A, B, jnp.array([-0.01, 0.01, h + 0.01]), L_MIN, L_MAX, floor="base_plane")
+    np.testing.assert_allclose(np.asarray(areas), [0.0, annulus, annulus], rtol=1e-12)
+    c = jnp.array([0.08, -0.08, h])
+    below, above = c + jnp.array([L_MIN + 0.01, 0.0, -h - 1e-3]), c + jnp.array([L_MIN + 0.01, 0.0, -h + 1e-3])
+    assert [bool(ws.inside_workspace(A, B, p, L_MIN, L_MAX, floor="base_plane")) for p in (below, above)] == [False, True]
+    assert not bool(ws.inside_workspace(A, B, above, L_MIN, L_MAX))  # under the shell centres
+    with pytest.raises(ValueError, match="workspace floor must be one of shell_centres, base_plane"):
+        ws.workspace_volume(A, B, L_MIN, L_MAX, floor="ground")
+
+
+def test_base_plane_floor_gives_the_thesis_volume_of_the_initial_design():
+    """The thesis's V_W of the SPEC initial design, 0.20086 m^3, is counted from the base plane:
+    within 0.5 % with that floor, 5 % low with the shell centres' plane; the grid count
+    agrees with the slices."""
+    label, A, B = DESIGNS[0]
+    assert label == "sg4-x0"
+    v = float(volume_from(A, B, L_MIN, L_MAX, floor="base_plane"))
+    assert v == pytest.approx(0.20086, rel=5e-3)
+    assert float(volume_grid_from(A, B, L_MIN, L_MAX, resolution=GRID_RES, floor="base_plane")) == (
+        pytest.approx(v, rel=1e-2))
+    assert float(volume(A, B, L_MIN, L_MAX)) < 0.96 * 0.20086
+
+
 @pytest.mark.parametrize("idx", [0, 2, 9], ids=[DESIGNS[i][0] for i in (0, 2, 9)])
 def test_volume_matches_grid_count(idx):
     label, A, B = DESIGNS[idx]

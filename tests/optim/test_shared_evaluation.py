@@ -63,6 +63,31 @@ def test_shared_evaluation_gives_the_fused_cost_constraints_and_report():
                                    rtol=1e-12, atol=1e-12, err_msg=f)
 
 
+def test_the_workspace_floor_is_a_model_option_of_the_evaluation():
+    """``workspace_floor="base_plane"`` reaches the evaluation (here through the shared program
+    and the re-evaluation, which use the fused evaluation's ``evaluate``): V_W is the workspace
+    module's base-plane volume of each design (an independent call), at least the
+    shell-centre one (x0's by the slab), and F follows it."""
+    from diffcell.hexapod import workspace as ws
+
+    family, case = "sg4", "I"
+    X = np.concatenate([np.asarray(geometry(family).x0)[None], _designs(family, 2, seed=2)])
+    base = hx.reevaluate(family, X, case, 0.1, 100.0, evaluation="shared",
+                         workspace_floor="base_plane", **FAST)
+    centres = hx.reevaluate(family, X, case, 0.1, 100.0, evaluation="shared", **FAST)
+    volume = jax.jit(ws.workspace_volume, static_argnames=("n_slices", "floor"))
+    lo, hi = hx.LEG_LENGTH_RANGE
+    for i, x in enumerate(X):
+        A, B = geometry(family).build(jnp.asarray(x))
+        v = float(volume(A, B, lo, hi, n_slices=FAST["n_slices"], floor="base_plane"))
+        assert float(base["V_W"][i]) == pytest.approx(v, rel=1e-12)
+    V, V_c = np.asarray(base["V_W"]), np.asarray(centres["V_W"])
+    assert np.all(V >= V_c - 1e-12) and V[0] > 1.03 * V_c[0]  # x0's workspace reaches the slab
+    np.testing.assert_allclose(base["F"] - centres["F"], -100.0 * (V - V_c), rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError, match="workspace_floor must be one of shell_centres, base_plane"):
+        hx.hexapod_model(family, case, workspace_floor="ground", **FAST)
+
+
 def test_a_designs_numbers_do_not_depend_on_the_other_rows_of_its_block():
     # the runner of these settings (n_slices 16, the default leg range and singularity
     # threshold) that every model of them holds: its program is the first test's
