@@ -43,14 +43,20 @@ def log(msg: str) -> None:
     print(f"[sweep_cli {time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
+# model settings added after 76266fb, at the value that gives 76266fb's model: left out of the
+# comparison key, so that a baseline's records match this code's
+_LATER_DEFAULTS = {("workspace_floor", "shell_centres")}
+
+
 def _records(out: Path) -> dict:
     """The stored records by what the run is (not by run id: the id's hash changes with the
     package version, so two codes' ids differ)."""
     recs = {}
     for p in sorted(out.glob("runs/*/result.json")):
         r = json.loads(p.read_text())
+        model = {k: v for k, v in (r.get("model") or {}).items() if (k, v) not in _LATER_DEFAULTS}
         key = json.dumps([r["geometry"], r["case"], r["k1"], r["k2"], r["method"], r["seed"],
-                          r.get("options"), r.get("model")], sort_keys=True)
+                          r.get("options"), model], sort_keys=True)
         recs[key] = {"F": r["F"], "variables": r["variables"], "evaluations": r["evaluations"]}
     return recs
 

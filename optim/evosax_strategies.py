@@ -122,9 +122,8 @@ def _fitness_rules(distribution: bool, constrained: bool, bound_penalty: float, 
 
 
 @functools.partial(jax.tree_util.register_dataclass,
-                   data_fields=["es", "params", "keys", "k_init", "u", "started", "constrained",
-                                "gen", "n", "best_x", "best_f", "best_v", "history", "lower",
-                                "upper"],
+                   data_fields=["es", "params", "keys", "k_init", "u", "started", "gen", "n",
+                                "best_x", "best_f", "best_v", "history", "lower", "upper"],
                    meta_fields=[])
 @dataclasses.dataclass(frozen=True)
 class EvosaxState:
@@ -136,7 +135,7 @@ class EvosaxState:
         the last ask in normalised coordinates (population-based strategies: the initial
         population until it is evaluated). started: () evosax's state holds an evaluated start
         (distribution-based: from ``init``; population-based: after the first ``tell``).
-        constrained: () the problem has constraints. gen: () generations told. n: ()
+        gen: () generations told. n: ()
         evaluations. best_x, best_f, best_v: the best design so far (Deb's rules), its cost and
         violation. history: ``best``, ``violation``, ``mean`` (G,) per generation. lower, upper:
         (k,) the box.
@@ -148,7 +147,6 @@ class EvosaxState:
     k_init: jax.Array
     u: jax.Array
     started: jax.Array
-    constrained: jax.Array
     gen: jax.Array
     n: jax.Array
     best_x: jax.Array
@@ -260,7 +258,7 @@ class Evosax:
         lower, upper, x0s = _box(problem, x0)
         params = self.evosax_params(problem.dim)
         return _evosax_init(self, lower, upper, as_key(key), None if x0s is None else x0s[0],
-                            params, problem.constraints is not None)
+                            params)
 
     def ask(self, state: EvosaxState):
         """``(x (P, k), state)``: the candidates to evaluate next."""
@@ -301,8 +299,8 @@ class Evosax:
         )
 
 
-@functools.partial(jax.jit, static_argnums=(0, 6))
-def _evosax_init(strategy: Evosax, lower, upper, key, x0, params, constrained: bool) -> EvosaxState:
+@functools.partial(jax.jit, static_argnums=0)
+def _evosax_init(strategy: Evosax, lower, upper, key, x0, params) -> EvosaxState:
     k = lower.shape[-1]
     algo = strategy._algo(k)
     P = strategy._size(k)
@@ -325,8 +323,7 @@ def _evosax_init(strategy: Evosax, lower, upper, key, x0, params, constrained: b
     G = int(strategy.generations)
     nan = jnp.full((G,), jnp.nan, dtype)
     return EvosaxState(es=es, params=params, keys=jax.random.split(key, G), k_init=k_init, u=u,
-                       started=started, constrained=jnp.asarray(constrained),
-                       gen=jnp.asarray(0, jnp.int32), n=jnp.asarray(0, jnp.int32),
+                       started=started, gen=jnp.asarray(0, jnp.int32), n=jnp.asarray(0, jnp.int32),
                        best_x=lower + width * u0, best_f=inf, best_v=inf,
                        history={"best": nan, "violation": nan, "mean": nan},
                        lower=lower, upper=upper)
@@ -426,11 +423,8 @@ def evosax_minimize(
       constraint_tolerance: feasibility tolerance on the total violation.
       x0: overrides ``problem.x0``.
     """
-    strategy = Evosax(strategy, population, generations, std_init, strategy_kwargs or {},
-                      params or {}, bound_penalty, constraint_tolerance)
-    if problem.cost is None:
-        strategy.needs(problem)
-    strategy.evosax_params(problem.dim)  # unknown fields: a ValueError before anything compiles
     from .strategy import run
 
-    return run(strategy, problem, key, x0=x0)
+    # Evosax.init checks the problem and the params before anything compiles
+    return run(Evosax(strategy, population, generations, std_init, strategy_kwargs or {},
+                      params or {}, bound_penalty, constraint_tolerance), problem, key, x0=x0)
