@@ -25,7 +25,7 @@ from diffcell.hexapod.dynamics import inverse_dynamics, inverse_dynamics_at
 from diffcell.hexapod.newton_euler import inverse_condition_numbers, leg_forces_and_lengths, platform_motion
 from diffcell.hexapod.geometry import INITIAL_POSE, LEG_LENGTH_RANGE, Geometry
 from diffcell.hexapod.kinematics import inverse_condition_number, leg_lengths
-from diffcell.hexapod.workspace import WORKSPACE_FLOORS, workspace_volume
+from diffcell.hexapod.workspace import checked_floor, workspace_volume
 
 __all__ = ["DesignEvaluation", "evaluate", "leg_forces"]
 
@@ -111,9 +111,7 @@ def evaluate(geometry: Geometry, params, case: Case, k1: float = 0.1, k2: float 
       workspace_floor: the workspace's floor (static; ``"shell_centres"`` or ``"base_plane"``,
         :data:`diffcell.hexapod.workspace.WORKSPACE_FLOORS`).
     """
-    if workspace_floor not in WORKSPACE_FLOORS:
-        raise ValueError(f"workspace_floor must be one of {', '.join(WORKSPACE_FLOORS)}, got "
-                         f"{workspace_floor!r}")
+    checked_floor(workspace_floor, "workspace_floor")
     if method not in METHODS:
         raise ValueError(f"unknown inverse-dynamics method {method!r}: expected one of {', '.join(METHODS)}")
     params = jnp.asarray(params)

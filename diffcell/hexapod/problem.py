@@ -47,7 +47,7 @@ from diffcell.hexapod.cases import CASES, Case, case_study, compress_case
 from diffcell.hexapod.design import evaluate
 from diffcell.hexapod.geometry import LEG_LENGTH_RANGE, Geometry, geometry
 from diffcell.hexapod.kinematics import inverse_condition_number, leg_lengths
-from diffcell.hexapod.workspace import WORKSPACE_FLOORS, workspace_volume
+from diffcell.hexapod.workspace import checked_floor, workspace_volume
 
 from diffcell.optim.problem import EVALUATION_LAYOUTS, Problem, checked_choice, evaluation_layout
 from diffcell.optim.strategy import Evaluation
@@ -234,9 +234,7 @@ def hexapod_model(geometry_name: str, case: str = "I", *, evaluator: str = "anal
     """
     if evaluator not in EVALUATORS:
         raise ValueError(f"unknown evaluator {evaluator!r}: expected one of {EVALUATORS}")
-    if workspace_floor not in WORKSPACE_FLOORS:
-        raise ValueError(f"workspace_floor must be one of {', '.join(WORKSPACE_FLOORS)}, got "
-                         f"{workspace_floor!r}")
+    checked_floor(workspace_floor, "workspace_floor")
     g = _family(geometry_name)
     x64 = jax.config.jax_enable_x64 if float64 is None else bool(float64)
     dtype = jnp.float64 if x64 else jnp.float32

@@ -68,19 +68,25 @@ __all__ = [
     "workspace_volume_grid",
     "COINCIDENT_TOL",
     "WORKSPACE_FLOORS",
+    "checked_floor",
 ]
 
 WORKSPACE_FLOORS = ("shell_centres", "base_plane")
 """The workspace's lower bounds a function here takes (``floor``; module docstring)."""
 
 
+def checked_floor(floor: str, what: str = "workspace floor") -> str:
+    """``floor`` if it is one of :data:`WORKSPACE_FLOORS`; a ValueError naming ``what`` otherwise."""
+    if floor not in WORKSPACE_FLOORS:
+        raise ValueError(f"{what} must be one of {', '.join(WORKSPACE_FLOORS)}, got {floor!r}")
+    return floor
+
+
 def _floor_height(c, floor: str):
     """The lowest platform height ``floor`` allows, m (``c`` the (6, 3) shell centres)."""
-    if floor == "shell_centres":
+    if checked_floor(floor) == "shell_centres":
         return jnp.max(c[:, 2])
-    if floor == "base_plane":
-        return jnp.zeros((), c.dtype)
-    raise ValueError(f"workspace floor must be one of {', '.join(WORKSPACE_FLOORS)}, got {floor!r}")
+    return jnp.zeros((), c.dtype)
 
 COINCIDENT_TOL = 1e-6
 """Relative tolerance (times ``l_max``) under which two legs' shell centres count as the same
