@@ -45,7 +45,7 @@ def log(msg: str) -> None:
 
 # model settings added after 76266fb, at the value that gives 76266fb's model: left out of the
 # comparison key, so that a baseline's records match this code's
-_LATER_DEFAULTS = {("workspace_floor", "shell_centres")}
+_LATER_DEFAULTS = {"workspace_floor": "shell_centres"}
 
 
 def _records(out: Path) -> dict:
@@ -54,7 +54,7 @@ def _records(out: Path) -> dict:
     recs = {}
     for p in sorted(out.glob("runs/*/result.json")):
         r = json.loads(p.read_text())
-        model = {k: v for k, v in (r.get("model") or {}).items() if (k, v) not in _LATER_DEFAULTS}
+        model = {k: v for k, v in (r.get("model") or {}).items() if k not in _LATER_DEFAULTS or _LATER_DEFAULTS[k] != v}
         key = json.dumps([r["geometry"], r["case"], r["k1"], r["k2"], r["method"], r["seed"],
                           r.get("options"), model], sort_keys=True)
         recs[key] = {"F": r["F"], "variables": r["variables"], "evaluations": r["evaluations"]}

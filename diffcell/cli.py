@@ -739,7 +739,8 @@ def sweep(
 
     def draw(spec, rec):  # a finished run's figures, rendered while the sweep goes on
         # (a record yielded again with its deferred MJX numbers has its figures already)
-        if figs is not None and spec.method != "nsga2" and spec.id not in drawn:
+        # (the extended GA's seeds have none: its optima are in the tables)
+        if figs is not None and spec.method != "nsga2" and spec.study != "extended" and spec.id not in drawn:
             _design_figures(figs, "runs", rec, job.figure_data([rec], model)[0])
             drawn.add(spec.id)
 
@@ -750,7 +751,16 @@ def sweep(
         grid = by_study.get("grid", [])
         stages("tables", 0, 4)
         text = [f"# Sweep {cfg.name}\n"]
-        text.append(_tables(run, "summary", summary_rows(grid), "Optimised designs (source results-table columns)"))
+        text.append(_tables(run, "summary", summary_rows(grid + by_study.get("extended", [])),
+                            "Optimised designs (source results-table columns; protocol: thesis = the "
+                            "source's GA settings, extended = stall window, hybrid SLSQP polish)"))
+        cells = [(g, c, k1, k2) for g in cfg.geometries for c in cfg.cases for k1 in cfg.k1 for k2 in cfg.k2]
+        every = list({r["run_id"]: r for rs in by_study.values() for r in rs}.values())  # a run once
+        text.append(_tables(run, "cells", job.cell_rows(every, cells),
+                            "Best-known F per cell (any method and seed of the sweep) against each GA protocol"))
+        trend = job.trend_rows(every, cells)
+        if trend:
+            text.append(_tables(run, "trend", trend, "Weighting trend: the smaller k2 gives the smaller V_W and W1"))
         if "comparison" in by_study:
             text.append(_tables(run, "comparison", comparison_rows(by_study["comparison"]),
                                 "Optimiser comparison (SPEC §2.3)"))
@@ -764,11 +774,19 @@ def sweep(
 
         off_task = dict(model, evaluation=cfg.execution.sweep_execution(jax.default_backend()).evaluation_layout)
         cross = job.cross_case_rows(grid, off_task) if cfg.off_task else []
-        robust = job.robustness_rows(grid, off_task) if cfg.off_task else []
+        # the -y load on the grid's optima and on each cell's reported (extended) optimum
+        reported = job.reported_optima(by_study.get("extended", []), cells)
+        robust = job.robustness_rows(grid + reported, off_task) if cfg.off_task else []
         if cross:
             text.append(_tables(run, "case_I_on_II", cross, "Designs optimised for case I, evaluated on case II"))
         if robust:
             text.append(_tables(run, "robustness", robust, "Robustness: 500 N along -y against +x"))
+        if "sg4" in cfg.geometries and "I" in cfg.cases:
+            initial = job.initial_design("sg4", "I", off_task)
+            text.append(_tables(run, "thesis", job.thesis_rows(every, initial, robust,
+                                                               by_study.get("comparison", [])),
+                                "Side by side with the thesis (the numbers of its Tables 3.7, 3.8 and "
+                                "§3.2.5.3 that the reference material quotes)"))
         run.write_text("tables.md", "\n".join(text))
         stages("tables", 4, 4)
         figures = []
@@ -782,7 +800,8 @@ def sweep(
                             "F on case II", "designs optimised for case I, evaluated on case II")
             if robust:
                 figs.submit("render_png", "robustness.png", "grouped_bars_figure",
-                            labels, {"+x (case II)": [r["max_force_manufacturing_N_plus_x"] for r in robust],
+                            [f"{r['geometry']}-{r['case']}-k2={r['k2']:g}"
+                             + ("" if r["protocol"] == "thesis" else f" ({r['protocol']})") for r in robust], {"+x (case II)": [r["max_force_manufacturing_N_plus_x"] for r in robust],
                                      "-y (robustness)": [r["max_force_manufacturing_N_minus_y"] for r in robust]},
                             "max leg force while the 500 N force acts [N]", "robustness: -y load")
             for p in job.pareto_sets(by_study.get("pareto", []), grid):
@@ -792,8 +811,8 @@ def sweep(
                 figs.submit("render_png", "comparison_convergence.png", "convergence_figure",
                             {r["method"]: r["history"] for r in by_study["comparison"]}, "optimiser comparison")
             # runs stored by an earlier invocation: their figures are rebuilt too
-            ordered = [records[s.id] for s in specs
-                       if s.id in records and s.method != "nsga2" and s.id not in drawn]
+            ordered = [records[s.id] for s in specs if s.id in records and s.method != "nsga2"
+                       and s.study != "extended" and s.id not in drawn]
             for rec, arr in zip(ordered, job.figure_data(ordered, model)):
                 _design_figures(figs, "runs", rec, arr)
             figures = figs.close(lambda done, total: stages("figures", done, total))

@@ -326,8 +326,8 @@ class WorkspaceSection(StrictModel):
     n_slices: Annotated[int, Field(ge=4, le=1024)] = 48
     grid_resolution: Annotated[int, Field(ge=8, le=256)] = 48
     floor: Literal["shell_centres", "base_plane"] = Field(
-        "shell_centres", description="the workspace's floor: the shells' centre plane, or the "
-        "base frame's plane p_z >= 0 (the thesis's volumes)")
+        "base_plane", description="the workspace's floor: the base frame's plane p_z >= 0 (the "
+        "thesis's volumes; diffcell.hexapod.workspace.DEFAULT_FLOOR), or the shells' centre plane")
 
 
 class HexapodEvaluateConfig(StrictModel):
@@ -557,8 +557,8 @@ class ModelSection(StrictModel):
     leg_length_range: tuple[PositiveFloat, PositiveFloat] = (0.45, 0.70)
     min_inverse_condition: Annotated[float, Field(gt=0, lt=1)] = 1e-3
     workspace_floor: Literal["shell_centres", "base_plane"] = Field(
-        "shell_centres", description="the workspace volume's floor: the shells' centre plane, or "
-        "the base frame's plane p_z >= 0 (the thesis's volumes)")
+        "base_plane", description="the workspace volume's floor: the base frame's plane p_z >= 0 "
+        "(the thesis's volumes; diffcell.hexapod.workspace.DEFAULT_FLOOR), or the shells' centre plane")
 
     @field_validator("leg_length_range")
     @classmethod
@@ -686,6 +686,9 @@ class ExecutionSection(StrictModel):
         None, description="the SciPy baselines' evaluations where options.<method> does not set "
         "them (null: sequential on a CPU, lockstep elsewhere; host_threads: the solves side by "
         "side on the host's cores)")
+    polish_gradients: Literal["central_differences", "autodiff"] | None = Field(
+        None, description="the extended GA's SLSQP polish (null: central_differences, through the "
+        "shared program: nothing to compile; autodiff: three programs per family and case)")
 
     def sweep_execution(self, platform: str = "cpu"):
         """The :class:`~diffcell.jobs.sweep_runs.SweepExecution` of this section; ``platform``
@@ -801,9 +804,41 @@ class ParetoSection(StrictModel):
         return self
 
 
+class HybridSection(StrictModel):
+    """MATLAB ``ga``'s ``HybridFcn``: a local solve from the GA's best design when it stops
+    (:func:`diffcell.optim.hybrid_polish`)."""
+
+    method: Literal["sqp"] = Field("sqp", description="the local solver: SciPy SLSQP")
+    max_evaluations: PositiveInt = Field(200, description="its budget of cost-and-gradient calls")
+    tolerance: Annotated[float, Field(gt=0, lt=1)] = Field(1e-9, description="SLSQP's ftol")
+
+
+class ExtendedSection(StrictModel):
+    """The GA with what MATLAB's ``ga`` offers and the thesis did not use: a stall rule that
+    needs real stagnation, several seeds and the hybrid SLSQP polish. It runs every cell of the
+    grid (geometry x case x k1 x k2) next to the thesis protocol, and its best seed is the
+    cell's reported optimum."""
+
+    enabled: bool = True
+    seeds: list[Seed] = Field(default_factory=lambda: [0, 1, 2], min_length=1)
+    ga: dict[str, Any] = Field(default_factory=lambda: {"stall_generations": 5, "tolerance": 1e-3},
+                               description="GASettings on top of the sweep's ga section")
+    hybrid: HybridSection = HybridSection()
+
+    @field_validator("seeds", mode="before")
+    @classmethod
+    def _scalar_seeds(cls, v):
+        return [v] if isinstance(v, int) and not isinstance(v, bool) else v
+
+    @model_validator(mode="after")
+    def _settings(self):
+        _unique(list(self.seeds), "extended.seeds")
+        return self
+
+
 class SweepConfig(_OptimizerSections):
     """``diffcell sweep``: the grid geometry x case x (k1, k2) x method x seed, plus the
-    optimiser comparison, the GD2+6 comparison and Pareto fronts."""
+    optimiser comparison, the GD2+6 comparison, Pareto fronts and the extended GA."""
 
     name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")] = "sweep"
     geometries: list[GeometryName] = Field(min_length=1)
@@ -815,6 +850,7 @@ class SweepConfig(_OptimizerSections):
     comparison: ComparisonSection = ComparisonSection(enabled=False)
     gd_comparison: GDComparisonSection = GDComparisonSection(enabled=False)
     pareto: ParetoSection = ParetoSection(enabled=False)
+    extended: ExtendedSection = ExtendedSection(enabled=False)
 
     @field_validator("k1", "k2", "seeds", mode="before")
     @classmethod
@@ -830,4 +866,8 @@ class SweepConfig(_OptimizerSections):
                 if m == "nsga2":
                     raise ValueError("methods: nsga2 is multi-objective; use the pareto section")
                 _check_method_geometry(m, g, f"methods: {m} on {g}")
+        if self.extended.enabled:
+            _ga_settings({**self.ga, **self.extended.ga}, "extended.ga")
+            for g in self.geometries:
+                _check_method_geometry("ga", g, f"extended: the GA on {g}")
         return self

@@ -14,6 +14,7 @@ from .ga import (AdaptFeasibleMutation, BlendCrossover, GAOutput, GASettings, Ga
                  StochasticUniformSelection, TournamentSelection, TwoStageGA, TwoStageState, ga,
                  ga_run, two_stage_ga, two_stage_ga_run)
 from .gradient import GradientMultistart, GradientSettings, GradientState, multistart
+from .hybrid import hybrid_polish
 from .minimize import METHODS, minimize
 from .nsga2 import NSGA2Settings, nsga2, nsga2_run
 from .problem import Problem
@@ -56,6 +57,7 @@ __all__ = [
     "GradientMultistart",
     "GradientState",
     "sqp",
+    "hybrid_polish",
     "multistart_sqp",
     "global_search",
     "evosax_minimize",

@@ -40,7 +40,7 @@ from .problem import Problem, checked_choice, host_evaluation, sanitize_cost, to
 from .result import Result
 
 __all__ = ["sqp", "multistart_sqp", "global_search", "LocalFunctions", "local_functions",
-           "local_solves_mode", "lockstep_program", "LOCKSTEP_ROWS"]
+           "difference_functions", "GRADIENTS", "local_solves_mode", "lockstep_program", "LOCKSTEP_ROWS"]
 
 
 class _BudgetExhausted(Exception):
@@ -150,6 +150,81 @@ def _local_functions(problem: Problem, host: Callable | None) -> LocalFunctions:
             return problem.evaluate(X), problem.violation(X), problem.max_constraint(X)
 
     return LocalFunctions(vg, g, gj, batch, BATCH_CHUNK)
+
+
+GRADIENTS = ("autodiff", "central_differences")
+"""How SLSQP gets its gradients: JAX's (:func:`local_functions`: programs of their own, compiled
+per problem) or central differences of the problem's batched evaluation
+(:func:`difference_functions`: nothing new to compile)."""
+
+
+@functools.lru_cache(maxsize=32)
+def _batched_cost_constraints(problem: Problem) -> Callable:
+    """``X (B, k) -> (f (B,), c (B, m))`` host arrays: the problem's host evaluation if it has
+    one, else one jitted call of its fused or separate functions (``m = 0`` unconstrained)."""
+    from .ga import problem_fused_cost_constraints
+
+    host = host_evaluation(problem)
+    if host is not None:
+        return lambda X: tuple(np.asarray(a, dtype=np.float64) for a in host(np.asarray(X)))
+    fused = problem_fused_cost_constraints(problem)
+    if fused is None:
+        cons = problem.constraints
+
+        def fused(X):
+            c = cons(X) if cons is not None else jnp.zeros((X.shape[0], 0), X.dtype)
+            return problem.cost(X), c
+    program = jax.jit(fused)
+    return lambda X: tuple(np.asarray(a, dtype=np.float64) for a in program(jnp.asarray(X)))
+
+
+def difference_functions(problem: Problem) -> LocalFunctions:
+    """:class:`LocalFunctions` whose gradients and constraint Jacobians are central differences:
+    a design and its ``2 k`` neighbours ``x +- h_i e_i`` (``h_i = eps^(1/3) (upper_i - lower_i)``,
+    ``eps`` the running precision's; a neighbour past a bound is clipped onto it and the
+    difference divided by the actual step) go through ONE call of the problem's batched
+    evaluation (:func:`_batched_cost_constraints`), whose answer also serves the constraints and
+    their Jacobian at that design. MATLAB's ``fmincon`` differences by default too.
+
+    Why: with a host evaluation shared by every family (a sweep's ``shared`` program) this
+    compiles nothing, where :func:`local_functions` compiles three programs per problem (10-15 s
+    each on a CPU). Counting: one value-and-gradient call evaluates ``2 k + 1`` designs.
+    Each call gives new functions (they keep their last design's answer), one per solve: two
+    solves of one problem in two threads never share an answer."""
+    both = _batched_cost_constraints(problem)
+    lower, upper = problem.lower, problem.upper
+    eps = float(np.finfo(jax.dtypes.canonicalize_dtype(np.float64)).eps)
+    h = eps ** (1.0 / 3.0) * (upper - lower)
+    k = problem.dim
+    constrained = problem.constraints is not None
+    last: dict = {}
+
+    def at(x):
+        x = np.asarray(x, dtype=np.float64)
+        if last.get("x") is not None and np.array_equal(last["x"], x):
+            return last["out"]
+        plus = np.minimum(x + h, upper)
+        minus = np.maximum(x - h, lower)
+        X = np.repeat(x[None], 2 * k + 1, axis=0)
+        X[1 + np.arange(k), np.arange(k)] = plus
+        X[1 + k + np.arange(k), np.arange(k)] = minus
+        f, c = both(X)
+        step = plus - minus
+        grad = (f[1:k + 1] - f[k + 1:]) / step
+        jac = ((c[1:k + 1] - c[k + 1:]) / step[:, None]).T if constrained else None
+        last["x"], last["out"] = x.copy(), (f[0], grad, c[0] if constrained else None, jac)
+        return last["out"]
+
+    def batch(X):
+        f, c = both(X)
+        c = np.where(np.isnan(c), np.inf, c)
+        f = np.where(np.isnan(f), np.inf, f)
+        if c.shape[-1] == 0:
+            return f, np.zeros_like(f), np.full_like(f, -np.inf)
+        return f, np.sum(np.maximum(c, 0.0), axis=-1), np.max(c, axis=-1)
+
+    return LocalFunctions(lambda x: at(x)[:2], (lambda x: at(x)[2]) if constrained else None,
+                          (lambda x: at(x)[3]) if constrained else None, batch, None)
 
 
 LOCKSTEP_ROWS = 32  # rows of the lockstep program: MultiStart's 30 solves side by side (source)
@@ -424,9 +499,13 @@ def sqp(
     max_iterations: int = 1000,
     constraint_tolerance: float = 1e-6,
     local_solves: str = "sequential",
+    gradients: str = "autodiff",
 ) -> Result:
     """Local SQP (SciPy SLSQP) from ``x0`` (default ``problem.x0``, else the box centre).
-    ``local_solves``: :func:`local_solves_mode`.
+    ``local_solves``: :func:`local_solves_mode`. ``gradients``: :data:`GRADIENTS`
+    (``"central_differences"``: :func:`difference_functions`, where ``local_solves`` does not
+    apply, ``max_evaluations`` caps SLSQP's value-and-gradient calls and ``evaluations``
+    counts the ``2 k + 1`` designs of each).
 
     Returns:
       :class:`Result`; ``history`` per SLSQP iteration (``best`` running minimum of the
@@ -440,7 +519,14 @@ def sqp(
     if x0 is None:
         x0 = problem.x0 if problem.x0 is not None else 0.5 * (problem.lower + problem.upper)
     args = (tolerance, max_iterations, constraint_tolerance)
-    if mode in _SIDE_BY_SIDE:
+    differences = checked_choice(gradients, GRADIENTS, "gradients") == "central_differences"
+    if differences:
+        out = _sqp_solve(problem, difference_functions(problem), x0, int(max_evaluations), *args)
+        rows = 2 * problem.dim + 1  # designs per counted evaluation; the cap counts calls
+        out["evaluations"] *= rows
+        out["trace_evaluations"] = out["trace_evaluations"] * rows
+        mode = "central_differences"
+    elif mode in _SIDE_BY_SIDE:
         out = _side_by_side_solves(problem, [np.asarray(x0, dtype=np.float64)], [int(max_evaluations)],
                                    args, mode)[0]
     else:

@@ -16,6 +16,10 @@ Methods and the function each dispatches to (options are that function's keyword
 ``cma_es``/``de``/  :func:`diffcell.optim.evosax_minimize` with CMA_ES,
 ``pso``             DifferentialEvolution, PSO; ``evosax:<Name>`` runs any evosax strategy
 ==================  ===========================================================================
+
+Every method with a scalar cost also takes ``hybrid``: ``"sqp"`` (or a dict of
+:func:`diffcell.optim.hybrid.hybrid_polish` keywords, e.g. ``{"max_evaluations": 100}``) polishes
+the method's best design with SLSQP when it stops, MATLAB ``ga``'s ``HybridFcn``.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from .baselines import global_search, multistart_sqp, sqp
 from .evosax_strategies import evosax_minimize
 from .ga import GASettings, as_key, ga, problem_fused_cost_constraints, two_stage_ga
 from .gradient import multistart
+from .hybrid import hybrid_polish
 from .nsga2 import nsga2
 from .problem import Problem, host_evaluation
 from .result import Result
@@ -114,13 +119,28 @@ def _two_stage_functions(problem: Problem, inner_bounds_fn: Callable, n_outer: i
     return bounds, joint_cost, joint_cons, joint_both
 
 
-def minimize(problem: Problem, method: str = "ga", key=None, **options) -> Result:
+def _hybrid_options(hybrid) -> dict | None:
+    """:func:`hybrid_polish` keywords of a ``hybrid`` option (None: no polish)."""
+    if hybrid is None or hybrid is False:
+        return None
+    if isinstance(hybrid, str):
+        return {"method": hybrid}
+    if isinstance(hybrid, dict):
+        _check_options(hybrid_polish, hybrid, "hybrid", reserved=("result",))
+        return dict(hybrid)
+    raise ValueError(f"hybrid must be None, a method name ('sqp') or a dict of hybrid_polish "
+                     f"options, got {hybrid!r}")
+
+
+def minimize(problem: Problem, method: str = "ga", key=None, *, hybrid=None, **options) -> Result:
     """Minimise ``problem`` with ``method`` (see the module docstring for the table).
 
     Args:
       problem: a :class:`Problem`.
       method: one of :data:`METHODS`, or ``"evosax:<StrategyName>"``.
       key: PRNG key or int seed (default 0); ignored by ``sqp``.
+      hybrid: ``None`` (default), ``"sqp"`` or a dict of :func:`hybrid_polish` keywords: polish
+        the best design with a local solve when the method stops (not for ``nsga2``).
       **options: keyword arguments of the method's function.
 
     Raises:
@@ -132,6 +152,11 @@ def minimize(problem: Problem, method: str = "ga", key=None, **options) -> Resul
     if not isinstance(method, str):
         raise ValueError(f"method must be a string, one of {list(METHODS)}")
     m = method.strip().lower() if not method.startswith("evosax:") else method
+    polish = _hybrid_options(hybrid)
+    if polish is not None:
+        if m == "nsga2":
+            raise ValueError("hybrid: NSGA-II returns a front, not one design to polish")
+        return hybrid_polish(problem, minimize(problem, method, key, **options), **polish)
     key = as_key(key)
     if m == "ga":
         _check_options(ga, options, m, extra=[f.name for f in dataclasses.fields(GASettings)])

@@ -143,11 +143,15 @@ def test_the_workspace_floor_is_a_model_setting():
     from diffcell.config import HexapodEvaluateConfig, SweepConfig
 
     thesis = REPO / "configs" / "sweeps" / "thesis.yaml"
-    cfg = load_config(thesis, SweepConfig, ["model.workspace_floor=base_plane"])
-    assert cfg.model.options()["workspace_floor"] == "base_plane"
-    assert load_config(thesis, SweepConfig).model.options()["workspace_floor"] == "shell_centres"
+    from diffcell.hexapod.workspace import DEFAULT_FLOOR
+
+    cfg = load_config(thesis, SweepConfig, ["model.workspace_floor=shell_centres"])
+    assert cfg.model.options()["workspace_floor"] == "shell_centres"
+    # the configs' default is the library's (the thesis's floor)
+    assert load_config(thesis, SweepConfig).model.options()["workspace_floor"] == DEFAULT_FLOOR == "base_plane"
     with pytest.raises(ConfigError, match=r"model\.workspace_floor.*'shell_centres' or 'base_plane'"):
         load_config(thesis, SweepConfig, ["model.workspace_floor=ground"])
     ev = load_config(REPO / "configs" / "hexapod" / "evaluate_sg4_initial.yaml", HexapodEvaluateConfig,
-                     ["workspace.floor=base_plane"])
-    assert ev.workspace.floor == "base_plane"
+                     ["workspace.floor=shell_centres"])
+    assert ev.workspace.floor == "shell_centres"
+    assert HexapodEvaluateConfig().workspace.floor == DEFAULT_FLOOR

@@ -1,7 +1,9 @@
 # The thesis protocol (SPEC §2.2-2.3): five geometry families x case studies I and II x
 # k2 in {100, 10}, k1 = 0.1, the source's GA settings; plus the optimiser comparison, the GD2+6
 # two-stage vs single-stage comparison, and NSGA-II Pareto fronts with the weighted optima
-# marked. `diffcell sweep configs/sweeps/thesis.yaml` (= `make run`) writes runs/sweep-thesis/;
+# marked; and the extended GA (what MATLAB's ga offers and the thesis did not use) on every cell,
+# whose best seed is the cell's reported optimum next to the best-known F of the whole sweep.
+# `diffcell sweep configs/sweeps/thesis.yaml` (= `make run`) writes runs/sweep-thesis/;
 # rerunning resumes. Keys: docs/optim.md. SI units, angles in rad.
 name: thesis
 geometries: [sg4, sg8, oa12, gd26u, msp6]   # GD2+6 as its fixed-bounds reparameterisation
@@ -17,7 +19,8 @@ model:
   n_slices: 48             # Gosselin slices of the workspace integral
   leg_length_range: [0.45, 0.70]
   min_inverse_condition: 1.0e-3
-ga:                        # the source's (MATLAB ga) settings
+  workspace_floor: base_plane  # V_W counted from the base frame's plane, as the thesis did
+ga:                        # the source's (MATLAB ga) settings: the "thesis" protocol of the tables
   population: null         # 15 x number of variables
   generations: 50
   tolerance: 1.0e-6
@@ -39,6 +42,14 @@ options:
   multistart: {n_points: 30}                                 # source: 30 start points
   global_search: {trial_points: 10000, stage_one_points: 20} # source: 10000 / 20
 gd_comparison: {enabled: true, case: I, k1: 0.1, k2: 100.0}
+extended:                  # the GA beyond the thesis's settings, on every cell of the grid
+  enabled: true
+  seeds: [0, 1]            # two, for the 2-core CPU's make run; more on a GPU:
+                           # --set 'extended.seeds=[0, 1, 2, 3, 4]'
+  ga: {stall_generations: 5, tolerance: 1.0e-3}  # stall: 5 generations without a 0.1 % gain
+                           # (on top of `ga`); the polish then finishes the basin the GA found
+  hybrid: {method: sqp, max_evaluations: 200, tolerance: 1.0e-9}  # MATLAB's HybridFcn: SLSQP
+                           # from each run's best design, within bounds and constraints
 pareto:
   enabled: true
   geometries: [sg4]

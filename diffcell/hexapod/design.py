@@ -25,7 +25,7 @@ from diffcell.hexapod.dynamics import inverse_dynamics, inverse_dynamics_at
 from diffcell.hexapod.newton_euler import inverse_condition_numbers, leg_forces_and_lengths, platform_motion
 from diffcell.hexapod.geometry import INITIAL_POSE, LEG_LENGTH_RANGE, Geometry
 from diffcell.hexapod.kinematics import inverse_condition_number, leg_lengths
-from diffcell.hexapod.workspace import checked_floor, workspace_volume
+from diffcell.hexapod.workspace import DEFAULT_FLOOR, checked_floor, workspace_volume
 
 __all__ = ["DesignEvaluation", "evaluate", "leg_forces"]
 
@@ -81,7 +81,7 @@ def evaluate(geometry: Geometry, params, case: Case, k1: float = 0.1, k2: float 
              condition_stride: int = 10, min_inverse_condition: float = 1e-3,
              force_cap: float = 1e6, method: str = "newton_euler", time_chunk: int = 0,
              compress: bool = True, slice_batch: int = 8,
-             condition_poses=None, workspace_floor: str = "shell_centres") -> DesignEvaluation:
+             condition_poses=None, workspace_floor: str = DEFAULT_FLOOR) -> DesignEvaluation:
     """Evaluate one design (SPEC §2.2).
 
     Args:
@@ -156,7 +156,7 @@ def evaluate(geometry: Geometry, params, case: Case, k1: float = 0.1, k2: float 
 def _evaluate_joints_traced(A, B, case: Case, k1, k2, condition_poses, *, payload: Payload,
                      leg_range: tuple, n_slices: int, condition_stride: int, force_cap: float,
                      method: str, time_chunk: int, slice_batch: int,
-                     workspace_floor: str = "shell_centres"):
+                     workspace_floor: str = DEFAULT_FLOOR):
     """:func:`evaluate` from the joint centres ``A``, ``B`` (6, 3) m on: ``(F, W1, V_W,
     max_force_positioning, max_force_manufacturing, min_leg_margin, min_inverse_condition)``."""
     bodies = hexapod_bodies(A, B, payload)

@@ -47,7 +47,7 @@ from diffcell.hexapod.cases import CASES, Case, case_study, compress_case
 from diffcell.hexapod.design import evaluate
 from diffcell.hexapod.geometry import LEG_LENGTH_RANGE, Geometry, geometry
 from diffcell.hexapod.kinematics import inverse_condition_number, leg_lengths
-from diffcell.hexapod.workspace import checked_floor, workspace_volume
+from diffcell.hexapod.workspace import DEFAULT_FLOOR, checked_floor, workspace_volume
 
 from diffcell.optim.problem import EVALUATION_LAYOUTS, Problem, checked_choice, evaluation_layout
 from diffcell.optim.strategy import Evaluation
@@ -214,7 +214,7 @@ def hexapod_model(geometry_name: str, case: str = "I", *, evaluator: str = "anal
                   dt: float = 0.01, n_slices: int = 48, leg_range=LEG_LENGTH_RANGE,
                   min_inverse_condition: float = 1e-3, payload: Payload = WORKOBJECT,
                   float64: bool | None = None, mjx_options: tuple = (),
-                  workspace_floor: str = "shell_centres") -> HexapodModel:
+                  workspace_floor: str = DEFAULT_FLOOR) -> HexapodModel:
     """The batched evaluation of family ``geometry_name`` along ``case``.
 
     Args:
@@ -288,7 +288,7 @@ def _mjx_case_arguments(case: str, dt: float, payload: Payload, float64: bool):
 
 @functools.lru_cache(maxsize=64)
 def _analytic_batch(geometry_name: str, n_slices: int, leg_range: tuple, c_min: float,
-                    payload: Payload, workspace_floor: str = "shell_centres") -> Callable:
+                    payload: Payload, workspace_floor: str = DEFAULT_FLOOR) -> Callable:
     """``batch_case(x (B, k), k1, k2, case_args)``: the analytic evaluation with the case as an
     argument (:func:`case_arguments`); one function object per family and settings."""
     g = _family(geometry_name)
@@ -327,7 +327,7 @@ class _SharedJoints:
     rows of its block (checked in tests)."""
 
     def __init__(self, n_slices: int, leg_range: tuple, c_min: float, payload: Payload,
-                 workspace_floor: str = "shell_centres"):
+                 workspace_floor: str = DEFAULT_FLOOR):
         batch_case = _analytic_batch("joints", n_slices, leg_range, c_min, payload, workspace_floor)
 
         def block(J, k1, k2, case_args):
@@ -397,7 +397,7 @@ def _block_pool():
 def shared_joints_runner(n_slices: int = 48, leg_range: tuple = LEG_LENGTH_RANGE,
                          min_inverse_condition: float = 1e-3,
                          payload: Payload = WORKOBJECT,
-                         workspace_floor: str = "shell_centres") -> _SharedJoints:
+                         workspace_floor: str = DEFAULT_FLOOR) -> _SharedJoints:
     """The host-side runner of the shared analytic evaluation (:func:`evaluation_layout`) for
     these settings: ``runner(J (N, 36), k1, k2, case_args) -> (F, W1, V_W,
     max_force_positioning, max_force_manufacturing, min_leg_margin, min_inverse_condition)``,
@@ -526,7 +526,7 @@ def _analytic_constraints(geometry_name: str, leg_range: tuple, c_min: float) ->
 
 @functools.lru_cache(maxsize=64)
 def _mjx_batch(geometry_name: str, dt_case: float, payload, leg_range, c_min, n_slices,
-               mjcf_options: tuple, workspace_floor: str = "shell_centres"):
+               mjcf_options: tuple, workspace_floor: str = DEFAULT_FLOOR):
     """``batch_case(x, k1, k2, case_args)`` with the leg forces from the MJX forward simulation
     (``case_args`` from ``_mjx_case_arguments``: one program for every case)."""
     from diffcell.mjcf import hexapod as hx

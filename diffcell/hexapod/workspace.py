@@ -12,13 +12,13 @@ their intersection also has a mirrored part *below* the base joints (the platfor
 its base, legs pointing down), which no hexapod can reach. Every function here takes a
 ``floor`` (:data:`WORKSPACE_FLOORS`) and keeps only the positions above it:
 
-* ``"shell_centres"`` (the default here): ``p_z > z_lo = max_i c_i,z``, the platform above all
+* ``"base_plane"`` (:data:`DEFAULT_FLOOR`): ``p_z >= 0``, the platform-frame origin on or above
+  the base frame's plane. The thesis's volumes are counted so: the SG4 initial design's V_W is
+  0.2009 m^3 with it (the thesis: 0.20086 m^3), 0.1899 m^3 with ``shell_centres`` (tested).
+* ``"shell_centres"``: ``p_z > z_lo = max_i c_i,z``, the platform above all
   its base joints relative to its top joints. With ``R = I`` every ``c_i,z = a_z - b~_z``
-  (0.0585 m for the SPEC families) and this is exactly the upper half of the shells.
-* ``"base_plane"``: ``p_z >= 0``, the platform-frame origin on or above the base frame's plane,
-  which adds the slab between that plane and the shells' centres. The thesis's volumes are
-  counted so: the SG4 initial design's V_W is 0.2009 m^3 with it (the thesis: 0.20086 m^3),
-  0.1899 m^3 with ``shell_centres`` (tested).
+  (0.0585 m for the SPEC families) and this is exactly the upper half of the shells:
+  ``base_plane``'s volume less the slab between the base plane and the shells' centres.
 
 A horizontal slice at height ``z`` is the intersection of six annuli in the plane: leg ``i``
 contributes an outer circle of radius ``sqrt(l_max^2 - (z - c_i,z)^2)`` and, while
@@ -68,11 +68,15 @@ __all__ = [
     "workspace_volume_grid",
     "COINCIDENT_TOL",
     "WORKSPACE_FLOORS",
+    "DEFAULT_FLOOR",
     "checked_floor",
 ]
 
 WORKSPACE_FLOORS = ("shell_centres", "base_plane")
 """The workspace's lower bounds a function here takes (``floor``; module docstring)."""
+
+DEFAULT_FLOOR = "base_plane"
+"""The floor every function, evaluation, model and config takes when none is named: the thesis's."""
 
 
 def checked_floor(floor: str, what: str = "workspace floor") -> str:
@@ -157,7 +161,7 @@ def shell_centres(A, B, rotation=None):
     return A - B @ R.T
 
 
-def inside_workspace(A, B, positions, l_min, l_max, rotation=None, floor="shell_centres"):
+def inside_workspace(A, B, positions, l_min, l_max, rotation=None, floor=DEFAULT_FLOOR):
     """Whether platform positions lie in the positional workspace above ``floor``.
 
     Args:
@@ -227,7 +231,7 @@ def _highest_point_of_balls(c, radius):
     return jnp.max(jnp.where(ok & inside, cand[:, 2], -jnp.inf))
 
 
-def workspace_z_range(A, B, l_min, l_max, rotation=None, floor="shell_centres"):
+def workspace_z_range(A, B, l_min, l_max, rotation=None, floor=DEFAULT_FLOOR):
     """Height range ``(z_lo, z_hi)`` (m) that contains the workspace above ``floor``.
 
     ``z_lo`` is the floor's height (``max_i c_i,z`` for ``"shell_centres"``, 0 for
@@ -374,14 +378,14 @@ def _prepare(c, l_max):
     return cxy, c[:, 2], active
 
 
-def _slice_area_prepared(prep, z, l_min, l_max, floor="shell_centres"):
+def _slice_area_prepared(prep, z, l_min, l_max, floor=DEFAULT_FLOOR):
     cxy, cz, active = prep
     area = _slice_area_centred(cxy, z - cz, active, l_min, l_max)
     above = (z > jnp.max(cz)) if floor == "shell_centres" else (z >= 0.0)
     return jnp.where(above, area, 0.0)
 
 
-def slice_area(A, B, z, l_min, l_max, rotation=None, floor="shell_centres"):
+def slice_area(A, B, z, l_min, l_max, rotation=None, floor=DEFAULT_FLOOR):
     """Exact area (m^2) of the workspace slice at height ``z`` (m), a scalar.
 
     The slice is the intersection of six annuli (module docstring); it is empty (area 0) below
@@ -397,7 +401,7 @@ def slice_area(A, B, z, l_min, l_max, rotation=None, floor="shell_centres"):
     return _slice_area_prepared(_prepare(c, l_max), jnp.asarray(z, c.dtype), l_min, l_max, floor)
 
 
-def slice_areas(A, B, zs, l_min, l_max, rotation=None, floor="shell_centres"):
+def slice_areas(A, B, zs, l_min, l_max, rotation=None, floor=DEFAULT_FLOOR):
     """Slice areas (n,) m^2 at heights ``zs`` (n,) m (e.g. to plot area against height)."""
     c = shell_centres(A, B, rotation)
     _floor_height(c, floor)  # checked
@@ -457,7 +461,7 @@ def _volume_nodes(c, z_lo, z_hi, l_min, n_slices, uniform_height):
 
 
 def workspace_volume(A, B, l_min, l_max, rotation=None, n_slices=64, slice_batch=8,
-                     floor="shell_centres"):
+                     floor=DEFAULT_FLOOR):
     """Volume (m^3) of the positional workspace above ``floor``: exact slice areas integrated
     over z.
 
@@ -492,7 +496,9 @@ def workspace_volume(A, B, l_min, l_max, rotation=None, n_slices=64, slice_batch
         raise ValueError(f"n_slices must be at least 2, got {n_slices}")
     c = shell_centres(A, B, rotation)
     _floor_height(c, floor)  # checked
-    z_lo, z_hi = workspace_z_range(A, B, l_min, l_max, rotation)
+    # the panels above the shells' centres are the same for both floors (the slab below them
+    # gets its own panel)
+    z_lo, z_hi = workspace_z_range(A, B, l_min, l_max, rotation, floor="shell_centres")
     if floor == "base_plane":  # centres below the base plane: the floor cuts the upper part
         z_lo = jnp.maximum(z_lo, 0.0)
         z_hi = jnp.maximum(z_hi, z_lo)
@@ -512,7 +518,7 @@ def workspace_volume(A, B, l_min, l_max, rotation=None, n_slices=64, slice_batch
 
 
 def workspace_volume_grid(A, B, l_min, l_max, rotation=None, resolution=48, bounds=None,
-                          floor="shell_centres"):
+                          floor=DEFAULT_FLOOR):
     """Workspace volume (m^3) by counting grid-cell centres inside all shells (a cross-check).
 
     Independent of the slice machinery: only :func:`inside_workspace` at the centres of

@@ -139,8 +139,13 @@ def batch_groups(specs: Sequence[RunSpec]) -> list[list[RunSpec]]:
 # --------------------------------------------------------------------------- running
 
 
+def _ga_options(spec: RunSpec) -> dict:
+    """A GA spec's :class:`GASettings` fields (its options less ``hybrid``, the polish)."""
+    return {k: v for k, v in spec.options_dict().items() if k != "hybrid"}
+
+
 def _ga_settings(spec: RunSpec, k: int) -> GASettings:
-    return GASettings(**spec.options_dict()).resolve(k)
+    return GASettings(**_ga_options(spec)).resolve(k)
 
 
 _PROGRAMS: dict = {}
@@ -257,6 +262,11 @@ class SweepExecution:
       local_solves: the SciPy baselines' evaluations, :func:`~diffcell.optim.baselines.
         local_solves_mode`, where a run's options do not set ``local_solves``.
       n_devices: local devices to shard batched GA runs over (``None``: all).
+      polish_gradients: the gradients of the extended GA's hybrid SLSQP polish,
+        :data:`~diffcell.optim.baselines.GRADIENTS` (default ``"central_differences"``: each
+        SLSQP evaluation is one call of the shared program, which every family and case
+        shares, so the polishes compile nothing; ``"autodiff"`` compiles three programs per
+        family and case).
     """
 
     workers: int | None = None
@@ -266,9 +276,11 @@ class SweepExecution:
     reevaluate_layout: str = "mujoco"
     local_solves: str = "sequential"
     n_devices: int | None = None
+    polish_gradients: str = "central_differences"
 
     def __post_init__(self):
-        from diffcell.optim.baselines import local_solves_mode
+        from diffcell.optim.baselines import GRADIENTS, local_solves_mode
+        from diffcell.optim.problem import checked_choice
 
         if self.workers is not None and int(self.workers) < 1:
             raise ValueError(f"workers must be a positive integer or None, got {self.workers!r}")
@@ -280,6 +292,7 @@ class SweepExecution:
         evaluation_layout(self.evaluation_layout)
         reevaluate_layout(self.reevaluate_layout)
         local_solves_mode(self.local_solves)
+        checked_choice(self.polish_gradients, GRADIENTS, "polish_gradients")
 
     @classmethod
     def recommended(cls, platform: str, **choices) -> "SweepExecution":
@@ -603,7 +616,7 @@ def run_one(spec: RunSpec, execution: SweepExecution | None = None) -> dict:
     else:
         problem = hexapod_problem(spec.geometry, spec.case, spec.k1, spec.k2, **model_opts)
         if spec.method == "ga":
-            res = minimize(problem, "ga", key=spec.seed, settings=GASettings(**opts))
+            res = minimize(problem, "ga", key=spec.seed, settings=GASettings(**_ga_options(spec)))
         else:
             if spec.method in BASELINES:
                 opts.setdefault("local_solves", execution.local_solves)
@@ -629,6 +642,58 @@ def _raw_from_result(spec: RunSpec, res) -> dict:
         "batch_wall_time_s": res.wall_time_s, "compile_time_s": res.extra.get("compile_time_s", 0.0),
         "batch_size": 1, "devices": 1, "extra": extra,
     }
+
+
+def _polished(spec: RunSpec, raw: dict, execution: SweepExecution) -> dict:
+    """``raw`` after the hybrid polish its spec's options ask for (``hybrid``: the keywords of
+    :func:`~diffcell.optim.hybrid_polish`), else ``raw`` itself. The polish's SLSQP runs on the
+    run's own problem through the sweep's evaluation layout and local-solve mode; ``x``,
+    ``optimizer_f``/``_feasible`` and ``evaluations`` become the polished run's, and
+    ``extra["hybrid"]`` says what the polish did."""
+    hybrid = spec.options_dict().get("hybrid")
+    if not hybrid or spec.method != "ga" or "hybrid" in raw["extra"]:
+        return raw
+    from diffcell.optim import Result, hybrid_polish
+
+    problem = hexapod_problem(spec.geometry, spec.case, spec.k1, spec.k2,
+                              evaluation=execution.evaluation_layout,
+                              shared_rows=execution.evaluation_rows, **spec.model_dict())
+    start = Result(x=raw["x"], f=raw["optimizer_f"], history={}, evaluations=raw["evaluations"],
+                   wall_time_s=raw["wall_time_s"], termination=raw["termination"], method="ga",
+                   feasible=raw["optimizer_feasible"])
+    tol = GASettings(**_ga_options(spec)).constraint_tolerance
+    res = hybrid_polish(problem, start, constraint_tolerance=tol, local_solves=execution.local_solves,
+                        gradients=execution.polish_gradients, **hybrid)
+    info = dict(res.extra["hybrid"], x_before=np.asarray(res.extra["hybrid"]["x_before"]).tolist())
+    return {**raw, "x": res.x, "optimizer_f": res.f, "optimizer_feasible": res.feasible,
+            "evaluations": res.evaluations, "wall_time_s": res.wall_time_s,
+            "extra": {**raw["extra"], "hybrid": info}}
+
+
+POLISH_THREADS = 2  # polishes side by side (each mostly waits on the shared program, GIL released)
+
+
+def _polish_as_they_come(results: Iterator, execution: SweepExecution) -> Iterator:
+    """The engine's ``(specs, raws)`` as they finish, each polished (:func:`_polished`) in a
+    thread of a small pool while the engine goes on; yielded as the polishes end (a run
+    without ``hybrid`` at once). Why: a polish is a host-driven SLSQP of a few hundred shared
+    calls; in the engine's lane it would stall every other run's generation."""
+    import concurrent.futures as cf
+
+    with cf.ThreadPoolExecutor(POLISH_THREADS, thread_name_prefix="sweep-polish") as pool:
+        pending: set = set()
+        for specs, raws in results:
+            if not any(s.options_dict().get("hybrid") for s in specs):
+                yield specs, raws
+            else:
+                pending.add(pool.submit(lambda sp=specs, rw=raws: (
+                    sp, [_polished(s, r, execution) for s, r in zip(sp, rw)])))
+            done = {f for f in pending if f.done()}
+            for f in done:
+                yield f.result()
+            pending -= done
+        for f in cf.as_completed(pending):
+            yield f.result()
 
 
 def record_fields(spec: RunSpec, raw: dict, metrics: dict, other: dict | None) -> dict:
@@ -903,11 +968,13 @@ def run_sweep(specs: Sequence[RunSpec], done: Iterable[str] = (), *, reevaluate_
         hexapod_model("gd26" if s.method == "two_stage_ga" else s.geometry, s.case, **s.model_dict())
     # Jobs: generators of (group, raws), one lane each or shared (_lane); the engine's runs
     # are one job, yielding each run as it finishes.
-    jobs = [(("engine",), lambda: _engine_runs(engine_specs, execution))] if engine_specs else []
+    jobs = ([(("engine",), lambda: _polish_as_they_come(_engine_runs(engine_specs, execution), execution))]
+            if engine_specs else [])
     jobs += [(_lane(g), functools.partial(_group_job, g, n_dev, size[g[0].id], execution)) for g in groups]
     n_items = len(engine_specs) + len(groups)
 
     def finish(group, raws):
+        raws = [_polished(s, raw, execution) for s, raw in zip(group, raws)]
         X = np.stack([np.asarray(r["x"], float) for r in raws])
         metrics = _metrics(group, X, execution=execution)
         others = [None] * len(group)
@@ -1015,6 +1082,15 @@ ENGINE_COST = 30
 # --------------------------------------------------------------------------- tables
 
 
+def protocol(record: dict) -> str:
+    """Which protocol a record's run followed: ``"thesis"`` (the source's GA settings, no
+    polish: the grid, the comparisons), ``"extended"`` (the extended GA: longer stall window,
+    hybrid SLSQP polish), or the method's name for the other optimisers."""
+    if record["method"] != "ga":
+        return record["method"]
+    return "extended" if (record.get("options") or {}).get("hybrid") else "thesis"
+
+
 def summary_rows(records: Sequence[dict]) -> list[dict]:
     """Rows of the source's results table per run: maximum positioning force, maximum
     manufacturing force (N), V_W (here in litres for reading, 1 L = 1e-3 m^3), F; and, where
@@ -1022,7 +1098,7 @@ def summary_rows(records: Sequence[dict]) -> list[dict]:
     rows = []
     for r in records:
         row = {"geometry": r["geometry"], "case": r["case"], "k1": r["k1"], "k2": r["k2"],
-               "method": r["method"], "seed": r["seed"],
+               "method": r["method"], "protocol": protocol(r), "seed": r["seed"],
                "max_force_positioning_N": r["max_force_positioning"],
                "max_force_manufacturing_N": r["max_force_manufacturing"],
                "V_W_L": None if r["V_W"] is None else r["V_W"] * 1e3, "F": r["F"], "W1_N": r["W1"],

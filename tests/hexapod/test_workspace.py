@@ -204,18 +204,21 @@ def test_six_circles_through_one_point():
 
 # ----------------------------------------------------------------------------- volume
 
+volume_from = jax.jit(ws.workspace_volume, static_argnames=("n_slices", "floor"))
+volume_grid_from = jax.jit(ws.workspace_volume_grid, static_argnames=("resolution", "floor"))
+
+
 def test_hemispherical_shell_volume_when_all_legs_are_co_centred():
+    """With the shells' centre plane as the floor, co-centred legs leave the upper half of one
+    spherical shell."""
     A = jnp.tile(jnp.array([0.1, -0.05, 0.04]), (6, 1))
     B = jnp.tile(jnp.array([0.02, 0.03, -0.0185]), (6, 1))
     exact = 2.0 / 3.0 * np.pi * (L_MAX**3 - L_MIN**3)
     # The slice area is piecewise polynomial in z here and the panels end at its break, so the
-    # quadrature is exact at any n_slices: the default (64, the program the other tests use).
-    assert float(volume(A, B, L_MIN, L_MAX)) == pytest.approx(exact, rel=1e-10)
-    assert float(volume_grid(A, B, L_MIN, L_MAX, resolution=GRID_RES)) == pytest.approx(exact, rel=1e-2)
-
-
-volume_from = jax.jit(ws.workspace_volume, static_argnames=("n_slices", "floor"))
-volume_grid_from = jax.jit(ws.workspace_volume_grid, static_argnames=("resolution", "floor"))
+    # quadrature is exact at any n_slices.
+    assert float(volume_from(A, B, L_MIN, L_MAX, floor="shell_centres")) == pytest.approx(exact, rel=1e-10)
+    assert float(volume_grid_from(A, B, L_MIN, L_MAX, resolution=GRID_RES, floor="shell_centres")) == (
+        pytest.approx(exact, rel=1e-2))
 
 
 def test_base_plane_floor_adds_the_slab_below_the_shell_centres():
@@ -235,7 +238,7 @@ def test_base_plane_floor_adds_the_slab_below_the_shell_centres():
     c = jnp.array([0.08, -0.08, h])
     below, above = c + jnp.array([L_MIN + 0.01, 0.0, -h - 1e-3]), c + jnp.array([L_MIN + 0.01, 0.0, -h + 1e-3])
     assert [bool(ws.inside_workspace(A, B, p, L_MIN, L_MAX, floor="base_plane")) for p in (below, above)] == [False, True]
-    assert not bool(ws.inside_workspace(A, B, above, L_MIN, L_MAX))  # under the shell centres
+    assert not bool(ws.inside_workspace(A, B, above, L_MIN, L_MAX, floor="shell_centres"))  # under the centres
     with pytest.raises(ValueError, match="workspace floor must be one of shell_centres, base_plane"):
         ws.workspace_volume(A, B, L_MIN, L_MAX, floor="ground")
 
@@ -250,7 +253,9 @@ def test_base_plane_floor_gives_the_thesis_volume_of_the_initial_design():
     assert v == pytest.approx(0.20086, rel=5e-3)
     assert float(volume_grid_from(A, B, L_MIN, L_MAX, resolution=GRID_RES, floor="base_plane")) == (
         pytest.approx(v, rel=1e-2))
-    assert float(volume(A, B, L_MIN, L_MAX)) < 0.96 * 0.20086
+    assert float(volume_from(A, B, L_MIN, L_MAX, floor="shell_centres")) < 0.96 * 0.20086
+    assert ws.DEFAULT_FLOOR == "base_plane" and float(volume(A, B, L_MIN, L_MAX)) == pytest.approx(
+        float(volume_from(A, B, L_MIN, L_MAX, floor="base_plane")), rel=1e-12)   # the default
 
 
 @pytest.mark.parametrize("idx", [0, 2, 9], ids=[DESIGNS[i][0] for i in (0, 2, 9)])
@@ -292,7 +297,9 @@ def test_z_range_brackets_the_workspace():
     for label, A, B in DESIGNS[:3]:
         z_lo, z_hi = (float(v) for v in z_range(A, B, L_MIN, L_MAX))
         c = _centres(A, B)
-        assert z_lo == pytest.approx(c[:, 2].max())
+        assert z_lo == 0.0  # the base plane
+        assert float(ws.workspace_z_range(A, B, L_MIN, L_MAX, floor="shell_centres")[0]) == (
+            pytest.approx(c[:, 2].max()))
         assert z_hi <= c[:, 2].min() + L_MAX + 1e-12
         lo, hi = c[:, :2].max(0) - L_MAX, c[:, :2].min(0) + L_MAX
         xy = np.stack(np.meshgrid(np.linspace(lo[0], hi[0], 401), np.linspace(lo[1], hi[1], 401)), -1).reshape(-1, 2)
@@ -324,7 +331,7 @@ def test_inside_workspace_agrees_with_leg_lengths():
     for angles in (np.zeros(3), rot):
         lengths = lengths_at(jnp.asarray(p), jnp.asarray(angles))
         c = _centres(A, B, angles)
-        expect = np.all((lengths >= L_MIN) & (lengths <= L_MAX), axis=1) & (p[:, 2] > c[:, 2].max())
+        expect = np.all((lengths >= L_MIN) & (lengths <= L_MAX), axis=1) & (p[:, 2] >= 0.0)
         got = inside(A, B, jnp.asarray(p), L_MIN, L_MAX, rotation=jnp.asarray(angles))
         assert got.shape == (2000,)
         assert 100 < expect.sum() < 1900
@@ -340,7 +347,7 @@ def test_grid_bounds_argument():
     label, A, B = DESIGNS[0]
     c = _centres(A, B)
     auto = float(volume_grid(A, B, L_MIN, L_MAX, resolution=GRID_RES))
-    box = (jnp.array([-0.8, -0.8, c[0, 2]]), jnp.array([0.8, 0.8, 0.8]))
+    box = (jnp.array([-0.8, -0.8, 0.0]), jnp.array([0.8, 0.8, 0.8]))  # from the base plane
     given = float(volume_grid(A, B, L_MIN, L_MAX, resolution=GRID_RES, bounds=box))
     assert given == pytest.approx(auto, rel=3e-2)
 

@@ -64,7 +64,7 @@ def test_shared_evaluation_gives_the_fused_cost_constraints_and_report():
 
 
 def test_the_workspace_floor_is_a_model_option_of_the_evaluation():
-    """``workspace_floor="base_plane"`` reaches the evaluation (here through the shared program
+    """``workspace_floor`` (default ``"base_plane"``) reaches the evaluation (here through the shared program
     and the re-evaluation, which use the fused evaluation's ``evaluate``): V_W is the workspace
     module's base-plane volume of each design (an independent call), at least the
     shell-centre one (x0's by the slab), and F follows it."""
@@ -72,9 +72,9 @@ def test_the_workspace_floor_is_a_model_option_of_the_evaluation():
 
     family, case = "sg4", "I"
     X = np.concatenate([np.asarray(geometry(family).x0)[None], _designs(family, 2, seed=2)])
-    base = hx.reevaluate(family, X, case, 0.1, 100.0, evaluation="shared",
-                         workspace_floor="base_plane", **FAST)
-    centres = hx.reevaluate(family, X, case, 0.1, 100.0, evaluation="shared", **FAST)
+    base = hx.reevaluate(family, X, case, 0.1, 100.0, evaluation="shared", **FAST)  # the default
+    centres = hx.reevaluate(family, X, case, 0.1, 100.0, evaluation="shared",
+                            workspace_floor="shell_centres", **FAST)
     volume = jax.jit(ws.workspace_volume, static_argnames=("n_slices", "floor"))
     lo, hi = hx.LEG_LENGTH_RANGE
     for i, x in enumerate(X):
