@@ -791,7 +791,6 @@ def sweep(
         stages("tables", 4, 4)
         figures = []
         if figs is not None:
-            labels = [f"{r['geometry']}-{r['case']}-k2={r['k2']:g}" for r in grid]
             if cross:
                 figs.submit("render_png", "case_I_on_II.png", "grouped_bars_figure",
                             [f"{r['geometry']}-k2={r['k2']:g}" for r in cross],

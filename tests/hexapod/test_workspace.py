@@ -336,6 +336,9 @@ def test_inside_workspace_agrees_with_leg_lengths():
         assert got.shape == (2000,)
         assert 100 < expect.sum() < 1900
         np.testing.assert_array_equal(np.asarray(got), expect)
+        above_centres = ws.inside_workspace(A, B, jnp.asarray(p), L_MIN, L_MAX, rotation=jnp.asarray(angles),
+                                            floor="shell_centres")
+        np.testing.assert_array_equal(np.asarray(above_centres), expect & (p[:, 2] > c[:, 2].max()))
     # a (3, 3) rotation matrix is accepted too
     from diffcell.spatial import xyz_to_matrix
     np.testing.assert_array_equal(
@@ -345,7 +348,6 @@ def test_inside_workspace_agrees_with_leg_lengths():
 
 def test_grid_bounds_argument():
     label, A, B = DESIGNS[0]
-    c = _centres(A, B)
     auto = float(volume_grid(A, B, L_MIN, L_MAX, resolution=GRID_RES))
     box = (jnp.array([-0.8, -0.8, 0.0]), jnp.array([0.8, 0.8, 0.8]))  # from the base plane
     given = float(volume_grid(A, B, L_MIN, L_MAX, resolution=GRID_RES, bounds=box))
