@@ -2,7 +2,8 @@
 
 For every code under test (``--code LABEL=PATH``: a folder whose ``diffcell`` package is imported,
 e.g. a ``pip install --target`` of the package's wheel, or ``.`` for the installed one) and every
-config variant (``default``: the config as it is; ``float32``: ``--set float64=false``), runs
+config variant (``default``: the config as it is; ``float32``: ``--set float64=false``;
+``no_extended``: ``--set extended.enabled=false``, for codes that have the extended GA), runs
 
 1. ``python -m diffcell.cli sweep CONFIG --out DIR --quiet`` with an empty persistent
    compilation cache (``DIFFCELL_CACHE_DIR``, a new folder), then
@@ -17,6 +18,8 @@ design variables and F against the first code's (same protocol, same seeds).
 
     python -u bench/sweep_cli.py --code base=/tmp/base --code head=/tmp/head --out results.json
     python -u bench/sweep_cli.py --code head=. --variants default      # the installed package
+    git show 76266fb:configs/sweeps/thesis.yaml > /tmp/thesis_base.yaml   # a baseline's own config
+    python -u bench/sweep_cli.py --code base=/tmp/base --config-for base=/tmp/thesis_base.yaml ...
 
 ``--extra-path`` is put after each code's folder on ``PYTHONPATH`` (the dependencies' folder on
 a machine where they are not installed).
@@ -36,7 +39,9 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-VARIANTS = {"default": [], "float32": ["--set", "float64=false"]}
+VARIANTS = {"default": [], "float32": ["--set", "float64=false"],
+            # the thesis sweep without issue 27's extended GA (its seeds and polishes)
+            "no_extended": ["--set", "extended.enabled=false"]}
 
 
 def log(msg: str) -> None:
@@ -102,7 +107,11 @@ def main() -> None:
     ap.add_argument("--code", action="append", required=True, metavar="LABEL=PATH",
                     help="code under test (repeatable; the first is the baseline)")
     ap.add_argument("--config", type=Path, default=REPO / "configs" / "sweeps" / "thesis.yaml")
-    ap.add_argument("--variants", default="default,float32", help="comma-separated: default, float32")
+    ap.add_argument("--config-for", action="append", default=[], metavar="LABEL=FILE",
+                    help="a code's own config (a baseline that predates keys of --config: its "
+                         "commit's configs/sweeps/thesis.yaml, from git show)")
+    ap.add_argument("--variants", default="default,float32",
+                    help="comma-separated: default, float32, no_extended")
     ap.add_argument("--extra-path", default="", help="appended to each code's PYTHONPATH")
     ap.add_argument("--timeout", type=float, default=900.0, help="seconds per sweep process")
     ap.add_argument("--out", type=Path, required=True, help="JSON result (rewritten after each run)")
@@ -114,7 +123,9 @@ def main() -> None:
     unknown = sorted(set(variants) - set(VARIANTS))
     if unknown:
         ap.error(f"unknown variant(s) {unknown}; choose from {sorted(VARIANTS)}")
-    result = {"config": str(args.config), "host": platform.node(), "cpus": os.cpu_count(),
+    own = dict(c.split("=", 1) for c in args.config_for)
+    configs = {label: Path(own.get(label, args.config)) for label, _ in codes}
+    result = {"config": str(args.config), "configs": {k: str(v) for k, v in configs.items()}, "host": platform.node(), "cpus": os.cpu_count(),
               "python": sys.version.split()[0], "started": time.strftime("%Y-%m-%d %H:%M:%S"),
               "runs": []}
     work = Path(tempfile.mkdtemp(prefix="sweep_cli-"))
@@ -126,7 +137,7 @@ def main() -> None:
                 out = work / f"{label}-{variant}-{phase}"
                 log(f"{label} {variant} {phase} ...")
                 row = {"code": label, "variant": variant, "cache": phase,
-                       **one_sweep(args.config, code, args.extra_path, cache, out, VARIANTS[variant],
+                       **one_sweep(configs[label], code, args.extra_path, cache, out, VARIANTS[variant],
                                    args.timeout)}
                 recs = _records(out)
                 ref = reference.setdefault(variant, recs)
