@@ -689,6 +689,9 @@ class ExecutionSection(StrictModel):
     polish_gradients: Literal["central_differences", "autodiff"] | None = Field(
         None, description="the extended GA's SLSQP polish (null: central_differences, through the "
         "shared program: nothing to compile; autodiff: three programs per family and case)")
+    polish_solves: Literal["threads", "lockstep"] | None = Field(
+        None, description="the polishes' evaluations (null: threads on a CPU, two polishes at a "
+        "time; lockstep elsewhere, every polish in flight answered by one shared call a round)")
 
     def sweep_execution(self, platform: str = "cpu"):
         """The :class:`~diffcell.jobs.sweep_runs.SweepExecution` of this section; ``platform``

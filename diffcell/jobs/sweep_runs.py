@@ -267,6 +267,10 @@ class SweepExecution:
         SLSQP evaluation is one call of the shared program, which every family and case
         shares, so the polishes compile nothing; ``"autodiff"`` compiles three programs per
         family and case).
+      polish_solves: how the polishes' evaluations run, :data:`POLISH_SOLVES` (``"threads"``:
+        two polishes at a time, each with its own calls, what a compute-bound CPU wants;
+        ``"lockstep"``: every polish in flight answered by one call a round, what a
+        latency-bound GPU wants).
     """
 
     workers: int | None = None
@@ -277,6 +281,7 @@ class SweepExecution:
     local_solves: str = "sequential"
     n_devices: int | None = None
     polish_gradients: str = "central_differences"
+    polish_solves: str = "threads"
 
     def __post_init__(self):
         from diffcell.optim.baselines import GRADIENTS, local_solves_mode
@@ -293,6 +298,7 @@ class SweepExecution:
         reevaluate_layout(self.reevaluate_layout)
         local_solves_mode(self.local_solves)
         checked_choice(self.polish_gradients, GRADIENTS, "polish_gradients")
+        checked_choice(self.polish_solves, POLISH_SOLVES, "polish_solves")
 
     @classmethod
     def recommended(cls, platform: str, **choices) -> "SweepExecution":
@@ -309,10 +315,12 @@ class SweepExecution:
         compiling than its host round trips save), and the SciPy baselines' local solves side by side through one
         32-row device program (``lockstep``): single designs are latency-bound on a GPU, and
         SLSQP asks for one design at a time. (``host_threads``, the solves on the host's CPU
-        cores, was slower on one H200 with 16 cores: BENCHMARKS.md.) Everywhere the MJX re-evaluation steps MuJoCo's C engine on
+        cores, was slower on one H200 with 16 cores: BENCHMARKS.md), and the extended GA's polishes
+        in lockstep (``polish_solves``: one shared call a round for all of them). Everywhere the MJX re-evaluation steps MuJoCo's C engine on
         the host (``mujoco``): thousands of sequential 1 ms steps are latency-bound on a GPU
         and slow to compile for XLA's CPU backend."""
-        base = {} if platform == "cpu" else dict(evaluation_rows=1024, local_solves="lockstep")
+        base = ({} if platform == "cpu" else
+                dict(evaluation_rows=1024, local_solves="lockstep", polish_solves="lockstep"))
         base.update({k: v for k, v in choices.items() if v is not None})
         return cls(**base)
 
@@ -644,50 +652,128 @@ def _raw_from_result(spec: RunSpec, res) -> dict:
     }
 
 
-def _polished(spec: RunSpec, raw: dict, execution: SweepExecution) -> dict:
+def _polished(spec: RunSpec, raw: dict, execution: SweepExecution, rounds: "_PolishRounds | None" = None) -> dict:
     """``raw`` after the hybrid polish its spec's options ask for (``hybrid``: the keywords of
     :func:`~diffcell.optim.hybrid_polish`), else ``raw`` itself. The polish's SLSQP runs on the
-    run's own problem through the sweep's evaluation layout and local-solve mode; ``x``,
+    run's own problem through the sweep's evaluation layout (with ``rounds``: its evaluations
+    answered together with the other polishes', :class:`_PolishRounds`); ``x``,
     ``optimizer_f``/``_feasible`` and ``evaluations`` become the polished run's, and
     ``extra["hybrid"]`` says what the polish did."""
     hybrid = spec.options_dict().get("hybrid")
     if not hybrid or spec.method != "ga" or "hybrid" in raw["extra"]:
         return raw
+    from diffcell.hexapod.problem import DesignRequest
     from diffcell.optim import Result, hybrid_polish
 
     problem = hexapod_problem(spec.geometry, spec.case, spec.k1, spec.k2,
                               evaluation=execution.evaluation_layout,
                               shared_rows=execution.evaluation_rows, **spec.model_dict())
+    token = None
+    if rounds is not None:
+        request = DesignRequest(hexapod_model(spec.geometry, spec.case, **spec.model_dict()), spec.k1, spec.k2)
+        token = rounds.join()
+        problem = dataclasses.replace(problem, host_cost_and_constraints=(
+            lambda X: rounds.request(token, request, X)))
     start = Result(x=raw["x"], f=raw["optimizer_f"], history={}, evaluations=raw["evaluations"],
                    wall_time_s=raw["wall_time_s"], termination=raw["termination"], method="ga",
                    feasible=raw["optimizer_feasible"])
     tol = GASettings(**_ga_options(spec)).constraint_tolerance
-    res = hybrid_polish(problem, start, constraint_tolerance=tol, local_solves=execution.local_solves,
-                        gradients=execution.polish_gradients, **hybrid)
+    try:
+        res = hybrid_polish(problem, start, constraint_tolerance=tol, local_solves=execution.local_solves,
+                            gradients=execution.polish_gradients, **hybrid)
+    finally:
+        if token is not None:
+            rounds.leave(token)
     info = dict(res.extra["hybrid"], x_before=np.asarray(res.extra["hybrid"]["x_before"]).tolist())
     return {**raw, "x": res.x, "optimizer_f": res.f, "optimizer_feasible": res.feasible,
             "evaluations": res.evaluations, "wall_time_s": res.wall_time_s,
             "extra": {**raw["extra"], "hybrid": info}}
 
 
+class _PolishRounds:
+    """The polishes' evaluations side by side (``polish_solves="lockstep"``): each polish
+    thread hands a request (its design request and the rows it needs, ``x (n, k)``) to
+    :meth:`request`; once every polish that has joined has one pending, ONE call of the
+    shared evaluation (:class:`~diffcell.hexapod.problem.SharedDesignEvaluation`, every family
+    and case together) answers them all. Why: SLSQP asks for a few rows at a time, and on a GPU
+    a call costs the same for 25 rows as for 1 000; a row's numbers do not depend on the other
+    rows of its call, so a polish's result is that of the polish alone."""
+
+    def __init__(self, rows: int):
+        import threading
+
+        from diffcell.hexapod.problem import SharedDesignEvaluation
+
+        self.evaluation = SharedDesignEvaluation(rows=rows)
+        self.cv = threading.Condition()
+        self.active: set = set()
+        self.pending: dict = {}
+        self.answers: dict = {}
+        self.error: BaseException | None = None
+        self._next = 0
+
+    def join(self) -> int:
+        with self.cv:
+            self._next += 1
+            self.active.add(self._next)
+            return self._next
+
+    def leave(self, token: int) -> None:
+        with self.cv:
+            self.active.discard(token)
+            if self.pending and len(self.pending) >= len(self.active):
+                self._run()
+
+    def _run(self) -> None:  # holding the lock, every active polish waiting
+        items = list(self.pending.items())
+        try:
+            evaluations = self.evaluation([(request, X) for _, (request, X) in items])
+            answers = [(np.asarray(e.cost, np.float64), np.asarray(e.constraints, np.float64))
+                       for e in evaluations]
+        except BaseException as exc:  # handed to every waiting polish
+            self.error, answers = exc, [None] * len(items)
+        for (token, _), answer in zip(items, answers):
+            self.answers[token] = answer
+        self.pending.clear()
+        self.cv.notify_all()
+
+    def request(self, token: int, request, X) -> tuple:
+        with self.cv:
+            self.pending[token] = (request, np.asarray(X, np.float64))
+            if len(self.pending) >= len(self.active):
+                self._run()
+            while token not in self.answers:
+                self.cv.wait()
+            answer = self.answers.pop(token)
+            if answer is None:
+                raise self.error
+            return answer
+
+
+POLISH_SOLVES = ("threads", "lockstep")
 POLISH_THREADS = 2  # polishes side by side (each mostly waits on the shared program, GIL released)
 
 
 def _polish_as_they_come(results: Iterator, execution: SweepExecution) -> Iterator:
     """The engine's ``(specs, raws)`` as they finish, each polished (:func:`_polished`) in a
-    thread of a small pool while the engine goes on; yielded as the polishes end (a run
+    thread while the engine goes on (:attr:`SweepExecution.polish_solves`: ``"threads"``, two
+    polishes at a time, each with its own calls; ``"lockstep"``, every polish in flight, their
+    calls answered together by :class:`_PolishRounds`); yielded as the polishes end (a run
     without ``hybrid`` at once). Why: a polish is a host-driven SLSQP of a few hundred shared
     calls; in the engine's lane it would stall every other run's generation."""
     import concurrent.futures as cf
 
-    with cf.ThreadPoolExecutor(POLISH_THREADS, thread_name_prefix="sweep-polish") as pool:
+    lockstep = execution.polish_solves == "lockstep"
+    rounds = _PolishRounds(int(execution.evaluation_rows)) if lockstep else None
+    # lockstep: a thread per polish, so that every polish in flight joins each round
+    with cf.ThreadPoolExecutor(64 if lockstep else POLISH_THREADS, thread_name_prefix="sweep-polish") as pool:
         pending: set = set()
         for specs, raws in results:
             if not any(s.options_dict().get("hybrid") for s in specs):
                 yield specs, raws
             else:
                 pending.add(pool.submit(lambda sp=specs, rw=raws: (
-                    sp, [_polished(s, r, execution) for s, r in zip(sp, rw)])))
+                    sp, [_polished(s, r, execution, rounds) for s, r in zip(sp, rw)])))
             done = {f for f in pending if f.done()}
             for f in done:
                 yield f.result()

@@ -63,6 +63,13 @@ def test_extended_runs_are_polished_inside_the_bounds_and_never_worse_than_their
     specs = job.sweep_specs(cfg)
     assert sorted(s.study for s in specs) == ["extended", "extended", "grid"]
     records = [rec for _, rec in run_sweep(specs, execution=SweepExecution(workers=1))]
+    # the polishes in lockstep (one shared call a round for both; what a GPU runs) end where
+    # they end one by one: a row's numbers do not depend on the other rows of its call
+    lockstep = {r["run_id"]: r for _, r in run_sweep(
+        specs, execution=SweepExecution(workers=1, polish_solves="lockstep"))}
+    for r in records:
+        assert lockstep[r["run_id"]]["F"] == pytest.approx(r["F"], rel=1e-9)
+        assert lockstep[r["run_id"]]["evaluations"] == r["evaluations"]
     g = geometry("sg4")
     extended = [r for r in records if r["study"] == "extended"]
     for r in extended:
