@@ -40,7 +40,7 @@ from .problem import Problem, checked_choice, host_evaluation, sanitize_cost, to
 from .result import Result
 
 __all__ = ["sqp", "multistart_sqp", "global_search", "LocalFunctions", "local_functions",
-           "difference_functions", "GRADIENTS", "local_solves_mode", "lockstep_program", "LOCKSTEP_ROWS"]
+           "difference_functions", "GRADIENTS", "Rounds", "local_solves_mode", "lockstep_program", "LOCKSTEP_ROWS"]
 
 
 class _BudgetExhausted(Exception):
@@ -267,61 +267,89 @@ def lockstep_program(problem: Problem) -> Callable:
     return jax.jit(jax.vmap(row))
 
 
-class _Lockstep:
-    """Evaluates the requests of up to :data:`LOCKSTEP_ROWS` concurrent local solves (threads)
-    together: a request waits until every active solve has one pending (or finished), then ONE
-    call of :func:`lockstep_program` answers them all. Solve ``i`` always sits in row ``i``
-    (the free rows hold a copy of a pending design), so its numbers never depend on which
-    other solves run."""
+class Rounds:
+    """Requests of concurrent threads answered together, a round at a time: a request waits
+    until every member (:meth:`join`; or every key given at construction) has one pending or
+    has left (:meth:`leave`), then ONE call of ``answer(payloads) -> answers`` (in the same
+    order) answers them all. Used for the SciPy baselines' solves in lockstep (:class:`_Lockstep`)
+    and for a sweep's polishes side by side (``diffcell.jobs.sweep_runs``). An exception in
+    ``answer`` is raised in every waiting thread."""
 
-    def __init__(self, problem: Problem, n_solves: int):
+    def __init__(self, answer: Callable, members=()):
         import threading
 
+        self.answer = answer
+        self.cv = threading.Condition()
+        self.active = set(members)
+        self.pending: dict = {}
+        self.answers: dict = {}
+        self.calls = 0
+        self.error: BaseException | None = None
+        self._next = 0
+
+    def join(self) -> int:
+        """A new member's key."""
+        with self.cv:
+            self._next += 1
+            while self._next in self.active:
+                self._next += 1
+            self.active.add(self._next)
+            return self._next
+
+    def leave(self, key) -> None:
+        with self.cv:
+            self.active.discard(key)
+            if self.pending and len(self.pending) >= len(self.active):
+                self._run()
+
+    def _run(self) -> None:  # holding the lock, with every active member waiting
+        items = list(self.pending.items())
+        try:
+            answers = list(self.answer([payload for _, payload in items]))
+        except BaseException as exc:  # handed to every waiting member
+            self.error, answers = exc, [None] * len(items)
+        self.calls += 1
+        for (key, _), answer in zip(items, answers):
+            self.answers[key] = answer
+        self.pending.clear()
+        self.cv.notify_all()
+
+    def request(self, key, payload):
+        with self.cv:
+            self.pending[key] = payload
+            if len(self.pending) >= len(self.active):
+                self._run()
+            while key not in self.answers:
+                self.cv.wait()
+            answer = self.answers.pop(key)
+            if answer is None:
+                raise self.error
+            return answer
+
+
+class _Lockstep(Rounds):
+    """Evaluates the requests of up to :data:`LOCKSTEP_ROWS` concurrent local solves (threads)
+    together (:class:`Rounds`): ONE call of :func:`lockstep_program` a round answers them all.
+    Solve ``i`` always sits in row ``i`` (the free rows hold a copy of a pending design), so its
+    numbers never depend on which other solves run."""
+
+    def __init__(self, problem: Problem, n_solves: int):
         if n_solves > LOCKSTEP_ROWS:
             raise ValueError(f"lockstep: at most {LOCKSTEP_ROWS} solves side by side, got {n_solves}")
         self.program = lockstep_program(problem)
         self.dtype = jax.dtypes.canonicalize_dtype(np.float64)  # the precision the program runs in
         self.constrained = problem.constraints is not None
-        self.cv = threading.Condition()
-        self.active = set(range(n_solves))
-        self.pending: dict[int, np.ndarray] = {}
-        self.answers: dict[int, tuple] = {}
-        self.calls = 0
-        self.error: BaseException | None = None
+        super().__init__(self._answer, members=range(n_solves))
 
-    def _run(self) -> None:  # holding the lock, with every active solve waiting
-        fill = next(iter(self.pending.values()))
-        X = np.repeat(fill[None], LOCKSTEP_ROWS, axis=0)
-        for i, x in self.pending.items():
+    def _answer(self, payloads: list) -> list:
+        X = np.repeat(payloads[0][1][None], LOCKSTEP_ROWS, axis=0)
+        for i, x in payloads:
             X[i] = x
-        try:
-            out = [np.asarray(a, dtype=np.float64) for a in jax.device_get(self.program(X))]
-        except BaseException as exc:  # handed to every waiting solve
-            self.error = exc
-            out = None
-        self.calls += 1
-        for i in self.pending:
-            self.answers[i] = None if out is None else tuple(a[i] for a in out)
-        self.pending.clear()
-        self.cv.notify_all()
-
-    def request(self, i: int, x: np.ndarray) -> tuple:
-        with self.cv:
-            self.pending[i] = np.array(x, dtype=np.float64)
-            if len(self.pending) == len(self.active):
-                self._run()
-            while i not in self.answers:
-                self.cv.wait()
-            answer = self.answers.pop(i)
-            if answer is None:
-                raise self.error
-            return answer
+        out = [np.asarray(a, dtype=np.float64) for a in jax.device_get(self.program(X))]
+        return [tuple(a[i] for a in out) for i, _ in payloads]
 
     def finish(self, i: int) -> None:
-        with self.cv:
-            self.active.discard(i)
-            if self.pending and len(self.pending) == len(self.active):
-                self._run()
+        self.leave(i)
 
     def functions(self, i: int, base: LocalFunctions) -> LocalFunctions:
         """Solve ``i``'s :class:`LocalFunctions`: each design's answer is kept, so SLSQP's
@@ -333,7 +361,7 @@ class _Lockstep:
             # share one answer
             x = np.asarray(x, dtype=self.dtype).astype(np.float64)
             if last.get("x") is None or not np.array_equal(last["x"], x):
-                last["x"], last["out"] = x.copy(), self.request(i, x)
+                last["x"], last["out"] = x.copy(), self.request(i, (i, x))
             return last["out"]
 
         if not self.constrained:  # as local_functions: SLSQP then gets no constraint at all

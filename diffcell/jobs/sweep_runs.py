@@ -652,11 +652,11 @@ def _raw_from_result(spec: RunSpec, res) -> dict:
     }
 
 
-def _polished(spec: RunSpec, raw: dict, execution: SweepExecution, rounds: "_PolishRounds | None" = None) -> dict:
+def _polished(spec: RunSpec, raw: dict, execution: SweepExecution, rounds=None) -> dict:
     """``raw`` after the hybrid polish its spec's options ask for (``hybrid``: the keywords of
     :func:`~diffcell.optim.hybrid_polish`), else ``raw`` itself. The polish's SLSQP runs on the
     run's own problem through the sweep's evaluation layout (with ``rounds``: its evaluations
-    answered together with the other polishes', :class:`_PolishRounds`); ``x``,
+    answered together with the other polishes', :func:`_polish_rounds`); ``x``,
     ``optimizer_f``/``_feasible`` and ``evaluations`` become the polished run's, and
     ``extra["hybrid"]`` says what the polish did."""
     hybrid = spec.options_dict().get("hybrid")
@@ -673,7 +673,7 @@ def _polished(spec: RunSpec, raw: dict, execution: SweepExecution, rounds: "_Pol
         request = DesignRequest(hexapod_model(spec.geometry, spec.case, **spec.model_dict()), spec.k1, spec.k2)
         token = rounds.join()
         problem = dataclasses.replace(problem, host_cost_and_constraints=(
-            lambda X: rounds.request(token, request, X)))
+            lambda X: rounds.request(token, (request, np.asarray(X, np.float64)))))
     start = Result(x=raw["x"], f=raw["optimizer_f"], history={}, evaluations=raw["evaluations"],
                    wall_time_s=raw["wall_time_s"], termination=raw["termination"], method="ga",
                    feasible=raw["optimizer_feasible"])
@@ -690,64 +690,24 @@ def _polished(spec: RunSpec, raw: dict, execution: SweepExecution, rounds: "_Pol
             "extra": {**raw["extra"], "hybrid": info}}
 
 
-class _PolishRounds:
-    """The polishes' evaluations side by side (``polish_solves="lockstep"``): each polish
-    thread hands a request (its design request and the rows it needs, ``x (n, k)``) to
-    :meth:`request`; once every polish that has joined has one pending, ONE call of the
-    shared evaluation (:class:`~diffcell.hexapod.problem.SharedDesignEvaluation`, every family
-    and case together) answers them all. Why: SLSQP asks for a few rows at a time, and on a GPU
-    a call costs the same for 25 rows as for 1 000; a row's numbers do not depend on the other
-    rows of its call, so a polish's result is that of the polish alone."""
+def _polish_rounds(rows: int):
+    """The polishes' evaluations side by side (``polish_solves="lockstep"``), a
+    :class:`~diffcell.optim.baselines.Rounds` whose payloads are ``(DesignRequest, x (n, k))``:
+    once every polish that has joined has one pending, ONE call of the shared evaluation
+    (:class:`~diffcell.hexapod.problem.SharedDesignEvaluation`, every family and case together)
+    answers them all with ``(f (n,), g (n, m))``. Why: SLSQP asks for a few rows at a time, and
+    on a GPU a call costs the same for 25 rows as for 1 000; a row's numbers do not depend on the
+    other rows of its call, so a polish's result is that of the polish alone."""
+    from diffcell.hexapod.problem import SharedDesignEvaluation
+    from diffcell.optim.baselines import Rounds
 
-    def __init__(self, rows: int):
-        import threading
+    evaluation = SharedDesignEvaluation(rows=rows)
 
-        from diffcell.hexapod.problem import SharedDesignEvaluation
+    def answer(payloads):
+        return [(np.asarray(e.cost, np.float64), np.asarray(e.constraints, np.float64))
+                for e in evaluation(payloads)]
 
-        self.evaluation = SharedDesignEvaluation(rows=rows)
-        self.cv = threading.Condition()
-        self.active: set = set()
-        self.pending: dict = {}
-        self.answers: dict = {}
-        self.error: BaseException | None = None
-        self._next = 0
-
-    def join(self) -> int:
-        with self.cv:
-            self._next += 1
-            self.active.add(self._next)
-            return self._next
-
-    def leave(self, token: int) -> None:
-        with self.cv:
-            self.active.discard(token)
-            if self.pending and len(self.pending) >= len(self.active):
-                self._run()
-
-    def _run(self) -> None:  # holding the lock, every active polish waiting
-        items = list(self.pending.items())
-        try:
-            evaluations = self.evaluation([(request, X) for _, (request, X) in items])
-            answers = [(np.asarray(e.cost, np.float64), np.asarray(e.constraints, np.float64))
-                       for e in evaluations]
-        except BaseException as exc:  # handed to every waiting polish
-            self.error, answers = exc, [None] * len(items)
-        for (token, _), answer in zip(items, answers):
-            self.answers[token] = answer
-        self.pending.clear()
-        self.cv.notify_all()
-
-    def request(self, token: int, request, X) -> tuple:
-        with self.cv:
-            self.pending[token] = (request, np.asarray(X, np.float64))
-            if len(self.pending) >= len(self.active):
-                self._run()
-            while token not in self.answers:
-                self.cv.wait()
-            answer = self.answers.pop(token)
-            if answer is None:
-                raise self.error
-            return answer
+    return Rounds(answer)
 
 
 POLISH_SOLVES = ("threads", "lockstep")
@@ -758,13 +718,13 @@ def _polish_as_they_come(results: Iterator, execution: SweepExecution) -> Iterat
     """The engine's ``(specs, raws)`` as they finish, each polished (:func:`_polished`) in a
     thread while the engine goes on (:attr:`SweepExecution.polish_solves`: ``"threads"``, two
     polishes at a time, each with its own calls; ``"lockstep"``, every polish in flight, their
-    calls answered together by :class:`_PolishRounds`); yielded as the polishes end (a run
+    calls answered together by :func:`_polish_rounds`); yielded as the polishes end (a run
     without ``hybrid`` at once). Why: a polish is a host-driven SLSQP of a few hundred shared
     calls; in the engine's lane it would stall every other run's generation."""
     import concurrent.futures as cf
 
     lockstep = execution.polish_solves == "lockstep"
-    rounds = _PolishRounds(int(execution.evaluation_rows)) if lockstep else None
+    rounds = _polish_rounds(int(execution.evaluation_rows)) if lockstep else None
     # lockstep: a thread per polish, so that every polish in flight joins each round
     with cf.ThreadPoolExecutor(64 if lockstep else POLISH_THREADS, thread_name_prefix="sweep-polish") as pool:
         pending: set = set()
