@@ -798,10 +798,11 @@ def sweep(
                              "case-II optimum": [r["F_caseII_optimum"] for r in cross]},
                             "F on case II", "designs optimised for case I, evaluated on case II")
             if robust:
-                figs.submit("render_png", "robustness.png", "grouped_bars_figure",
-                            [f"{r['geometry']}-{r['case']}-k2={r['k2']:g}"
-                             + ("" if r["protocol"] == "thesis" else f" ({r['protocol']})") for r in robust], {"+x (case II)": [r["max_force_manufacturing_N_plus_x"] for r in robust],
-                                     "-y (robustness)": [r["max_force_manufacturing_N_minus_y"] for r in robust]},
+                bar_labels = [f"{r['geometry']}-{r['case']}-k2={r['k2']:g}"
+                              + ("" if r["protocol"] == "thesis" else f" ({r['protocol']})") for r in robust]
+                figs.submit("render_png", "robustness.png", "grouped_bars_figure", bar_labels,
+                            {"+x (case II)": [r["max_force_manufacturing_N_plus_x"] for r in robust],
+                             "-y (robustness)": [r["max_force_manufacturing_N_minus_y"] for r in robust]},
                             "max leg force while the 500 N force acts [N]", "robustness: -y load")
             for p in job.pareto_sets(by_study.get("pareto", []), grid):
                 figs.submit("render_png", f"pareto_{p['geometry']}_case{p['case']}.png", "pareto_figure",
