@@ -205,6 +205,13 @@ def _gap_pct(f: float | None, best: float | None) -> float | None:
     return 100.0 * (f - best) / max(abs(best), 1e-12)
 
 
+def _ga_runs(records: Sequence[dict], name: str, g: str, case: str, k1: float, k2: float) -> list[dict]:
+    """The feasible GA records of protocol ``name`` in the cell ``(g, case, k1, k2)``."""
+    return [r for r in records if r["method"] == "ga" and protocol(r) == name and r["geometry"] == g
+            and r["case"] == case and r["k1"] == k1 and r["k2"] == k2 and r.get("feasible")
+            and r.get("F") is not None]
+
+
 def cell_rows(records: Sequence[dict], cells: Sequence[tuple]) -> list[dict]:
     """One row per cell ``(geometry, case, k1, k2)`` of the grid: the best-known F (the best
     F of any feasible design any method and seed of the sweep found for the family and case,
@@ -221,10 +228,7 @@ def cell_rows(records: Sequence[dict], cells: Sequence[tuple]) -> list[dict]:
         row = {"geometry": g, "case": case, "k1": k1, "k2": k2, "best_known_F": best, "best_known_by": by}
         reported = None
         for name in ("thesis", "extended"):
-            runs = [r for r in records if r["method"] == "ga" and protocol(r) == name and r["geometry"] == g
-                    and r["case"] == case and r["k1"] == k1 and r["k2"] == k2 and r.get("feasible")
-                    and r.get("F") is not None]
-            fs = [float(r["F"]) for r in runs]
+            fs = [float(r["F"]) for r in _ga_runs(records, name, g, case, k1, k2)]
             f = min(fs) if fs else None
             row.update({f"{name}_GA_F": f, f"{name}_gap_pct": _gap_pct(f, best),
                         f"{name}_spread": (max(fs) - min(fs)) if fs else None, f"{name}_seeds": len(fs)})
@@ -239,9 +243,7 @@ def cell_rows(records: Sequence[dict], cells: Sequence[tuple]) -> list[dict]:
 def _reported(records: Sequence[dict], g: str, case: str, k1: float, k2: float) -> dict | None:
     """The cell's reported optimum: the extended GA's best feasible seed, else the thesis GA's."""
     for name in ("extended", "thesis"):
-        runs = [r for r in records if r["method"] == "ga" and protocol(r) == name and r["geometry"] == g
-                and r["case"] == case and r["k1"] == k1 and r["k2"] == k2 and r.get("feasible")
-                and r.get("F") is not None]
+        runs = _ga_runs(records, name, g, case, k1, k2)
         if runs:
             return min(runs, key=lambda r: float(r["F"]))
     return None
