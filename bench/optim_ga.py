@@ -42,6 +42,13 @@ from pathlib import Path
 T_START = time.perf_counter()
 
 
+
+def thesis_settings(**fields):
+    """The source's GA settings (``GASettings.thesis``; in builds before it, the defaults)."""
+    from diffcell.optim import GASettings
+
+    return getattr(GASettings, "thesis", GASettings)(**fields)
+
 def log(msg: str) -> None:
     print(f"[optim_ga {time.perf_counter() - T_START:7.1f} s] {msg}", flush=True)
 
@@ -81,7 +88,7 @@ def main(argv=None):
     from _checkout import map_root_packages
 
     map_root_packages()  # a source checkout on PYTHONPATH, not installed: diffcell.optim from optim/
-    from diffcell.optim import GASettings, ga_run
+    from diffcell.optim import ga_run
     from diffcell.optim.ga import TERMINATION_CODES
     from diffcell.hexapod.problem import hexapod_model
 
@@ -93,7 +100,7 @@ def main(argv=None):
     model = hexapod_model("sg4", "I", dt=dt, n_slices=n_slices)
     g = model.geometry
     dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
-    settings = GASettings(generations=generations, tolerance=1e-6, stall_generations=2).resolve(g.dim)
+    settings = thesis_settings(generations=generations, tolerance=1e-6, stall_generations=2).resolve(g.dim)
     lower, upper, x0 = (jnp.asarray(a, dtype) for a in (g.lower, g.upper, g.x0))
     key = jax.random.PRNGKey(args.seed)
     k1, k2 = jnp.asarray(0.1, dtype), jnp.asarray(100.0, dtype)
@@ -178,7 +185,7 @@ def main(argv=None):
         log("budget spent: the Python-loop GA is skipped")
     else:
         full = args.loop_generations <= 0
-        s_loop = settings if full else GASettings(
+        s_loop = settings if full else thesis_settings(
             population=settings.population, generations=args.loop_generations, tolerance=0.0,
             stall_generations=max(args.loop_generations, 1)).resolve(g.dim)
         log("compiling the single-design evaluation and the Python-loop GA ...")
@@ -247,8 +254,6 @@ def population_rows(args, res, save, left, compile_ga, summary, key, generations
     population; the vectorised GA's fall as the batch fills the device."""
     import jax
 
-    from diffcell.optim import GASettings
-
     loop_rate = res["python_loop"]["seconds_per_evaluation"]
     res["populations"] = rows = []
     for pop in args.population_list:
@@ -256,7 +261,7 @@ def population_rows(args, res, save, left, compile_ga, summary, key, generations
             res["skipped"].append(f"population {pop} (budget spent)")
             log(f"budget spent: population {pop} skipped")
             continue
-        s = GASettings(population=pop, generations=generations, tolerance=1e-6,
+        s = thesis_settings(population=pop, generations=generations, tolerance=1e-6,
                        stall_generations=2).resolve(dim)
         log(f"population {pop}: compiling the vectorised GA ...")
         exe, t_compile = compile_ga(s)
@@ -286,7 +291,7 @@ def sweep_row(args, res, save, left, dt, n_slices, generations):
     import jax.numpy as jnp
     import numpy as np
 
-    from diffcell.optim import GASettings, ga_run
+    from diffcell.optim import ga_run
     from diffcell.hexapod.problem import hexapod_model
     from diffcell.jobs.sweep_runs import _cost_and_constraints_case, batched_ga
 
@@ -304,7 +309,7 @@ def sweep_row(args, res, save, left, dt, n_slices, generations):
             continue
         models = [hexapod_model(name, c, dt=dt, n_slices=n_slices) for c, _ in runs]
         g = models[0].geometry
-        settings = GASettings(generations=generations, tolerance=1e-6, stall_generations=2).resolve(g.dim)
+        settings = thesis_settings(generations=generations, tolerance=1e-6, stall_generations=2).resolve(g.dim)
         evaluate = _cost_and_constraints_case(models[0].evaluate_case)
         case_args = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[m.case_args for m in models])
         k1s, k2s, seeds = [0.1] * len(runs), [k2 for _, k2 in runs], [0] * len(runs)
@@ -342,7 +347,7 @@ def sweep_row(args, res, save, left, dt, n_slices, generations):
                         np.stack([np.asarray(c)[0] for _, c in rows]).astype(xs.dtype))
             return jax.pure_callback(host, jax.eval_shape(batched, x), x)
 
-        s_loop = GASettings(population=settings.population, generations=args.loop_generations,
+        s_loop = thesis_settings(population=settings.population, generations=args.loop_generations,
                             tolerance=0.0, stall_generations=args.loop_generations).resolve(g.dim)
         lower, upper, x0 = (jnp.asarray(a, dtype) for a in (g.lower, g.upper, g.x0))
         t0 = time.perf_counter()

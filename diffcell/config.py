@@ -532,7 +532,8 @@ MethodName = Literal["ga", "two_stage_ga", "nsga2", "adam", "lbfgs", "sqp", "mul
 
 
 def _ga_settings(values: dict, where: str):
-    """Validate a mapping of GA settings by building :class:`diffcell.optim.GASettings`."""
+    """Validate a mapping of GA settings by building :class:`diffcell.optim.GASettings` on top
+    of :meth:`~diffcell.optim.GASettings.thesis` (what the sweeps run)."""
     import dataclasses as _dc
 
     from diffcell.optim import GASettings
@@ -542,7 +543,7 @@ def _ga_settings(values: dict, where: str):
     if unknown:
         raise ValueError(f"{where}: unknown setting(s) {unknown}; valid: {valid}")
     try:
-        return GASettings(**values)
+        return GASettings.thesis(**values)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{where}: {exc}") from None
 

@@ -10,9 +10,10 @@ a batched cost and its bounds; they never import environments or training code.
 from .baselines import global_search, multistart_sqp, sqp
 from .evosax_strategies import Evosax, EvosaxState, evosax_minimize
 from .ga import (AdaptFeasibleMutation, BlendCrossover, GAOutput, GASettings, GaussianMutation,
-                 HeuristicCrossover, IntermediateCrossover, ScatteredCrossover,
-                 StochasticUniformSelection, TournamentSelection, TwoStageGA, TwoStageState, ga,
-                 ga_run, two_stage_ga, two_stage_ga_run)
+                 HeuristicCrossover, IntermediateCrossover, PolynomialMutation,
+                 ScatteredCrossover, SimulatedBinaryCrossover, StochasticUniformSelection,
+                 TournamentSelection, TwoStageGA, TwoStageState, ga, ga_run, two_stage_ga,
+                 two_stage_ga_run)
 from .gradient import GradientMultistart, GradientSettings, GradientState, multistart
 from .hybrid import hybrid_polish
 from .minimize import METHODS, minimize
@@ -45,6 +46,8 @@ __all__ = [
     "BlendCrossover",
     "AdaptFeasibleMutation",
     "GaussianMutation",
+    "SimulatedBinaryCrossover",
+    "PolynomialMutation",
     "two_stage_ga",
     "TwoStageGA",
     "TwoStageState",

@@ -1,9 +1,21 @@
-"""A genetic algorithm in the spirit of MATLAB's ``ga``, as ONE compiled JAX program.
+"""A real-coded genetic algorithm, as ONE compiled JAX program: Deb's GA by default, the
+source's MATLAB ``ga`` as :meth:`GASettings.thesis`.
 
-The source (SPEC §2.3) optimised the hexapod designs with MATLAB's ``ga``: population 15 x the
-number of variables, 50 generations, stop when the best fitness changes less than 1e-6 over two
-generations, elitism, bound-respecting crossover and mutation. This module reproduces that
-algorithm's structure:
+Two sets of settings matter:
+
+* **The defaults** (``GASettings()``, ``GA()``): a general-purpose real-coded GA as Deb and
+  pymoo's ``GA()`` run it -- population 100; binary tournaments on the ranking below; SBX
+  crossover (index 15) of 90 % of the parent pairs, two children a pair; polynomial mutation
+  (index 20, probability 1/k per variable) of every child; (mu + lambda) survival: the best
+  100 of parents and children, exact duplicates last; feasible only at zero total violation;
+  stop after ``100 k`` generations, a budget, or 50 generations without a gain of 1e-6.
+  ``bench/pymoo_suite.py`` compares them with pymoo's GA and DE (BENCHMARKS.md).
+* **The thesis protocol** (:meth:`GASettings.thesis`, what the hexapod sweep's tables use):
+  population 15 x the number of variables, 50 generations, stop when the best fitness changes
+  less than 1e-6 over two generations, 5 % elitism, intermediate crossover and MATLAB's
+  adaptive feasible mutation, rank scaling with stochastic-uniform selection.
+
+The pieces:
 
 * **Initial population**: the rows of ``x0`` (if given) followed by points drawn uniformly in the
   box (MATLAB's ``gacreationuniform``).
@@ -12,17 +24,25 @@ algorithm's structure:
   infeasible ones by total violation ``sum max(g, 0)`` (ties by cost). NaN costs rank last.
   This replaces MATLAB's augmented-Lagrangian treatment of nonlinear constraints (the brief's
   choice: parameter-free and a single batched evaluation per generation).
-* **Selection**: rank fitness scaling (expectation ``~ 1/sqrt(rank)``, ``fitscalingrank``) with
-  stochastic-uniform sampling (``selectionstochunif``), parents shuffled before pairing; or
-  tournament selection on rank (``selection="tournament"``).
-* **Elitism**: the best ``ceil(elite_fraction * population)`` designs survive unchanged and are
-  *not* re-evaluated (their cost is carried over).
-* **Crossover** (``crossover_fraction`` of the non-elite children): ``"intermediate"`` (default;
-  ``child = p1 + u * ratio * (p2 - p1)``, u ~ U(0, 1) per gene: with ``ratio <= 1`` the child lies
-  in the parents' bounding box, hence in the bounds), ``"scattered"`` (random gene mask; always in
-  bounds), ``"heuristic"`` (``child = worse + R (better - worse)``, R = ``crossover_ratio``,
-  default 1.2, reflected into the box) or ``"blend"`` (BLX-alpha, reflected).
-* **Mutation** (the remaining children): ``"adaptfeasible"`` (default; like MATLAB's
+* **Selection**: tournaments on rank (``selection="tournament"``, size ``tournament_size``);
+  or rank fitness scaling (expectation ``~ 1/sqrt(rank)``, ``fitscalingrank``) with
+  stochastic-uniform sampling (``selectionstochunif``). Parents are shuffled before pairing.
+* **Reproduction**: ``"sequential"`` -- every child is made by crossover of a pair (with
+  probability ``crossover_fraction``; else it copies a parent) and then mutated; ``"split"``
+  (MATLAB) -- ``crossover_fraction`` of the children come from crossover, the rest from
+  mutation of one parent.
+* **Survival**: ``"plus"`` -- parents and children compete, the best ``population`` survive
+  (exact duplicates ranked last); ``"elitist"`` (MATLAB) -- the best
+  ``ceil(elite_fraction * population)`` designs survive unchanged and are *not*
+  re-evaluated, the children replace the rest.
+* **Crossover**: ``"sbx"`` (bounded simulated binary crossover, index ``eta_crossover``),
+  ``"intermediate"`` (``child = p1 + u * ratio * (p2 - p1)``, u ~ U(0, 1) per gene: with
+  ``ratio <= 1`` the child lies in the parents' bounding box, hence in the bounds),
+  ``"scattered"`` (random gene mask; always in bounds), ``"heuristic"`` (``child = worse + R
+  (better - worse)``, R = ``crossover_ratio``, default 1.2, reflected into the box) or
+  ``"blend"`` (BLX-alpha, reflected).
+* **Mutation**: ``"polynomial"`` (bounded polynomial mutation, index ``eta_mutation``,
+  probability ``mutation_probability`` per variable); ``"adaptfeasible"`` (like MATLAB's
   ``mutationadaptfeasible``: a Gaussian direction whose components pointing out of the box are
   flipped, scaled down so that the mutant stays in the box; the step, relative to the box width,
   is multiplied by ``adapt_expand`` after a generation that improved the best and by
@@ -37,7 +57,8 @@ algorithm's structure:
   exceed ``max_evaluations`` (``"max_evaluations"``: the budget is never exceeded, the last
   generation that fits is the last one run).
 
-Each generation is ONE batched call of the cost on the ``population - elites`` new children, and
+Each generation is ONE batched call of the cost on the ``population - elites`` new children
+(``population`` with plus survival), and
 the whole run is one ``lax.while_loop`` with the history in fixed-size arrays (``generations + 1``
 rows, index 0 the initial population; rows after termination are NaN). The cost has a single
 call site in the compiled program: the loop's first ``ceil(population / children)`` iterations
@@ -48,7 +69,7 @@ the whole inner GA) is compiled once, not twice. :func:`ga_run` is pure and trac
 
 Evaluation counting: one row of a batched cost call is one evaluation; the initial population
 costs ``population`` evaluations, each generation ``population - elites`` (elites keep their
-cost). The last chunk of the initial population is padded with copies of its first design up
+cost; no elites with plus survival). The last chunk of the initial population is padded with copies of its first design up
 to the children's batch size; those padding rows are computed and discarded -- they are not
 counted and cannot influence the run (``ceil(population / children) * children - population``
 rows, once per run: ``children - elites`` with the default fractions).
@@ -92,72 +113,132 @@ __all__ = [
     "BlendCrossover",
     "AdaptFeasibleMutation",
     "GaussianMutation",
+    "SimulatedBinaryCrossover",
+    "DifferentialCrossover",
+    "SBXDifferentialCrossover",
+    "PolynomialMutation",
 ]
 
 # Termination codes of the compiled loop (0 = still running).
 TERMINATION_CODES = {1: "max_generations", 2: "stall", 3: "max_evaluations"}
 _RUNNING, _MAX_GEN, _STALL, _MAX_EVAL = 0, 1, 2, 3
 
-_CROSSOVERS = ("intermediate", "scattered", "heuristic", "blend")
-_MUTATIONS = ("adaptfeasible", "gaussian")
-_SELECTIONS = ("stochastic_uniform", "tournament")
+_CROSSOVERS = ("sbx_de", "sbx", "de", "intermediate", "scattered", "heuristic", "blend")
+_MUTATIONS = ("polynomial", "adaptfeasible", "gaussian")
+_SELECTIONS = ("tournament", "stochastic_uniform")
+_REPRODUCTIONS = ("sequential", "split")
+_SURVIVALS = ("plus", "elitist")
 
 
 @dataclasses.dataclass(frozen=True)
 class GASettings:
     """Static GA settings (hashable: one compiled program per settings and problem shape).
 
+    The defaults are general-purpose (Deb's real-coded GA, as pymoo's ``GA()``: population
+    100, binary tournaments, SBX crossover then polynomial mutation of every child, (mu +
+    lambda) survival without duplicates, feasible only at zero violation, a stall test that
+    needs 50 generations of stagnation); :meth:`thesis` gives the source's MATLAB ``ga``
+    settings, which the hexapod sweep's tables use. bench/pymoo_suite.py compares the
+    defaults with pymoo's GA and DE.
+
     Attributes:
       population: population size; ``None`` -> 15 x number of variables (source, MATLAB ga).
-      generations: maximum number of generations after the initial population (source: 50).
-      elite_fraction: elites per generation ``ceil(elite_fraction * population)`` (MATLAB: 0.05).
-      crossover_fraction: fraction of the non-elite children made by crossover (MATLAB: 0.8).
-      tolerance: stall tolerance on the best cost (source: 1e-6), relative for |best| > 1.
-      stall_generations: stall window in generations (source: 2); ``None`` switches the stall
-        test (early stopping) off: the run goes on to ``generations`` or the budget.
+      generations: maximum number of generations after the initial population; ``None`` ->
+        100 x number of variables (MATLAB's ``MaxGenerations``; the stall test or the budget
+        usually ends a run first).
+      elite_fraction: ``survival="elitist"`` only: elites per generation
+        ``ceil(elite_fraction * population)`` (MATLAB: 0.05).
+      crossover_fraction: ``reproduction="split"``: fraction of the non-elite children made
+        by crossover (MATLAB: 0.8), the others by mutation; ``"sequential"``: the probability
+        that a parent pair crosses over (else the child copies its first parent before
+        mutation; Deb: 0.9).
+      tolerance: stall tolerance on the best cost, relative for |best| > 1.
+      stall_generations: stall window in generations; ``None`` switches the stall test (early
+        stopping) off: the run goes on to ``generations`` or the budget.
       max_evaluations: evaluation budget (``None``: unlimited); never exceeded.
-      crossover: ``"intermediate"`` | ``"scattered"`` | ``"heuristic"`` | ``"blend"``, or an
-        operator: a hashable callable ``(u, p1, p2, better_is_1, lower, upper) -> children``
-        (e.g. :class:`BlendCrossover` ``(alpha=0.3)``; see :meth:`operators`).
+      crossover: ``"sbx_de"`` (:class:`SBXDifferentialCrossover`) | ``"sbx"`` | ``"de"``
+        (:class:`DifferentialCrossover`) | ``"intermediate"`` | ``"scattered"`` |
+        ``"heuristic"`` | ``"blend"``, or an operator: a hashable callable ``(u, p1, p2, better_is_1, lower,
+        upper) -> children`` (e.g. :class:`BlendCrossover` ``(alpha=0.3)``; see
+        :meth:`operators`); an operator may say how many uniforms per pair it takes
+        (``uniforms(k) -> int``, default ``k``) and how many children a pair gives
+        (``children_per_pair``, default 1: ``(n, k)`` children of ``n`` pairs).
       crossover_ratio: ``None`` -> 1.0 for intermediate, 1.2 for heuristic (MATLAB defaults),
         alpha = 0.5 for blend (BLX-alpha).
-      mutation: ``"adaptfeasible"`` | ``"gaussian"``, or an operator ``(u, parents, step, gen,
-        generations, lower, upper) -> mutants`` (:class:`AdaptFeasibleMutation`,
-        :class:`GaussianMutation`).
+      eta_crossover: SBX distribution index (larger: children nearer their parents).
+      differential_weight, differential_rate: DE's F and CR (``"de"``, ``"sbx_de"``).
+      differential_fraction: ``"sbx_de"``: the share of pairs whose children come from DE.
+      mutation: ``"polynomial"`` | ``"adaptfeasible"`` | ``"gaussian"``, or an operator ``(u,
+        parents, step, gen, generations, lower, upper) -> mutants``
+        (:class:`PolynomialMutation`, :class:`AdaptFeasibleMutation`,
+        :class:`GaussianMutation`; ``uniforms(k)``: uniforms per mutant, default ``k``).
+      eta_mutation: polynomial mutation's distribution index.
+      mutation_probability: polynomial mutation's probability per variable; ``None`` -> 1 / k.
       mutation_scale: initial mutation step (adaptfeasible) or sigma (gaussian), as a fraction
         of each variable's range.
       mutation_shrink: gaussian only: sigma shrinks as ``1 - shrink * gen / generations``.
       adapt_expand, adapt_contract: adaptfeasible step multipliers after a generation that
         improved / did not improve the best.
       min_step: smallest adaptfeasible step (fraction of the range).
-      selection: ``"stochastic_uniform"`` (rank scaling, MATLAB default) | ``"tournament"``, or
+      selection: ``"tournament"`` | ``"stochastic_uniform"`` (rank scaling, MATLAB default), or
         an operator with ``draws(n_parents) -> int`` and ``(u, p, n_parents) -> indices``
-        (:class:`StochasticUniformSelection`, :class:`TournamentSelection`).
+        (:class:`TournamentSelection`, :class:`StochasticUniformSelection`).
       tournament_size: tournament size when ``selection="tournament"``.
-      constraint_tolerance: a design is feasible when its total violation is at most this.
+      reproduction: ``"sequential"`` (every child: crossover with probability
+        ``crossover_fraction``, then mutation) | ``"split"`` (MATLAB: a child comes from
+        crossover or from mutation).
+      survival: ``"plus"`` (the best ``population`` of parents and children, exact duplicates
+        last; ``population`` children a generation) | ``"elitist"`` (MATLAB: the elites and
+        ``population - elites`` children).
+      constraint_tolerance: a design is feasible when its total violation is at most this
+        (the result states it: ``extra["constraint_tolerance"]``).
+      dtype: ``"float32"`` | ``"float64"`` | ``None`` (JAX's default float: float32 unless
+        ``jax_enable_x64`` is on); the run's arithmetic, recorded in ``extra["dtype"]``.
       keep_population: also record every generation's population in the history
         (``(generations + 1, population, k)``; memory grows with it).
     """
 
-    population: int | None = None
-    generations: int = 50
+    population: int | None = 100
+    generations: int | None = None
     elite_fraction: float = 0.05
-    crossover_fraction: float = 0.8
+    crossover_fraction: float = 0.9
     tolerance: float = 1e-6
-    stall_generations: int | None = 2
+    stall_generations: int | None = 50
     max_evaluations: int | None = None
-    crossover: str | Callable = "intermediate"
+    crossover: str | Callable = "sbx_de"
     crossover_ratio: float | None = None
-    mutation: str | Callable = "adaptfeasible"
+    eta_crossover: float = 15.0
+    differential_weight: float = 0.5
+    differential_rate: float = 0.7
+    differential_fraction: float = 0.5
+    mutation: str | Callable = "polynomial"
+    eta_mutation: float = 20.0
+    mutation_probability: float | None = None
     mutation_scale: float = 0.25
     mutation_shrink: float = 1.0
     adapt_expand: float = 1.5
     adapt_contract: float = 0.8
     min_step: float = 1e-9
-    selection: str | Any = "stochastic_uniform"
+    selection: str | Any = "tournament"
     tournament_size: int = 2
-    constraint_tolerance: float = 1e-6
+    reproduction: str = "sequential"
+    survival: str = "plus"
+    constraint_tolerance: float = 0.0
+    dtype: str | None = None
     keep_population: bool = False
+
+    @classmethod
+    def thesis(cls, **overrides) -> "GASettings":
+        """The source's settings (SPEC §2.3, MATLAB ``ga``): population 15 x variables, 50
+        generations, elitism 5 %, 80 % crossover children (intermediate) and 20 % mutants
+        (adaptfeasible), rank scaling with stochastic-uniform selection, stall after 2
+        generations within 1e-6, feasible within a total violation of 1e-6; ``overrides``
+        replace any of them."""
+        base = dict(population=None, generations=50, elite_fraction=0.05, crossover_fraction=0.8,
+                    tolerance=1e-6, stall_generations=2, crossover="intermediate",
+                    mutation="adaptfeasible", selection="stochastic_uniform",
+                    reproduction="split", survival="elitist", constraint_tolerance=1e-6)
+        return cls(**{**base, **overrides})
 
     def __post_init__(self):
         def need(cond, msg):
@@ -166,7 +247,8 @@ class GASettings:
 
         need(self.population is None or int(self.population) >= 2,
              f"population must be >= 2, got {self.population}")
-        need(int(self.generations) >= 0, f"generations must be >= 0, got {self.generations}")
+        need(self.generations is None or int(self.generations) >= 0,
+             f"generations must be >= 0 or None, got {self.generations}")
         need(0.0 <= self.elite_fraction < 1.0,
              f"elite_fraction must be in [0, 1), got {self.elite_fraction}")
         need(0.0 <= self.crossover_fraction <= 1.0,
@@ -199,10 +281,24 @@ class GASettings:
         need(int(self.tournament_size) >= 1,
              f"tournament_size must be >= 1, got {self.tournament_size}")
         need(self.constraint_tolerance >= 0.0, "constraint_tolerance must be >= 0")
+        need(self.reproduction in _REPRODUCTIONS,
+             f"reproduction must be one of {_REPRODUCTIONS}, got {self.reproduction!r}")
+        need(self.survival in _SURVIVALS,
+             f"survival must be one of {_SURVIVALS}, got {self.survival!r}")
+        need(self.eta_crossover > 0 and self.eta_mutation > 0,
+             "eta_crossover and eta_mutation must be > 0")
+        need(self.differential_weight > 0 and 0.0 <= self.differential_rate <= 1.0
+             and 0.0 <= self.differential_fraction <= 1.0,
+             "need differential_weight > 0 and differential_rate, differential_fraction in [0, 1]")
+        need(self.mutation_probability is None or 0.0 <= self.mutation_probability <= 1.0,
+             f"mutation_probability must be in [0, 1] or None, got {self.mutation_probability}")
+        need(self.dtype in (None, "float32", "float64"),
+             f"dtype must be 'float32', 'float64' or None, got {self.dtype!r}")
 
     def operators(self) -> tuple:
         """``(selection, crossover, mutation)``: the operators these settings name (with their
-        parameters: ``crossover_ratio``, ``mutation_scale``, ``mutation_shrink``,
+        parameters: ``crossover_ratio``, ``eta_crossover``, ``eta_mutation``,
+        ``mutation_probability``, ``mutation_scale``, ``mutation_shrink``,
         ``tournament_size``), or the ones given."""
         sel, cx, mut = self.selection, self.crossover, self.mutation
         if isinstance(sel, str):
@@ -210,26 +306,43 @@ class GASettings:
                    else StochasticUniformSelection())
         if isinstance(cx, str):
             r = self.crossover_ratio
-            cx = {"intermediate": lambda: IntermediateCrossover(1.0 if r is None else r),
+            cx = {"sbx_de": lambda: SBXDifferentialCrossover(
+                      self.eta_crossover, self.differential_weight, self.differential_rate,
+                      self.differential_fraction),
+                  "sbx": lambda: SimulatedBinaryCrossover(self.eta_crossover),
+                  "de": lambda: DifferentialCrossover(self.differential_weight,
+                                                      self.differential_rate),
+                  "intermediate": lambda: IntermediateCrossover(1.0 if r is None else r),
                   "scattered": ScatteredCrossover,
                   "heuristic": lambda: HeuristicCrossover(1.2 if r is None else r),
                   "blend": lambda: BlendCrossover(0.5 if r is None else r)}[cx]()
         if isinstance(mut, str):
-            mut = (GaussianMutation(self.mutation_scale, self.mutation_shrink) if mut == "gaussian"
-                   else AdaptFeasibleMutation())
+            mut = {"polynomial": lambda: PolynomialMutation(self.eta_mutation,
+                                                            self.mutation_probability),
+                   "gaussian": lambda: GaussianMutation(self.mutation_scale, self.mutation_shrink),
+                   "adaptfeasible": AdaptFeasibleMutation}[mut]()
         return sel, cx, mut
 
     def resolve(self, k: int) -> "GASettings":
-        """Fill the population default (15 k) for ``k`` variables."""
-        if self.population is not None:
-            return self
-        return dataclasses.replace(self, population=max(15 * int(k), 4))
+        """Fill the ``None`` defaults for ``k`` variables: population 15 k, generations 100 k."""
+        fill = {}
+        if self.population is None:
+            fill["population"] = max(15 * int(k), 4)
+        if self.generations is None:
+            fill["generations"] = 100 * int(k)
+        return dataclasses.replace(self, **fill) if fill else self
 
     def counts(self, k: int) -> tuple[int, int, int, int]:
-        """``(population, elites, crossover children, mutation children)`` for ``k`` variables."""
+        """``(population, elites, crossover children, mutation-only children)`` for ``k``
+        variables. With ``survival="plus"`` there are no elites (parents compete with their
+        children); with ``reproduction="sequential"`` every child is a crossover child (that
+        mutation then changes)."""
         p = int(self.resolve(k).population)
-        n_elite = min(int(math.ceil(self.elite_fraction * p - 1e-12)), p - 1)
+        n_elite = (0 if self.survival == "plus"
+                   else min(int(math.ceil(self.elite_fraction * p - 1e-12)), p - 1))
         n_children = p - n_elite
+        if self.reproduction == "sequential":
+            return p, n_elite, n_children, 0
         n_xover = int(round(self.crossover_fraction * n_children))
         return p, n_elite, n_xover, n_children - n_xover
 
@@ -238,8 +351,7 @@ class GASettings:
         no budget, a window past ``generations`` for no stall test): the values that
         :func:`_ga_steps` reads from the loop state, so that programs compiled for
         :meth:`structural` settings serve every budget, tolerance and window."""
-        stall = (int(self.generations) + 1 if self.stall_generations is None
-                 else int(self.stall_generations))
+        stall = 2 ** 30 if self.stall_generations is None else int(self.stall_generations)
         budget = -1 if self.max_evaluations is None else int(self.max_evaluations)
         return {"tolerance": jnp.asarray(self.tolerance, dtype),
                 "stall": jnp.asarray(stall, jnp.int32), "budget": jnp.asarray(budget, jnp.int32)}
@@ -254,7 +366,7 @@ class GASettings:
     def max_run_evaluations(self, k: int) -> int:
         """Largest number of evaluations one run can spend."""
         p, n_elite, _, _ = self.counts(k)
-        most = p + int(self.generations) * (p - n_elite)
+        most = p + int(self.resolve(k).generations) * (p - n_elite)
         return most if self.max_evaluations is None else min(most, int(self.max_evaluations))
 
 
@@ -441,6 +553,180 @@ class BlendCrossover:
     def __call__(self, u, p1, p2, better_is_1, lower, upper):
         child = p1 + (u * (1.0 + 2.0 * self.alpha) - self.alpha) * (p2 - p1)
         return reflect_into_box(child, lower, upper)
+
+
+def _sbx_sizes(n: int, k: int) -> dict:
+    return {"pair": (n, 1), "var": (n, k), "beta": (n, k), "swap": (n, k)}
+
+
+def _sbx(u: dict, p1, p2, lower, upper, eta: float, probability: float):
+    """Bounded SBX (Deb & Agrawal; Deb's bounded form) of pairs ``p1``, ``p2`` (n, k) from
+    pre-drawn uniforms ``u`` (:func:`_sbx_sizes`): two children (n, k) each, in the box. A pair
+    crosses with ``probability``, each variable of a crossing pair with probability 0.5."""
+    do_pair = u["pair"] < probability
+    do_var = u["var"] < 0.5
+    beta_u = u["beta"]
+    y1, y2 = jnp.minimum(p1, p2), jnp.maximum(p1, p2)
+    dy = y2 - y1
+    active = do_pair & do_var & (dy > 1e-14)
+    safe_dy = jnp.where(dy > 1e-14, dy, 1.0)
+    e1 = 1.0 / (eta + 1.0)
+
+    def betaq(beta):
+        alpha = 2.0 - beta ** (-(eta + 1.0))
+        return jnp.where(beta_u <= 1.0 / alpha, (beta_u * alpha) ** e1,
+                         (1.0 / jnp.maximum(2.0 - beta_u * alpha, 1e-300)) ** e1)
+
+    b1 = betaq(1.0 + 2.0 * (y1 - lower) / safe_dy)
+    b2 = betaq(1.0 + 2.0 * (upper - y2) / safe_dy)
+    c1 = jnp.clip(0.5 * ((y1 + y2) - b1 * dy), lower, upper)
+    c2 = jnp.clip(0.5 * ((y1 + y2) + b2 * dy), lower, upper)
+    swap = u["swap"] < 0.5
+    c1, c2 = jnp.where(swap, c2, c1), jnp.where(swap, c1, c2)
+    return jnp.where(active, c1, p1), jnp.where(active, c2, p2)
+
+
+def _polynomial(u_do, u, x, lower, upper, eta: float, probability: float):
+    """Bounded polynomial mutation (Deb) of ``x`` (n, k) from pre-drawn uniforms (both shaped
+    like x): each variable mutates with ``probability``; mutants stay in the box."""
+    do = u_do < probability
+    width = upper - lower
+    safe = jnp.where(width > 0, width, 1.0)
+    d1 = (x - lower) / safe
+    d2 = (upper - x) / safe
+    p = 1.0 / (eta + 1.0)
+    lo_branch = (2.0 * u + (1.0 - 2.0 * u) * (1.0 - d1) ** (eta + 1.0)) ** p - 1.0
+    hi_branch = 1.0 - (2.0 * (1.0 - u) + 2.0 * (u - 0.5) * (1.0 - d2) ** (eta + 1.0)) ** p
+    dq = jnp.where(u < 0.5, lo_branch, hi_branch)
+    return jnp.where(do, jnp.clip(x + dq * width, lower, upper), x)
+
+
+def _uniforms(operator, k: int) -> int:
+    """Uniforms per pair (crossover) or mutant an operator takes (its ``uniforms(k)``, else
+    ``k``)."""
+    count = getattr(operator, "uniforms", None)
+    return int(count(k)) if callable(count) else int(k)
+
+
+@dataclasses.dataclass(frozen=True)
+class SimulatedBinaryCrossover:
+    """Bounded simulated binary crossover (SBX, Deb & Agrawal 1995; the bounded form of Deb's
+    NSGA-II code): each variable, with probability 1/2, is spread around the parents' mean by
+    a polynomial distribution of index ``eta`` that stays inside the box. Two children per
+    pair (``children_per_pair``), mirrored about the parents' mean as SBX makes them: the
+    children of ``n`` pairs are ``(2 n, k)``, first children first. The pair probability is the
+    GA's ``crossover_fraction`` (sequential reproduction), applied by the GA."""
+
+    eta: float = 15.0
+    children_per_pair = 2
+
+    def uniforms(self, k: int) -> int:
+        """Uniforms per pair."""
+        return 3 * int(k)
+
+    def __call__(self, u, p1, p2, better_is_1, lower, upper):
+        n, k = p1.shape
+        parts = {"var": u[:, :k], "beta": u[:, k:2 * k], "swap": u[:, 2 * k:],
+                 "pair": jnp.zeros((n, 1), u.dtype)}
+        c1, c2 = _sbx(parts, p1, p2, lower, upper, self.eta, 1.0)
+        return jnp.concatenate([c1, c2], axis=0)
+
+
+def _differential(u, pop, targets, lower, upper, weight: float, rate: float, base: str):
+    """DE children (Storn & Price): ``base + weight (pop[r1] - pop[r2])`` crossed binomially
+    with ``pop[targets]`` (each variable from the mutant with probability ``rate``, one always),
+    reflected into the box; ``u`` (n, 3 + k) uniforms: r1, r2, the forced variable, the mask."""
+    P, k = pop.shape
+    r1 = jnp.minimum((u[:, 0] * P).astype(jnp.int32), P - 1)
+    r2 = jnp.minimum((u[:, 1] * P).astype(jnp.int32), P - 1)
+    forced = jnp.minimum((u[:, 2] * k).astype(jnp.int32), k - 1)
+    start = pop[0][None, :] if base == "best" else pop[targets]
+    mutant = start + weight * (pop[r1] - pop[r2])
+    take = (u[:, 3:] < rate) | (jnp.arange(k)[None, :] == forced[:, None])
+    return reflect_into_box(jnp.where(take, mutant, pop[targets]), lower, upper)
+
+
+@dataclasses.dataclass(frozen=True)
+class DifferentialCrossover:
+    """Differential evolution's variation as a GA crossover (DE/best/1/bin with
+    ``base="best"``, DE/target/1/bin with ``"target"``): the child of a selected parent (the
+    target) takes each variable, with probability ``rate`` (one variable always), from
+    ``base + weight (x_r1 - x_r2)``, ``x_r1``, ``x_r2`` random members of the ranked
+    population, reflected into the box. A *population operator*: it is called as
+    ``(u, population, first, second, lower, upper)`` with the parents' indices into the ranked
+    population (``population_operator``); one child per pair, the first parent its target."""
+
+    weight: float = 0.5
+    rate: float = 0.7
+    base: str = "best"
+    children_per_pair = 1
+    population_operator = True
+
+    def __post_init__(self):
+        if self.base not in ("best", "target"):
+            raise ValueError(f"DifferentialCrossover: base must be 'best' or 'target', got "
+                             f"{self.base!r}")
+
+    def uniforms(self, k: int) -> int:
+        return 3 + int(k)
+
+    def __call__(self, u, pop, first, second, lower, upper):
+        return _differential(u, pop, first, lower, upper, self.weight, self.rate, self.base)
+
+
+@dataclasses.dataclass(frozen=True)
+class SBXDifferentialCrossover:
+    """The defaults' crossover: of each generation's pairs, the fraction ``differential``
+    makes two DE/best/1/bin children (:class:`DifferentialCrossover`, each parent a target),
+    the others two SBX children (:class:`SimulatedBinaryCrossover`). With plus survival the
+    two kinds of children compete: SBX and polynomial mutation search coordinate-wise (what
+    separable multimodal functions want), DE's differences follow the population's shape
+    (valleys, constraint boundaries) and refine the best design (bench/pymoo_suite.py)."""
+
+    eta: float = 15.0
+    weight: float = 0.5
+    rate: float = 0.7
+    differential: float = 0.5
+    children_per_pair = 2
+    population_operator = True
+
+    def __post_init__(self):
+        if not 0.0 <= self.differential <= 1.0:
+            raise ValueError(f"SBXDifferentialCrossover: differential must be in [0, 1], got "
+                             f"{self.differential}")
+
+    def uniforms(self, k: int) -> int:
+        return 3 * int(k) + 2 * (3 + int(k))
+
+    def __call__(self, u, pop, first, second, lower, upper):
+        n, = first.shape
+        k = pop.shape[1]
+        parts = {"var": u[:, :k], "beta": u[:, k:2 * k], "swap": u[:, 2 * k:3 * k],
+                 "pair": jnp.zeros((n, 1), u.dtype)}
+        c1, c2 = _sbx(parts, pop[first], pop[second], lower, upper, self.eta, 1.0)
+        de = u[:, 3 * k:]
+        d1 = _differential(de[:, :3 + k], pop, first, lower, upper, self.weight, self.rate, "best")
+        d2 = _differential(de[:, 3 + k:], pop, second, lower, upper, self.weight, self.rate,
+                           "best")
+        use_de = (jnp.arange(n) >= n - int(round(self.differential * n)))[:, None]
+        return jnp.concatenate([jnp.where(use_de, d1, c1), jnp.where(use_de, d2, c2)], axis=0)
+
+
+@dataclasses.dataclass(frozen=True)
+class PolynomialMutation:
+    """Bounded polynomial mutation (Deb): each variable mutates with ``probability`` (``None``
+    -> 1 / k) by a polynomial distribution of index ``eta`` that stays inside the box."""
+
+    eta: float = 20.0
+    probability: float | None = None
+
+    def uniforms(self, k: int) -> int:
+        return 2 * int(k)
+
+    def __call__(self, u, parents, step, gen, generations: int, lower, upper):
+        k = parents.shape[-1]
+        prob = 1.0 / k if self.probability is None else self.probability
+        return _polynomial(u[:, :k], u[:, k:], parents, lower, upper, self.eta, prob)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -649,8 +935,16 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
         code = jnp.where((code == _RUNNING) & over, _MAX_EVAL, code)
         return code.astype(jnp.int32)
 
-    def rank_all(x, f, v, aux):
+    plus = settings.survival == "plus"
+
+    def rank_all(x, f, v, aux, dedupe=False):
         order = rank_order(f, v, tol_c)
+        if dedupe:
+            # exact copies of the design ranked just above go last (pymoo's and Deb's
+            # duplicate elimination): copies would crowd the population out
+            xs = x[order]
+            dup = jnp.concatenate([jnp.zeros((1,), bool), jnp.all(xs[1:] == xs[:-1], axis=1)])
+            order = order[jnp.argsort(dup, stable=True)]
         return x[order], f[order], v[order], jax.tree_util.tree_map(lambda a: a[order], aux)
 
     step0 = jnp.asarray(settings.mutation_scale, dtype=dtype)
@@ -673,18 +967,37 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
     )
 
     _, crossover, mutation = settings.operators()
+    sequential = settings.reproduction == "sequential"
+    n_mutated = n_children if sequential else n_mut  # children that mutation makes or changes
+    per_pair = int(getattr(crossover, "children_per_pair", 1))
+    n_pairs = -(-n_xover // per_pair)
+    n_parents = 2 * n_pairs + n_mut
+    u_sizes = {**_selection_sizes(n_parents, settings),
+               "cross": (n_pairs, _uniforms(crossover, k)),
+               "mutate": (n_mutated, _uniforms(mutation, k)),
+               "pair": (n_pairs, 1)}
 
     def make_children(s, u):
         pop = s["pop"]  # ranked best first
-        n_parents = 2 * n_xover + n_mut
         parents = _select_parents(u["select"], u["shuffle"], p, n_parents, settings)
-        p1, p2 = parents[:n_xover], parents[n_xover:2 * n_xover]
+        p1, p2 = parents[:n_pairs], parents[n_pairs:2 * n_pairs]
+        G_static = int(settings.generations)
         children = []
         if n_xover > 0:
-            children.append(crossover(u["cross"], pop[p1], pop[p2], p1 < p2, lower, upper))
+            if getattr(crossover, "population_operator", False):
+                kids = crossover(u["cross"], pop, p1, p2, lower, upper)
+            else:
+                kids = crossover(u["cross"], pop[p1], pop[p2], p1 < p2, lower, upper)
+            if sequential:  # a pair crosses with probability crossover_fraction
+                crossed = jnp.tile(u["pair"] < settings.crossover_fraction, (per_pair, 1))
+                kids = jnp.where(crossed, kids, jnp.concatenate([pop[p1], pop[p2]])[:len(kids)])
+            children.append(kids[:n_xover])
+        if sequential:
+            kids = mutation(u["mutate"], children[0], s["step"], s["gen"], G_static, lower, upper)
+            return jnp.clip(kids, lower, upper)
         if n_mut > 0:
-            children.append(mutation(u["mutate"], pop[parents[2 * n_xover:]], s["step"],
-                                     s["gen"], int(settings.generations), lower, upper))
+            children.append(mutation(u["mutate"], pop[parents[2 * n_pairs:]], s["step"],
+                                     s["gen"], G_static, lower, upper))
         return jnp.clip(jnp.concatenate(children, axis=0), lower, upper)
 
     def absorb_initial(s, fk, vk, auxk, n_evals):
@@ -710,12 +1023,16 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
     def absorb_generation(s, kids, fk, vk, auxk, n_evals):
         """Elites + children -> next ranked population; best, step, history, termination."""
         f, v = s["f"], s["v"]
-        allx = jnp.concatenate([s["pop"][:n_elite], kids], axis=0)
-        allf = jnp.concatenate([f[:n_elite], fk])
-        allv = jnp.concatenate([v[:n_elite], vk])
+        n_keep = p if plus else n_elite  # parents that compete with the children
+        allx = jnp.concatenate([s["pop"][:n_keep], kids], axis=0)
+        allf = jnp.concatenate([f[:n_keep], fk])
+        allv = jnp.concatenate([v[:n_keep], vk])
         allaux = jax.tree_util.tree_map(
-            lambda a, b: jnp.concatenate([a[:n_elite], b], axis=0), s["aux"], auxk)
-        allx, allf, allv, allaux = rank_all(allx, allf, allv, allaux)
+            lambda a, b: jnp.concatenate([a[:n_keep], b], axis=0), s["aux"], auxk)
+        allx, allf, allv, allaux = rank_all(allx, allf, allv, allaux, dedupe=plus)
+        if plus:
+            allx, allf, allv = allx[:p], allf[:p], allv[:p]
+            allaux = jax.tree_util.tree_map(lambda a: a[:p], allaux)
 
         improved = _better(allf[0], allv[0], s["best_f"], s["best_v"], tol_c)
         pick = lambda new, old: jnp.where(improved, new, old)  # noqa: E731
@@ -735,8 +1052,7 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
 
     def propose(s):
         key, k_u, k_eval = jax.random.split(s["key"], 3)
-        u = _draws(k_u, {**_selection_sizes(2 * n_xover + n_mut, settings),
-                         "cross": (n_xover, k), "mutate": (n_mut, k)}, dtype)
+        u = _draws(k_u, u_sizes, dtype)
         initial = s["it"] < n_chunks
         chunk = jnp.minimum(s["it"], n_chunks - 1) * n_children
         kids = jnp.where(initial, jax.lax.dynamic_slice_in_dim(padded0, chunk, n_children, 0),
@@ -865,11 +1181,14 @@ def as_key(key):
     return key
 
 
-def _settings_from(settings: GASettings | dict | None, **overrides) -> GASettings:
+def _settings_from(settings: GASettings | dict | None, base: Callable = GASettings,
+                   **overrides) -> GASettings:
+    """``settings`` as :class:`GASettings`: ``None`` -> ``base()``, a dict -> ``base(**dict)``
+    (``base``: ``GASettings`` for the general-purpose defaults, ``GASettings.thesis``)."""
     if settings is None:
-        settings = GASettings()
+        settings = base()
     elif isinstance(settings, dict):
-        settings = GASettings(**settings)
+        settings = base(**settings)
     return dataclasses.replace(settings, **overrides) if overrides else settings
 
 
@@ -882,7 +1201,8 @@ def _history_numpy(hist: dict, n_rows: int) -> dict:
 
 def ga(problem: Problem, key=None, settings: GASettings | dict | None = None, *, x0=None,
        **overrides) -> Result:
-    """Minimise ``problem.cost`` with the GA of this module (MATLAB ``ga`` defaults): the
+    """Minimise ``problem.cost`` with the GA of this module (general-purpose defaults;
+    ``settings=GASettings.thesis()`` for the source's MATLAB ``ga`` settings): the
     :class:`~diffcell.optim.GA` strategy run to its end by :func:`diffcell.optim.run`, ONE
     compiled program per structural settings, problem functions and shapes (a changed budget,
     stall window or tolerance, or a new :class:`Problem` of the same functions, reuses it).
@@ -921,11 +1241,12 @@ def ga(problem: Problem, key=None, settings: GASettings | dict | None = None, *,
 # Two-stage GA (inner bounds depend on the outer variables)
 # ---------------------------------------------------------------------------------------------
 
-DEFAULT_INNER = GASettings(generations=30, stall_generations=3)
+DEFAULT_INNER = GASettings.thesis(generations=30, stall_generations=3)
 
 
 def default_inner_settings(k_inner: int) -> GASettings:
-    """Inner GA defaults: population max(10 ki, 10), 30 generations, stall window 3.
+    """Inner GA defaults: :meth:`GASettings.thesis` with population max(10 ki, 10), 30
+    generations, stall window 3.
 
     Smaller than the outer GA's (15 k, 50) because one inner run is spent per outer individual
     and generation; the window of 3 (instead of 2) makes the short inner runs less likely to
@@ -1321,8 +1642,8 @@ def two_stage_ga(
     """Two-stage GA (the source's GD2+6 scheme): outer GA over the outer variables, an inner GA
     over the inner variables within ``inner_bounds_fn(outer)`` for each outer individual.
 
-    Defaults: outer as :class:`GASettings` (15 ko, 50 generations, stall 2 / 1e-6); inner
-    :func:`default_inner_settings`. An outer budget ``outer_settings.max_evaluations`` counts
+    Defaults: outer :meth:`GASettings.thesis` (15 ko, 50 generations, stall 2 / 1e-6; a dict
+    of settings is taken on top of them); inner :func:`default_inner_settings`. An outer budget ``outer_settings.max_evaluations`` counts
     inner cost evaluations; the budget test assumes the worst case of every inner GA running to
     its generation limit. ``inner_map``: ``"vmap"``, ``"map"`` (see :func:`two_stage_ga_run`),
     ``"host_loop"`` (:func:`two_stage_ga_host_loop` with ``host_cost_and_constraints``, a host
@@ -1341,9 +1662,9 @@ def two_stage_ga(
     ko = lo.size
     ki = jax.eval_shape(inner_bounds_fn, jax.ShapeDtypeStruct((1, ko), jnp.asarray(lo).dtype))
     ki = ki[0].shape[-1]
-    outer = _settings_from(outer_settings).resolve(ko)
+    outer = _settings_from(outer_settings, GASettings.thesis).resolve(ko)
     inner = (default_inner_settings(ki) if inner_settings is None
-             else _settings_from(inner_settings).resolve(ki))
+             else _settings_from(inner_settings, GASettings.thesis).resolve(ki))
     if inner_map is None:
         inner_map = "vmap" if host_cost_and_constraints is None else "host_loop"
     if inner_map not in ("vmap", "map", "host_loop"):

@@ -131,6 +131,6 @@ def hybrid_polish(problem: Problem, result: Result, *, method: str = "sqp",
             "improved": bool(improved), "violation": violation, "restore_evaluations": restored}
     return dataclasses.replace(
         result, x=np.asarray(best.x, dtype=np.float64), f=float(best.f), feasible=bool(best.feasible),
-        evaluations=int(result.evaluations) + int(local.evaluations),
+        evaluations=int(result.evaluations) + info["evaluations"],
         wall_time_s=float(result.wall_time_s) + float(local.wall_time_s),
         extra={**result.extra, "hybrid": info})

@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .ga import _draws
+from .ga import _draws, _polynomial, _sbx, _sbx_sizes
 from .problem import Problem, sanitize_cost, total_violation
 from .result import Result
 
@@ -65,7 +65,10 @@ class NSGA2Settings:
       eta_crossover: SBX distribution index (Deb: 20; larger = children nearer the parents).
       mutation_probability: per-variable mutation probability; ``None`` -> 1 / k.
       eta_mutation: polynomial-mutation distribution index (Deb: 20).
-      constraint_tolerance: feasible when the total violation is at most this.
+      constraint_tolerance: feasible when the total violation is at most this (stated in the
+        result's ``extra["constraint_tolerance"]``).
+      dtype: ``"float32"`` | ``"float64"`` | ``None`` (JAX's default float), recorded in
+        ``extra["dtype"]``.
     """
 
     population: int = 100
@@ -74,7 +77,8 @@ class NSGA2Settings:
     eta_crossover: float = 20.0
     mutation_probability: float | None = None
     eta_mutation: float = 20.0
-    constraint_tolerance: float = 1e-6
+    constraint_tolerance: float = 0.0
+    dtype: str | None = None
 
     def __post_init__(self):
         if int(self.population) < 4:
@@ -87,6 +91,9 @@ class NSGA2Settings:
             raise ValueError("NSGA2Settings: mutation_probability must be in [0, 1] or None")
         if self.eta_crossover <= 0 or self.eta_mutation <= 0:
             raise ValueError("NSGA2Settings: distribution indices must be > 0")
+        if self.dtype not in (None, "float32", "float64"):
+            raise ValueError(f"NSGA2Settings: dtype must be 'float32', 'float64' or None, got "
+                             f"{self.dtype!r}")
 
 
 class NSGA2Output(NamedTuple):
@@ -199,48 +206,6 @@ def crowding_distance(F, rank):
 # ---------------------------------------------------------------------------------------------
 
 
-def _sbx_sizes(n: int, k: int) -> dict:
-    return {"pair": (n, 1), "var": (n, k), "beta": (n, k), "swap": (n, k)}
-
-
-def _sbx(u: dict, p1, p2, lower, upper, eta: float, probability: float):
-    """SBX from pre-drawn uniforms ``u`` (see :func:`_sbx_sizes`)."""
-    do_pair = u["pair"] < probability
-    do_var = u["var"] < 0.5
-    beta_u = u["beta"]
-    y1, y2 = jnp.minimum(p1, p2), jnp.maximum(p1, p2)
-    dy = y2 - y1
-    active = do_pair & do_var & (dy > 1e-14)
-    safe_dy = jnp.where(dy > 1e-14, dy, 1.0)
-    e1 = 1.0 / (eta + 1.0)
-
-    def betaq(beta):
-        alpha = 2.0 - beta ** (-(eta + 1.0))
-        return jnp.where(beta_u <= 1.0 / alpha, (beta_u * alpha) ** e1,
-                         (1.0 / jnp.maximum(2.0 - beta_u * alpha, 1e-300)) ** e1)
-
-    b1 = betaq(1.0 + 2.0 * (y1 - lower) / safe_dy)
-    b2 = betaq(1.0 + 2.0 * (upper - y2) / safe_dy)
-    c1 = jnp.clip(0.5 * ((y1 + y2) - b1 * dy), lower, upper)
-    c2 = jnp.clip(0.5 * ((y1 + y2) + b2 * dy), lower, upper)
-    swap = u["swap"] < 0.5
-    c1, c2 = jnp.where(swap, c2, c1), jnp.where(swap, c1, c2)
-    return jnp.where(active, c1, p1), jnp.where(active, c2, p2)
-
-
-def _polynomial(u_do, u, x, lower, upper, eta: float, probability: float):
-    """Polynomial mutation from pre-drawn uniforms (both shaped like x)."""
-    do = u_do < probability
-    width = upper - lower
-    d1 = (x - lower) / width
-    d2 = (upper - x) / width
-    p = 1.0 / (eta + 1.0)
-    lo_branch = (2.0 * u + (1.0 - 2.0 * u) * (1.0 - d1) ** (eta + 1.0)) ** p - 1.0
-    hi_branch = 1.0 - (2.0 * (1.0 - u) + 2.0 * (u - 0.5) * (1.0 - d2) ** (eta + 1.0)) ** p
-    dq = jnp.where(u < 0.5, lo_branch, hi_branch)
-    return jnp.where(do, jnp.clip(x + dq * width, lower, upper), x)
-
-
 def sbx_crossover(key, p1, p2, lower, upper, eta: float, probability: float):
     """Bounded simulated binary crossover; parents (n, k) -> two children (n, k) each.
 
@@ -263,8 +228,13 @@ def polynomial_mutation(key, x, lower, upper, eta: float, probability: float):
 
 
 def _survivors(F, v, n_keep, tol):
-    """Indices of the ``n_keep`` best of (2N) designs, their ranks and crowding distances."""
-    rank = nondominated_rank(domination_matrix(F, v, tol))
+    """Indices of the ``n_keep`` best of (2N) designs, their ranks and crowding distances.
+    A design whose objectives and violation repeat an earlier design's counts as dominated by
+    it (Deb's and pymoo's duplicate elimination): copies would take the front's places."""
+    n = F.shape[0]
+    same = jnp.all(F[:, None, :] == F[None, :, :], axis=-1) & (v[:, None] == v[None, :])
+    earlier = jnp.arange(n)[:, None] < jnp.arange(n)[None, :]
+    rank = nondominated_rank(domination_matrix(F, v, tol) | (same & earlier))
     crowd = crowding_distance(F, rank)
     order = jnp.lexsort((-crowd, rank))[:n_keep]
     return order, rank[order], crowd[order]
@@ -438,7 +408,7 @@ def nsga2(
     eta_crossover: float = 20.0,
     mutation_probability: float | None = None,
     eta_mutation: float = 20.0,
-    constraint_tolerance: float = 1e-6,
+    constraint_tolerance: float = 0.0,
     x0=None,
     settings: NSGA2Settings | dict | None = None,
 ) -> Result:
@@ -525,6 +495,8 @@ def nsga2_result(out, settings: NSGA2Settings, problem: Problem | None = None,
             "rank": rank,
             "crowding": np.asarray(out.crowding),
             "settings": dataclasses.asdict(settings),
+            "dtype": str(pop.dtype),
+            "constraint_tolerance": settings.constraint_tolerance,
             "compile_time_s": compile_time_s,
             "run_time_s": run_time_s,
         },

@@ -127,12 +127,22 @@ def evaluate(problem: Problem, x, fields: tuple[str, ...] = ("cost", "constraint
     return _evaluation_of(_functions(problem, fields), x)
 
 
-def _float_dtype():
-    return jax.dtypes.canonicalize_dtype(jnp.float64)  # float32 unless x64 is on
+def float_dtype(dtype: str | None = None):
+    """The float dtype of a run: ``dtype`` (``"float32"`` | ``"float64"``), or JAX's default
+    float for ``None`` (float32 unless ``jax_enable_x64`` is on). Raises ValueError for
+    float64 while x64 is off (JAX would silently compute in float32)."""
+    if dtype is None:
+        return jax.dtypes.canonicalize_dtype(jnp.float64)
+    if dtype == "float64" and not jax.config.jax_enable_x64:
+        raise ValueError("dtype='float64' needs JAX's 64-bit mode: call "
+                         "jax.config.update('jax_enable_x64', True) before any JAX work")
+    if dtype not in ("float32", "float64"):
+        raise ValueError(f"dtype must be 'float32', 'float64' or None, got {dtype!r}")
+    return jnp.dtype(dtype)
 
 
-def _box(problem: Problem, x0):
-    dtype = _float_dtype()
+def _box(problem: Problem, x0, dtype: str | None = None):
+    dtype = float_dtype(dtype)
     x0 = problem.x0 if x0 is None else np.asarray(x0, np.float64)
     return (jnp.asarray(problem.lower, dtype), jnp.asarray(problem.upper, dtype),
             None if x0 is None else jnp.atleast_2d(jnp.asarray(x0, dtype)))
@@ -194,16 +204,17 @@ def _ga_tell(settings, state: GAState, x, cost, constraints):
 
 @dataclasses.dataclass(frozen=True)
 class GA:
-    """The GA of :mod:`diffcell.optim.ga` (MATLAB ``ga``'s scheme, Deb's feasibility rules) as
-    an ask/tell strategy. ``ask`` gives the next ``population - elites`` children (during the
+    """The GA of :mod:`diffcell.optim.ga` (Deb's real-coded GA by default, MATLAB ``ga``'s
+    scheme with :meth:`~diffcell.optim.GASettings.thesis`; Deb's feasibility rules) as an
+    ask/tell strategy. ``ask`` gives the next ``population - elites`` children (during the
     first ``ceil(population / children)`` asks, the initial population in chunks of that
     size, its last chunk padded with copies of its first design: padding rows are not
     counted and change nothing); ``tell`` takes their cost and, when the problem has them,
     constraints.
 
     Attributes:
-      settings: :class:`~diffcell.optim.GASettings` (``population=None`` resolves to 15 k at
-        ``init``).
+      settings: :class:`~diffcell.optim.GASettings` (``population=None`` resolves to 15 k,
+        ``generations=None`` to 100 k, at ``init``).
     """
 
     settings: Any = None
@@ -235,7 +246,7 @@ class GA:
         if settings.max_evaluations is not None and settings.max_evaluations < settings.population:
             raise ValueError(f"max_evaluations={settings.max_evaluations} is smaller than the "
                              f"initial population ({settings.population} evaluations)")
-        lower, upper, x0 = _box(problem, x0)
+        lower, upper, x0 = _box(problem, x0, settings.dtype)
         return _ga_init(settings.structural(), lower, upper, as_key(key), x0,
                         settings.stopping(lower.dtype))
 
@@ -277,6 +288,8 @@ class GA:
                 "population_f": out.population_f,
                 "population_violation": out.population_violation,
                 "settings": dataclasses.asdict(settings),
+                "dtype": str(state.lower.dtype),
+                "constraint_tolerance": settings.constraint_tolerance,
                 "compile_time_s": compile_time_s,
                 "run_time_s": run_time_s,
             },
@@ -394,7 +407,7 @@ class NSGA2:
         from .ga import as_key
 
         self.needs(problem)
-        lower, upper, x0 = _box(problem, x0)
+        lower, upper, x0 = _box(problem, x0, self.settings.dtype)
         probe = jax.ShapeDtypeStruct((1, problem.dim), lower.dtype)
         n_obj = int(jax.eval_shape(problem.objectives, probe).shape[-1])
         return _nsga2_init(self.settings, lower, upper, as_key(key), x0, n_obj)

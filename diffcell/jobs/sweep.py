@@ -92,7 +92,7 @@ def _ga_cap(ga: dict, k: int, cap: int) -> dict:
     from diffcell.optim import GASettings
 
     extra = {} if ga.get("tolerance", 1e-6) == 1e-6 else {"tolerance": 1e-6}
-    if GASettings(**{**ga, **extra}).max_run_evaluations(k) > cap:
+    if GASettings.thesis(**{**ga, **extra}).max_run_evaluations(k) > cap:
         extra["max_evaluations"] = cap
     return extra
 

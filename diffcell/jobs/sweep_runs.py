@@ -140,12 +140,18 @@ def batch_groups(specs: Sequence[RunSpec]) -> list[list[RunSpec]]:
 
 
 def _ga_options(spec: RunSpec) -> dict:
-    """A GA spec's :class:`GASettings` fields (its options less ``hybrid``, the polish)."""
+    """A GA spec's :class:`GASettings` fields (its options less ``hybrid``, the polish), on
+    top of :meth:`GASettings.thesis`: a sweep's ``ga`` section changes the source's settings."""
     return {k: v for k, v in spec.options_dict().items() if k != "hybrid"}
 
 
+def ga_settings_of(spec: RunSpec) -> GASettings:
+    """The :class:`GASettings` of a GA spec: :meth:`GASettings.thesis` with its options."""
+    return GASettings.thesis(**_ga_options(spec))
+
+
 def _ga_settings(spec: RunSpec, k: int) -> GASettings:
-    return GASettings(**_ga_options(spec)).resolve(k)
+    return ga_settings_of(spec).resolve(k)
 
 
 _PROGRAMS: dict = {}
@@ -624,7 +630,7 @@ def run_one(spec: RunSpec, execution: SweepExecution | None = None) -> dict:
     else:
         problem = hexapod_problem(spec.geometry, spec.case, spec.k1, spec.k2, **model_opts)
         if spec.method == "ga":
-            res = minimize(problem, "ga", key=spec.seed, settings=GASettings(**_ga_options(spec)))
+            res = minimize(problem, "ga", key=spec.seed, settings=ga_settings_of(spec))
         else:
             if spec.method in BASELINES:
                 opts.setdefault("local_solves", execution.local_solves)
@@ -677,7 +683,7 @@ def _polished(spec: RunSpec, raw: dict, execution: SweepExecution, rounds=None) 
     start = Result(x=raw["x"], f=raw["optimizer_f"], history={}, evaluations=raw["evaluations"],
                    wall_time_s=raw["wall_time_s"], termination=raw["termination"], method="ga",
                    feasible=raw["optimizer_feasible"])
-    tol = GASettings(**_ga_options(spec)).constraint_tolerance
+    tol = ga_settings_of(spec).constraint_tolerance
     try:
         res = hybrid_polish(problem, start, constraint_tolerance=tol, local_solves=execution.local_solves,
                             gradients=execution.polish_gradients, **hybrid)

@@ -44,7 +44,7 @@ def test_ga_and_nsga2_call_the_fused_model_once_per_batch():
     p = Problem(None, -2 * np.ones(2), 2 * np.ones(2), fused=counted)
     calls.clear()
     both = problem_fused_cost_constraints(p)
-    settings = GASettings(population=10, generations=7)
+    settings = GASettings.thesis(population=10, generations=7)
     jaxpr = jax.make_jaxpr(lambda k: ga_run(None, p.lower, p.upper, k, None, settings,
                                             cost_and_constraints=both))(jax.random.PRNGKey(0))
     # the single call site inside the loop (no output-shape pass); none per quantity

@@ -24,10 +24,10 @@ def test_rastrigin_global_minimum_for_every_key(rastrigin_box):
     np.testing.assert_allclose(np.asarray(out.best_x), 0.0, atol=1e-3)
 
 
-# The Rosenbrock runs below (rosenbrock2: default population 30) share ONE compiled program:
+# The Rosenbrock runs below (population 30) share ONE compiled program:
 # the same cost function, structural settings and shapes; stall window, budget and x0 are
 # values in the state. keep_population for test_x0_in_initial_population.
-ROSENBROCK_RUN = dict(generations=300, stall_generations=30, keep_population=True)
+ROSENBROCK_RUN = dict(population=30, generations=300, stall_generations=30, keep_population=True)
 
 
 def test_rosenbrock(rosenbrock2):
@@ -50,10 +50,19 @@ def test_constrained_disk(disk):
 
 
 def test_constrained_g06(g06):
-    """g06's feasible set is a thin crescent: feasibility-first ranking must find it."""
-    res = ga(g06, 0, population=100, generations=300, stall_generations=30)
+    """g06's feasible set is a thin crescent: feasibility-first ranking must find it, with
+    the source's operators (MATLAB's adaptive feasible mutation refines the corner) and with
+    the defaults, whose answer is feasible at exactly zero violation and says so."""
+    res = ga(g06, 0, GASettings.thesis(population=100, generations=300, stall_generations=30))
     assert res.feasible
     assert abs(res.f - G06_F) / abs(G06_F) < 5e-3
+    default = ga(g06, 0, max_evaluations=20_000)
+    assert default.feasible and default.extra["best_violation"] == 0.0
+    assert default.extra["constraint_tolerance"] == 0.0
+    assert default.extra["dtype"] == str(jnp.zeros(1).dtype)
+    # at 20 000 evaluations, the medians of bench/pymoo_suite.py: pymoo's GA 2.5 %, DE 0.2 %,
+    # these defaults 1.4 %
+    assert abs(default.f - G06_F) / abs(G06_F) < 5e-2
 
 
 def _honeypot(lo, hi):
@@ -66,6 +75,8 @@ def _honeypot(lo, hi):
 
 
 @pytest.mark.parametrize("crossover,mutation,selection", [
+    ("sbx_de", "polynomial", "tournament"),
+    ("de", "gaussian", "tournament"),
     ("intermediate", "adaptfeasible", "stochastic_uniform"),
     ("heuristic", "gaussian", "tournament"),
     ("blend", "adaptfeasible", "stochastic_uniform"),
@@ -100,19 +111,26 @@ class _Unhashable:
 def test_operators_passed_in_are_the_named_ones_and_custom_ones_plug_in():
     """Operators are small callables: the named settings resolve to them (the same run bit for
     bit as passing the objects), and a function of the documented signature plugs in."""
-    from diffcell.optim.ga import (BlendCrossover, StochasticUniformSelection,
-                                   AdaptFeasibleMutation)
+    from diffcell.optim.ga import (AdaptFeasibleMutation, BlendCrossover, PolynomialMutation,
+                                   SBXDifferentialCrossover, StochasticUniformSelection,
+                                   TournamentSelection)
 
     lo, hi = np.array([-1.0, 0.0, 2.0]), np.array([1.0, 0.5, 10.0])
     problem = Problem(_honeypot(lo, hi), lo, hi)
     run = dict(population=30, generations=40, stall_generations=40, keep_population=True)
-    named = ga(problem, 1, crossover="blend", **run)  # the program of the test above
-    passed = ga(problem, 1, crossover=BlendCrossover(0.5), mutation=AdaptFeasibleMutation(),
-                selection=StochasticUniformSelection(), **run)
+    thesis_ops = dict(mutation="adaptfeasible", selection="stochastic_uniform",
+                      reproduction="split", survival="elitist")
+    named = ga(problem, 1, crossover="blend", **thesis_ops, **run)  # the test above's program
+    passed = ga(problem, 1, crossover=BlendCrossover(0.5),
+                **{**thesis_ops, "mutation": AdaptFeasibleMutation(),
+                   "selection": StochasticUniformSelection()}, **run)
     np.testing.assert_array_equal(passed.x, named.x)
     np.testing.assert_array_equal(passed.history["best"], named.history["best"])
     assert GASettings(crossover="blend", crossover_ratio=0.3).operators()[1] == BlendCrossover(0.3)
-    custom = ga(problem, 1, crossover=_midpoint, **run)
+    assert GASettings().operators() == (TournamentSelection(2),
+                                        SBXDifferentialCrossover(15.0, 0.5, 0.7, 0.5),
+                                        PolynomialMutation(20.0, None))
+    custom = ga(problem, 1, crossover=_midpoint, **thesis_ops, **run)
     pops = custom.history["population"]
     assert np.all(pops >= lo) and np.all(pops <= hi) and custom.f >= 0.0
     assert not np.array_equal(custom.history["best"], named.history["best"])
@@ -144,7 +162,7 @@ def test_stall_when_the_best_does_not_improve(rosenbrock2):
 
 def test_evaluation_budget_respected_exactly(rosenbrock2):
     res = ga(rosenbrock2, 0, **{**ROSENBROCK_RUN, "stall_generations": None}, max_evaluations=500)
-    per_generation = 30 - 2  # ceil(0.05 * 30) = 2 elites, not re-evaluated
+    per_generation = 30  # plus survival: every parent competes with 30 new children
     assert res.termination == "max_evaluations"
     assert res.evaluations == 30 + res.generations * per_generation
     assert res.evaluations <= 500 < res.evaluations + per_generation
@@ -199,7 +217,7 @@ def test_whole_run_is_one_compiled_program():
     counts = []
     for generations in (3, 40):
         traces.clear()
-        settings = GASettings(population=20, generations=generations)
+        settings = GASettings.thesis(population=20, generations=generations)
         jaxpr = jax.make_jaxpr(lambda key: ga_run(cost, lo, hi, key, None, settings))(
             jax.random.PRNGKey(0))
         counts.append(len(traces))
@@ -207,7 +225,7 @@ def test_whole_run_is_one_compiled_program():
         assert top.count("while") == 1
     # once, inside the loop body (no output-shape pass: a plain cost has no aux output)
     assert counts == [1, 1]
-    assert all(shape == (19, 2) for shape in traces)  # always the children's batch
+    assert all(shape == (19, 2) for shape in traces)  # always the children's batch (1 elite)
 
 
 def test_rank_order_follows_debs_rules():
@@ -238,3 +256,52 @@ def test_settings_errors():
     with pytest.raises(ValueError, match="nsga2"):
         ga(problem, 0)
     assert rastrigin(jnp.zeros((1, 3)))[0] == 0.0
+
+
+def test_differential_crossover_against_its_definition():
+    """DE/best/1/bin by hand: with rate 1 every variable is ``best + w (x_r1 - x_r2)``
+    (reflected into the box), with rate 0 exactly one variable (the forced one) is."""
+    from diffcell.optim.ga import DifferentialCrossover
+
+    pop = jnp.array([[0.0, 0.0, 0.0], [1.0, 2.0, 3.0], [2.0, 1.0, -1.0], [-1.0, 0.5, 0.5]])
+    lo, hi = -10.0 * jnp.ones(3), 10.0 * jnp.ones(3)
+    targets, second = jnp.array([3, 1]), jnp.array([0, 0])
+    # uniforms: r1 = 1, r2 = 2 (u * 4 floored), forced variable 2 (u * 3), then the mask
+    u = jnp.array([[0.3, 0.6, 0.9, 0.0, 0.0, 0.0], [0.3, 0.6, 0.9, 0.99, 0.99, 0.99]])
+    full = DifferentialCrossover(weight=0.5, rate=1.0)(u, pop, targets, second, lo, hi)
+    np.testing.assert_allclose(full, np.tile(0.5 * (pop[1] - pop[2]), (2, 1)))  # best = pop[0] = 0
+    none = DifferentialCrossover(weight=0.5, rate=0.0)(u, pop, targets, second, lo, hi)
+    expected = np.asarray(pop[targets]).copy()
+    expected[:, 2] = 0.5 * (3.0 - (-1.0))
+    np.testing.assert_allclose(none, expected)
+    with pytest.raises(ValueError, match="base must be"):
+        DifferentialCrossover(base="random")
+
+
+def test_thesis_settings_are_the_sources_and_the_sweep_runs_them():
+    from diffcell.jobs.sweep_runs import RunSpec, ga_settings_of  # noqa: F401
+
+    t = GASettings.thesis()
+    assert (t.population, t.generations, t.stall_generations, t.tolerance) == (None, 50, 2, 1e-6)
+    assert (t.crossover, t.mutation, t.selection) == ("intermediate", "adaptfeasible",
+                                                      "stochastic_uniform")
+    assert (t.survival, t.reproduction, t.elite_fraction, t.crossover_fraction) == (
+        "elitist", "split", 0.05, 0.8)
+    assert t.resolve(6).population == 90 and t.counts(6) == (90, 5, 68, 17)
+    assert GASettings.thesis(generations=7).generations == 7
+    assert GASettings().resolve(4).generations == 400  # MATLAB's 100 x variables
+
+
+def test_dtype_is_a_setting_and_the_result_records_it():
+    problem = Problem(lambda x: jnp.sum(x ** 2, axis=-1), -np.ones(2), np.ones(2))
+    res = ga(problem, 0, population=10, generations=3, dtype="float32")
+    assert res.extra["dtype"] == "float32" and res.extra["constraint_tolerance"] == 0.0
+    assert ga(problem, 0, population=10, generations=3).extra["dtype"] == "float64"  # x64 on
+    jax.config.update("jax_enable_x64", False)
+    try:
+        with pytest.raises(ValueError, match="needs JAX's 64-bit mode"):
+            ga(problem, 0, population=10, generations=3, dtype="float64")
+    finally:
+        jax.config.update("jax_enable_x64", True)
+    with pytest.raises(ValueError, match="dtype must be"):
+        GASettings(dtype="float16")

@@ -86,3 +86,15 @@ def test_constrained_domination():
 def test_needs_objectives(sphere):
     with pytest.raises(ValueError, match="objectives"):
         nsga2(sphere, 0)
+
+
+def test_copies_do_not_take_the_fronts_places():
+    """Of two designs with the same objectives, the later counts as dominated by the earlier:
+    survival keeps distinct designs first (pymoo's and Deb's duplicate elimination)."""
+    from diffcell.optim.nsga2 import _survivors
+
+    F = jnp.array([[0.0, 1.0], [1.0, 0.0], [0.0, 1.0], [0.5, 0.5], [2.0, 2.0]])
+    v = jnp.zeros(5)
+    order, rank, _ = _survivors(F, v, 4, 0.0)
+    assert set(np.asarray(order[:3]).tolist()) == {0, 1, 3}   # the first front, no copy
+    assert int(order[3]) == 2 and int(rank[3]) == 1          # the copy behind it

@@ -123,7 +123,7 @@ def _constrained_rastrigin(x):
 
 def test_ga_driven_from_the_host_is_ga_run_with_the_evaluation_on_the_host():
     lo, hi = -5.12 * np.ones(3), 5.12 * np.ones(3)
-    settings = GASettings(population=30, generations=25, stall_generations=100)
+    settings = GASettings.thesis(population=30, generations=25, stall_generations=100)
     x0 = np.array([2.0, 2.0, 2.0])
     ref = jax.jit(lambda k: ga_run(None, lo, hi, k, x0, settings,
                                    cost_and_constraints=_constrained_rastrigin))(jax.random.PRNGKey(1))
@@ -303,7 +303,8 @@ def test_two_stage_host_loop_is_the_fused_two_stage_ga():
     joint = Problem(None, np.array([0.1, 0.1, 0.0, 0.0, 0.0]), np.array([1.0, 1.0, 1.0, 1.1, 0.4]),
                     x0=np.array([0.7, 0.2, 0.0, 0.0, 0.0]),
                     fused=lambda x: dict(zip(("cost", "constraints"), _two_stage_cost(x[:, :2], x[:, 2:]))))
-    strategy = TwoStageGA(GASettings(**kw["outer_settings"]), GASettings(**kw["inner_settings"]),
+    strategy = TwoStageGA(GASettings.thesis(**kw["outer_settings"]),
+                          GASettings.thesis(**kw["inner_settings"]),
                           _bounded_inner, 2)
 
     def joint_on_host(X):

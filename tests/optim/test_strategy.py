@@ -70,15 +70,15 @@ def test_a_changed_budget_stall_window_or_rebuilt_problem_reuses_the_program():
     n_programs = len(st._RUNNERS)
     p2 = Problem.from_single(_rastrigin_one, lo, hi)  # a new Problem object, the same function
     again = run(GA(GASettings(population=30, generations=40)), p2, 0)
-    budget = run(GA(GASettings(population=30, generations=40, max_evaluations=120,
+    budget = run(GA(GASettings(population=30, generations=40, max_evaluations=149,
                                stall_generations=None)), p2, 0)
     window = run(GA(GASettings(population=30, generations=40, stall_generations=7,
                                tolerance=1e-3)), p2, 0)
     assert len(st._RUNNERS) == n_programs
     assert again.extra["compile_time_s"] == budget.extra["compile_time_s"] == 0.0
     np.testing.assert_array_equal(again.x, first.x)
-    # the budget holds (never exceeded; 30 + 3 x 28 = 114 fits, a fourth generation would not)
-    assert budget.termination == "max_evaluations" and budget.evaluations == 114
+    # the budget holds (never exceeded; 30 + 3 x 30 = 120 fits, a fourth generation would not)
+    assert budget.termination == "max_evaluations" and budget.evaluations == 120
     # the traced window is the one used: the same as a program compiled with it as a constant
     ref = ga_run(rastrigin, lo, hi, jax.random.PRNGKey(0), None,
                  GASettings(population=30, generations=40, stall_generations=7, tolerance=1e-3))
@@ -88,11 +88,11 @@ def test_a_changed_budget_stall_window_or_rebuilt_problem_reuses_the_program():
 def test_early_stopping_off_with_one_setting():
     lo, hi = -5.12 * np.ones(2), 5.12 * np.ones(2)
     problem = Problem(rastrigin, lo, hi)
-    on = ga(problem, 1, population=20, generations=60)
+    on = ga(problem, 1, population=20, generations=60, stall_generations=5)
     off = ga(problem, 1, population=20, generations=60, stall_generations=None)
     assert on.termination == "stall" and on.extra["generations"] < 60
     assert off.termination == "max_generations" and off.extra["generations"] == 60
-    assert off.evaluations == 20 + 60 * 19
+    assert off.evaluations == 20 + 60 * 20
     assert off.f <= on.f  # the same run, only longer: best-ever cost cannot be worse
 
 

@@ -66,8 +66,8 @@ def test_two_stage_is_one_program():
         traces.clear()
         jaxpr = jax.make_jaxpr(lambda key: two_stage_ga_run(
             traced_cost, np.array([1.0]), np.array([3.0]), inner_bounds, key,
-            GASettings(generations=generations).resolve(1),
-            GASettings(population=10, generations=generations)))(jax.random.PRNGKey(0))
+            GASettings.thesis(generations=generations).resolve(1),
+            GASettings.thesis(population=10, generations=generations)))(jax.random.PRNGKey(0))
         counts.append(len(traces))
         assert [e.primitive.name for e in jaxpr.jaxpr.eqns].count("while") == 1
     assert counts[0] == counts[1] == 1
