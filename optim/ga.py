@@ -4,8 +4,10 @@ source's MATLAB ``ga`` as :meth:`GASettings.thesis`.
 Two sets of settings matter:
 
 * **The defaults** (``GASettings()``, ``GA()``): a general-purpose real-coded GA as Deb and
-  pymoo's ``GA()`` run it -- population 100; binary tournaments on the ranking below; SBX
-  crossover (index 15) of 90 % of the parent pairs, two children a pair; polynomial mutation
+  pymoo's ``GA()`` run it, with DE children beside the SBX ones -- population 100; binary
+  tournaments on the ranking below; 90 % of the parent pairs cross over, two children a pair,
+  by SBX (index 15) or by DE/best/1/bin (F 0.5, CR 0.7), the share of DE pairs adapted each
+  generation to the survival rates of the two kinds of children; polynomial mutation
   (index 20, probability 1/k per variable) of every child; (mu + lambda) survival: the best
   100 of parents and children, exact duplicates last; feasible only at zero total violation;
   stop after ``100 k`` generations, a budget, or 50 generations without a gain of 1e-6.
@@ -167,7 +169,8 @@ class GASettings:
         alpha = 0.5 for blend (BLX-alpha).
       eta_crossover: SBX distribution index (larger: children nearer their parents).
       differential_weight, differential_rate: DE's F and CR (``"de"``, ``"sbx_de"``).
-      differential_fraction: ``"sbx_de"``: the share of pairs whose children come from DE.
+      differential_fraction: ``"sbx_de"``: the share of pairs whose children come from DE (the
+        first generation's; with plus survival it then follows the two kinds' survival rates).
       mutation: ``"polynomial"`` | ``"adaptfeasible"`` | ``"gaussian"``, or an operator ``(u,
         parents, step, gen, generations, lower, upper) -> mutants``
         (:class:`PolynomialMutation`, :class:`AdaptFeasibleMutation`,
@@ -308,7 +311,7 @@ class GASettings:
             r = self.crossover_ratio
             cx = {"sbx_de": lambda: SBXDifferentialCrossover(
                       self.eta_crossover, self.differential_weight, self.differential_rate,
-                      self.differential_fraction),
+                      self.differential_fraction, self.survival == "plus"),
                   "sbx": lambda: SimulatedBinaryCrossover(self.eta_crossover),
                   "de": lambda: DifferentialCrossover(self.differential_weight,
                                                       self.differential_rate),
@@ -678,8 +681,10 @@ class DifferentialCrossover:
 class SBXDifferentialCrossover:
     """The defaults' crossover: of each generation's pairs, the fraction ``differential``
     makes two DE/best/1/bin children (:class:`DifferentialCrossover`, each parent a target),
-    the others two SBX children (:class:`SimulatedBinaryCrossover`). With plus survival the
-    two kinds of children compete: SBX and polynomial mutation search coordinate-wise (what
+    the others two SBX children (:class:`SimulatedBinaryCrossover`). With ``adaptive`` (and
+    plus survival) the GA moves the share towards the kind whose children survive more
+    often (per child made, within [0.1, 0.9]; ``differential`` is the first generation's
+    share): adaptive operator selection. The two kinds of children compete: SBX and polynomial mutation search coordinate-wise (what
     separable multimodal functions want), DE's differences follow the population's shape
     (valleys, constraint boundaries) and refine the best design (bench/pymoo_suite.py)."""
 
@@ -687,6 +692,7 @@ class SBXDifferentialCrossover:
     weight: float = 0.5
     rate: float = 0.7
     differential: float = 0.5
+    adaptive: bool = True
     children_per_pair = 2
     population_operator = True
 
@@ -699,6 +705,11 @@ class SBXDifferentialCrossover:
         return 3 * int(k) + 2 * (3 + int(k))
 
     def __call__(self, u, pop, first, second, lower, upper):
+        return self.shared(u, pop, first, second, lower, upper, self.differential)[0]
+
+    def shared(self, u, pop, first, second, lower, upper, share):
+        """``(children (2 n, k), from_de (2 n,) bool)`` with the share ``share`` () of pairs
+        (a traced value: the GA adapts it when ``adaptive``) made by DE."""
         n, = first.shape
         k = pop.shape[1]
         parts = {"var": u[:, :k], "beta": u[:, k:2 * k], "swap": u[:, 2 * k:3 * k],
@@ -708,8 +719,9 @@ class SBXDifferentialCrossover:
         d1 = _differential(de[:, :3 + k], pop, first, lower, upper, self.weight, self.rate, "best")
         d2 = _differential(de[:, 3 + k:], pop, second, lower, upper, self.weight, self.rate,
                            "best")
-        use_de = (jnp.arange(n) >= n - int(round(self.differential * n)))[:, None]
-        return jnp.concatenate([jnp.where(use_de, d1, c1), jnp.where(use_de, d2, c2)], axis=0)
+        use_de = (jnp.arange(n) >= n - jnp.round(share * n))[:, None]
+        children = jnp.concatenate([jnp.where(use_de, d1, c1), jnp.where(use_de, d2, c2)], axis=0)
+        return children, jnp.concatenate([use_de[:, 0], use_de[:, 0]])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -937,7 +949,7 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
 
     plus = settings.survival == "plus"
 
-    def rank_all(x, f, v, aux, dedupe=False):
+    def ordering(f, v, x, dedupe):
         order = rank_order(f, v, tol_c)
         if dedupe:
             # exact copies of the design ranked just above go last (pymoo's and Deb's
@@ -945,8 +957,16 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
             xs = x[order]
             dup = jnp.concatenate([jnp.zeros((1,), bool), jnp.all(xs[1:] == xs[:-1], axis=1)])
             order = order[jnp.argsort(dup, stable=True)]
+        return order
+
+    def rank_all(x, f, v, aux, dedupe=False, order=None):
+        order = ordering(f, v, x, dedupe) if order is None else order
         return x[order], f[order], v[order], jax.tree_util.tree_map(lambda a: a[order], aux)
 
+    _, crossover, mutation = settings.operators()
+    # adaptive operator selection (SBXDifferentialCrossover): the share of DE pairs follows
+    # the survival rates of the two kinds of children
+    adaptive = plus and n_xover > 0 and bool(getattr(crossover, "adaptive", False))
     step0 = jnp.asarray(settings.mutation_scale, dtype=dtype)
     zero_f = jnp.zeros((p,), dtype)
     init = dict(
@@ -960,13 +980,14 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
         best_x=pop0[0], best_f=jnp.asarray(jnp.inf, dtype), best_v=jnp.asarray(jnp.inf, dtype),
         best_aux=jax.tree_util.tree_map(lambda a: a[0], zeros_like_rows(1)),
         step=step0,
+        share=jnp.asarray(float(getattr(crossover, "differential", 0.0)), dtype),
+        origin=jnp.zeros((n_children,), bool),
         n_evals=jnp.asarray(0, dtype=jnp.int32),
         hist=hist,
         term=jnp.asarray(_RUNNING, dtype=jnp.int32),
         stop=settings.stopping(dtype) if stopping is None else stopping,
     )
 
-    _, crossover, mutation = settings.operators()
     sequential = settings.reproduction == "sequential"
     n_mutated = n_children if sequential else n_mut  # children that mutation makes or changes
     per_pair = int(getattr(crossover, "children_per_pair", 1))
@@ -983,8 +1004,12 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
         p1, p2 = parents[:n_pairs], parents[n_pairs:2 * n_pairs]
         G_static = int(settings.generations)
         children = []
+        origin = jnp.zeros((n_children,), bool)  # children made by DE (adaptive only)
         if n_xover > 0:
-            if getattr(crossover, "population_operator", False):
+            if adaptive:
+                kids, origin = crossover.shared(u["cross"], pop, p1, p2, lower, upper, s["share"])
+                origin = origin[:n_xover]
+            elif getattr(crossover, "population_operator", False):
                 kids = crossover(u["cross"], pop, p1, p2, lower, upper)
             else:
                 kids = crossover(u["cross"], pop[p1], pop[p2], p1 < p2, lower, upper)
@@ -994,11 +1019,11 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
             children.append(kids[:n_xover])
         if sequential:
             kids = mutation(u["mutate"], children[0], s["step"], s["gen"], G_static, lower, upper)
-            return jnp.clip(kids, lower, upper)
+            return jnp.clip(kids, lower, upper), origin
         if n_mut > 0:
             children.append(mutation(u["mutate"], pop[parents[2 * n_pairs:]], s["step"],
                                      s["gen"], G_static, lower, upper))
-        return jnp.clip(jnp.concatenate(children, axis=0), lower, upper)
+        return jnp.clip(jnp.concatenate(children, axis=0), lower, upper), origin
 
     def absorb_initial(s, fk, vk, auxk, n_evals):
         """Store one chunk of the initial population; rank it after the last chunk."""
@@ -1029,7 +1054,18 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
         allv = jnp.concatenate([v[:n_keep], vk])
         allaux = jax.tree_util.tree_map(
             lambda a, b: jnp.concatenate([a[:n_keep], b], axis=0), s["aux"], auxk)
-        allx, allf, allv, allaux = rank_all(allx, allf, allv, allaux, dedupe=plus)
+        order = ordering(allf, allv, allx, plus)
+        allx, allf, allv, allaux = rank_all(allx, allf, allv, allaux, order=order)
+        share = s["share"]
+        if adaptive:
+            # survivors per child made, each kind (+1/+2: no rate of 0 or 1 from few children)
+            kind = jnp.concatenate([jnp.zeros((n_keep,), jnp.int32),
+                                    1 + s["origin"].astype(jnp.int32)])[order[:p]]
+            n_de = jnp.sum(s["origin"])
+            rate_de = (jnp.sum(kind == 2) + 1.0) / (n_de + 2.0)
+            rate_sbx = (jnp.sum(kind == 1) + 1.0) / (n_children - n_de + 2.0)
+            target = rate_de / (rate_de + rate_sbx)
+            share = jnp.clip(0.5 * share + 0.5 * target, 0.1, 0.9).astype(dtype)
         if plus:
             allx, allf, allv = allx[:p], allf[:p], allv[:p]
             allaux = jax.tree_util.tree_map(lambda a: a[:p], allaux)
@@ -1047,7 +1083,7 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
         hist = record(s["hist"], gen, allx, allf, best_f, best_v, step, n_evals)
         return dict(s, gen=gen, pop=allx, f=allf, v=allv, aux=allaux,
                     best_x=best_x, best_f=best_f, best_v=best_v, best_aux=best_aux,
-                    step=step, n_evals=n_evals, hist=hist,
+                    step=step, share=share, n_evals=n_evals, hist=hist,
                     term=termination(s["stop"], gen, hist, n_evals))
 
     def propose(s):
@@ -1055,9 +1091,10 @@ def _ga_steps(evaluate, lower, upper, key, x0, settings: GASettings,
         u = _draws(k_u, u_sizes, dtype)
         initial = s["it"] < n_chunks
         chunk = jnp.minimum(s["it"], n_chunks - 1) * n_children
+        made, origin = make_children(s, u)
         kids = jnp.where(initial, jax.lax.dynamic_slice_in_dim(padded0, chunk, n_children, 0),
-                         make_children(s, u))
-        return dict(s, key=key), kids, k_eval
+                         made)
+        return dict(s, key=key, origin=origin), kids, k_eval
 
     def absorb(s, kids, fk, vk, auxk, counts):
         initial = s["it"] < n_chunks

@@ -128,7 +128,7 @@ def test_operators_passed_in_are_the_named_ones_and_custom_ones_plug_in():
     np.testing.assert_array_equal(passed.history["best"], named.history["best"])
     assert GASettings(crossover="blend", crossover_ratio=0.3).operators()[1] == BlendCrossover(0.3)
     assert GASettings().operators() == (TournamentSelection(2),
-                                        SBXDifferentialCrossover(15.0, 0.5, 0.7, 0.5),
+                                        SBXDifferentialCrossover(15.0, 0.5, 0.7, 0.5, True),
                                         PolynomialMutation(20.0, None))
     custom = ga(problem, 1, crossover=_midpoint, **thesis_ops, **run)
     pops = custom.history["population"]
