@@ -406,7 +406,7 @@ def main():
                 "device": f"CPU ({platform.processor() or platform.machine()}), "
                           f"jax {jax.__version__}", "command": " ".join(sys.argv)}
         Path(args.out).write_text(json.dumps({"meta": meta, "summary": summary, "table": table,
-                                              "runs": records}, indent=1))
+                                              "runs": records}, separators=(",", ":")))
 
 
 if __name__ == "__main__":

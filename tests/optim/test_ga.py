@@ -61,7 +61,7 @@ def test_constrained_g06(g06):
     assert default.extra["constraint_tolerance"] == 0.0
     assert default.extra["dtype"] == str(jnp.zeros(1).dtype)
     # at 20 000 evaluations, the medians of bench/pymoo_suite.py: pymoo's GA 2.5 %, DE 0.2 %,
-    # these defaults 1.4 %
+    # these defaults 6e-6 %; this bound only guards against a GA that no longer converges
     assert abs(default.f - G06_F) / abs(G06_F) < 5e-2
 
 
